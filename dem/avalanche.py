@@ -76,6 +76,79 @@ class FlowMonitor:
         return loop.phase_time >= self.stop_time and loop.t - self.last_flow >= self.stop_time
 
 
+class _Schedule:
+    """What the avalanche's phases do: make the pile, let it rest, tilt, watch the flow stop.
+
+    Plain methods on one object rather than closures, so that a run pickles
+    (checkpoints).
+    """
+
+    def __init__(self, scene, space, slots, skipper, monitor, geometry, L, H):
+        a = scene.avalanche
+        self.space, self.slots, self.skipper, self.monitor = space, slots, skipper, monitor
+        self.geometry, self.L, self.H = geometry, L, H
+        self.D, self.margin = a.depth_d, a.removal_margin_d
+        self.repose = math.radians(a.repose_angle_deg)
+        self.delta = math.radians(a.delta_deg)
+        self.damping = scene.engine.damping
+        self.tau = scene.tau
+        self.flow_record_interval = a.flow_record_interval
+        self.record_interval = scene.run.record_interval
+        # the settle phase ends early once nothing has flowed for stop_time (the pile is
+        # at rest: the tilt must not catch a pile still relaxing), at the latest after
+        # settle_time
+        self.settle_monitor = FlowMonitor(a.flow_speed, a.stop_time)
+        self.feeder = None
+        self.t = 0.0                     # loop time (τ), for the tilt
+
+    def pour(self):
+        self.space.damping = min(self.damping, POUR_DAMPING)
+
+    def start_feed(self):
+        self.space.damping = self.damping
+        self.feeder.enabled = True
+
+    def rest(self):
+        self.space.damping = self.damping
+        if self.feeder is not None:
+            self.feeder.enabled = False
+
+    def at_rest(self, loop):
+        return self.settle_monitor.stopped(loop)
+
+    def tilt(self):
+        self.rest()
+        slots, L = self.slots, self.L
+        p = np.array([b.position if b is not None else (np.nan, np.nan) for b in slots.bodies])
+        alpha = pile_surface_angle(p, slots.radius, 0.15 * L, 0.85 * L, bin_d=1.0)
+        if not math.isfinite(alpha):
+            alpha = math.atan2(self.D, L)
+        theta_r = self.repose if self.repose > 0 else alpha
+        tilt_angle = theta_r + self.delta - alpha
+        ga = -tilt_angle
+        self.space.gravity = (math.sin(ga), -math.cos(ga))
+        self.skipper.wake()          # Pymunk does not wake sleeping grains when gravity turns
+        self.geometry.update(gravity_angle=ga, tilt_angle=tilt_angle, pile_angle=alpha,
+                             repose_angle=theta_r, effective_angle=alpha - ga,
+                             tilt_time=self.t * self.tau)
+        self.monitor.flowing, self.monitor.last_flow = True, self.t
+
+    def stopped(self, loop):
+        return self.monitor.stopped(loop)
+
+    def clock(self, loop):           # remembers the loop time for the tilt
+        self.t = loop.t
+
+    def interval(self, loop):
+        return self.flow_record_interval if self.monitor.flowing else self.record_interval
+
+    def inside(self, p):
+        """Which grains are within the domain (the watchdog's test)."""
+        m = self.margin + 10.0
+        return ((p[:, 0] > -m) & (p[:, 0] < self.L + 2.0)
+                & (p[:, 1] > -m) & (p[:, 1] < self.H + 10.0))
+
+
 def build(scene, rng) -> Setup:
     """Build the avalanche scene (grain units): make the pile, let it rest, tilt, record."""
     g, a, w, r_run = scene.grains, scene.avalanche, scene.walls, scene.run
@@ -110,84 +183,31 @@ def build(scene, rng) -> Setup:
                     n_base_grains=n_base)
     if a.build == "pour":
         geometry["depth"] = D * d
-    damping = scene.engine.damping
+    schedule = _Schedule(scene, space, slots, skipper, monitor, geometry, L, H)
     hooks = [remover.hook()]
     phases = []
-
-    def pour():
-        space.damping = min(damping, POUR_DAMPING)
-
-    def rest():
-        space.damping = damping
-        if feeder is not None:
-            feeder.enabled = False
-
-    # the settle phase ends early once nothing has flowed for stop_time (the pile is at
-    # rest: the tilt must not catch a pile still relaxing), at the latest after settle_time
-    settle_monitor = FlowMonitor(a.flow_speed, a.stop_time)
-
-    def at_rest(loop):
-        return settle_monitor.stopped(loop)
-
-    feeder = None
     if a.build == "heap":
         rate = a.flux * SETTLED_PACKING / mean_disk_area(g)
         x_max = L - 1.0
-        feeder = Feeder(space, slots, rng, scene, rate, x_max - 4.0, x_max, H + 3.0, 1.0)
-        steady = SteadyDetector(slots, feeder, a.steady_window, a.steady_tolerance, geometry, tau)
-        hooks.append(feeder.hook())
+        schedule.feeder = Feeder(space, slots, rng, scene, rate, x_max - 4.0, x_max, H + 3.0, 1.0)
+        steady = SteadyDetector(slots, schedule.feeder, a.steady_window, a.steady_tolerance,
+                                geometry, tau)
+        hooks.append(schedule.feeder.hook())
         geometry.update(feed_flux=a.flux * d * math.sqrt(r_run.g * d), feed_rate=rate / tau,
                         steady_reached=False, steady_time=math.nan)
-
-        def start_feed():
-            space.damping = damping
-            feeder.enabled = True
-
-        phases += [Phase("pour", 20.0, start=pour),
-                   Phase("build", a.build_time, start=start_feed, until=steady),
-                   Phase("settle", r_run.settle_time, start=rest, until=at_rest)]
+        phases += [Phase("pour", 20.0, start=schedule.pour),
+                   Phase("build", a.build_time, start=schedule.start_feed, until=steady),
+                   Phase("settle", r_run.settle_time, start=schedule.rest,
+                         until=schedule.at_rest)]
     else:
-        phases += [Phase("settle", r_run.settle_time, start=pour, until=at_rest)]
-
-    def tilt():
-        rest()
-        p = np.array([b.position if b is not None else (np.nan, np.nan) for b in slots.bodies])
-        alpha = pile_surface_angle(p, slots.radius, 0.15 * L, 0.85 * L, bin_d=1.0)
-        if not math.isfinite(alpha):
-            alpha = math.atan2(D, L)
-        theta_r = math.radians(a.repose_angle_deg) if a.repose_angle_deg > 0 else alpha
-        tilt_angle = theta_r + delta - alpha
-        ga = -tilt_angle
-        space.gravity = (math.sin(ga), -math.cos(ga))
-        skipper.wake()          # Pymunk does not wake sleeping grains when gravity turns
-        t_tilt = loop_time[0]
-        geometry.update(gravity_angle=ga, tilt_angle=tilt_angle, pile_angle=alpha,
-                        repose_angle=theta_r, effective_angle=alpha - ga,
-                        tilt_time=t_tilt * tau)
-        monitor.flowing, monitor.last_flow = True, t_tilt
-
-    loop_time = [0.0]
-
-    def stopped(loop):
-        return monitor.stopped(loop)
-
-    def clock(loop):              # remembers the loop time for the tilt
-        loop_time[0] = loop.t
-
-    hooks.append(Hook(1, clock))
-
-    def interval(loop):
-        return a.flow_record_interval if monitor.flowing else r_run.record_interval
-
-    phases.append(Phase("avalanche", r_run.record_time, record=True, start=tilt,
-                        until=stopped, record_interval=interval))
-
-    def inside(p):
-        return ((p[:, 0] > -a.removal_margin_d - 10.0) & (p[:, 0] < L + 2.0)
-                & (p[:, 1] > -a.removal_margin_d - 10.0) & (p[:, 1] < H + 10.0))
+        phases += [Phase("settle", r_run.settle_time, start=schedule.pour,
+                         until=schedule.at_rest)]
+    hooks.append(Hook(1, schedule.clock))
+    phases.append(Phase("avalanche", r_run.record_time, record=True, start=schedule.tilt,
+                        until=schedule.stopped, record_interval=schedule.interval))
 
     return Setup(space=space, bodies=slots.bodies, radius=slots.radius, mass=slots.mass,
-                 phases=phases, inside=inside,
+                 phases=phases, inside=schedule.inside,
                  max_speed=scene.watchdog.speed_factor * math.sqrt(2 * (H + L)),
                  geometry=geometry, slots=slots, hooks=hooks, extra_capacity=0,
                  skips=skipper, wall_bodies=(base, space.static_body))

@@ -51,6 +51,29 @@ def fill_positions(rng, R, n, size_max):
     return pts + rng.uniform(-gap / 4, gap / 4, size=pts.shape)
 
 
+class _Schedule:
+    """What the drum's phases do: pour with the drum at rest, then turn it (picklable, for checkpoints)."""
+
+    def __init__(self, space, drum, omega, damping, limit):
+        self.space, self.drum, self.omega, self.damping, self.limit = (
+            space, drum, omega, damping, limit)
+
+    def pour(self):
+        # Grains fall from a loose lattice; in a large drum they would hit the bed
+        # at several √(g·d) and overlap on impact. Pouring through a viscous medium
+        # (half the velocity lost per τ: terminal speed g/ln 2 ≈ 1.4 √(g·d)) keeps
+        # the packing gentle; the scene's damping returns with the rotation.
+        self.space.damping = min(self.damping, POUR_DAMPING)
+
+    def spin_up(self):
+        self.space.damping = self.damping
+        self.drum.angular_velocity = self.omega
+
+    def inside(self, p):
+        """Which grains are still within the drum's wall (the watchdog's test)."""
+        return p[:, 0] ** 2 + p[:, 1] ** 2 < self.limit * self.limit
+
+
 def build(scene, rng) -> Setup:
     """Build the drum scene (grain units); the schedule is settle, spin-up and warm-up, record."""
     g, dr, w = scene.grains, scene.drum, scene.walls
@@ -83,37 +106,19 @@ def build(scene, rng) -> Setup:
     bodies = add_grains(space, pos, radius, coeffs)
     mass = BEAD_MASS_FACTOR * radius**3
 
-    om = omega(scene)
-    damping = scene.engine.damping
-
-    def pour():
-        # Grains fall from a loose lattice; in a large drum they would hit the bed
-        # at several √(g·d) and overlap on impact. Pouring through a viscous medium
-        # (half the velocity lost per τ: terminal speed g/ln 2 ≈ 1.4 √(g·d)) keeps
-        # the packing gentle; the scene's damping returns with the rotation.
-        space.damping = min(damping, POUR_DAMPING)
-
-    def spin_up():
-        space.damping = damping
-        drum.angular_velocity = om
-
+    schedule = _Schedule(space, drum, omega(scene), scene.engine.damping, R + 2 * rw)
     r_run = scene.run
-    phases = [Phase("settle", r_run.settle_time, start=pour),
-              Phase("warm-up", r_run.warmup_time, start=spin_up),
+    phases = [Phase("settle", r_run.settle_time, start=schedule.pour),
+              Phase("warm-up", r_run.warmup_time, start=schedule.spin_up),
               Phase("record", r_run.record_time, record=True)]
     if r_run.warmup_time == 0:
-        phases[2].start = spin_up
-
-    limit = R + 2 * rw
-
-    def inside(p):
-        return p[:, 0] ** 2 + p[:, 1] ** 2 < limit * limit
+        phases[2].start = schedule.spin_up
 
     d, tau = g.diameter, scene.tau
     geometry = dict(kind="drum", g=r_run.g, d=d, density=g.density, flow_direction=-1,
-                    center_x=0.0, center_y=0.0, radius=R * d, omega=om / tau,
+                    center_x=0.0, center_y=0.0, radius=R * d, omega=schedule.omega / tau,
                     froude=dr.froude, fill_fraction=dr.fill_fraction,
                     wall_grain_diameter=w.wall_grain_d * d, n_wall_grains=n_wall)
     return Setup(space=space, bodies=bodies, radius=radius, mass=mass, phases=phases,
-                 inside=inside, max_speed=scene.watchdog.speed_factor * math.sqrt(2 * 2 * R),
-                 geometry=geometry)
+                 inside=schedule.inside,
+                 max_speed=scene.watchdog.speed_factor * math.sqrt(2 * 2 * R), geometry=geometry)

@@ -370,6 +370,13 @@ class GrainSlots:
             self.removed += 1
         self.version += 1
 
+    def rebind(self):
+        """Read the body ids again (Pymunk gives a restored body a new id)."""
+        n = self.n_slots
+        self._bid[:n] = [b.id if b is not None and i >= 0 else -1
+                         for b, i in zip(self.bodies, self._id[:n])]
+        self.version += 1
+
     def compact(self):
         """Drop the empty slots (before :meth:`lock`); returns the old slot of each new one."""
         if self.capacity is not None:

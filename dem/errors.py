@@ -3,7 +3,8 @@
 :class:`SceneError` is a bad scene file (one line naming the file, the key and
 what is allowed); :class:`TrajectoryError` a bad or unreadable trajectory file;
 :class:`WatchdogError` a run stopped by a watchdog (blow-up, overlap, escape),
-with the likely cause and the knob to change. The command line prints any of
+with the likely cause and the knob to change; :class:`CheckpointError` a
+checkpoint that cannot be resumed (missing, damaged, from other versions). The command line prints any of
 them as one line and exits with status 2.
 """
 
@@ -22,3 +23,7 @@ class TrajectoryError(DEMError):
 
 class WatchdogError(DEMError):
     """A simulation stopped because it blew up or left its container."""
+
+
+class CheckpointError(DEMError):
+    """A checkpoint that is missing, damaged, or was written by other versions."""

@@ -59,6 +59,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 from pathlib import Path
 
 import h5py
@@ -143,6 +144,7 @@ class TrajectoryWriter:
         self.observables = dict(observables or {})
         self.variable = variable
         self.n_frames = 0
+        self.path = Path(path)
         self._f = h5py.File(path, "w", libver="latest")
         f = self._f
         h5md = f.create_group("h5md")
@@ -297,11 +299,67 @@ class TrajectoryWriter:
         self.n_frames = i + 1
         self._f.flush()
 
+    @classmethod
+    def continue_from(cls, path, n_frames, **kwargs):
+        """A writer going on after the first ``n_frames`` committed frames of ``path``.
+
+        Resuming a run: the new file, made with the arguments of
+        :class:`TrajectoryWriter`, gets those frames copied from the old one and
+        then replaces it, so a run killed while it resumes still has its old
+        file. Frames of ``path`` beyond ``n_frames`` (written after the
+        checkpoint) are dropped: the resumed run writes them again.
+        """
+        path = Path(path)
+        if n_frames and not path.exists():
+            raise TrajectoryError(f"{path}: missing; the checkpoint needs its first {n_frames} "
+                                  "frames to go on")
+        tmp = path.with_name(f".{path.name}.resume.tmp")
+        w = cls(tmp, **kwargs)
+        try:
+            if n_frames:
+                w._copy_frames(path, n_frames)
+        except BaseException:
+            w._f.close()
+            tmp.unlink()
+            raise
+        os.replace(tmp, path)       # HDF5 keeps writing through its open descriptor
+        w.path = path
+        return w
+
+    def _copy_frames(self, path, n, block=256):
+        with TrajectoryReader(path) as old:
+            if old.n_frames < n:
+                raise TrajectoryError(f"{path}: {old.n_frames} committed frames, fewer than the "
+                                      f"{n} the checkpoint counts: the file is not this run's")
+            if old.capacity != self.capacity:
+                raise TrajectoryError(f"{path}: {old.capacity} grain slots, the checkpoint has "
+                                      f"{self.capacity}: the file is not this run's")
+            f = old._f
+            pairs = [(v, old._g[f"{name}/value"]) for name, v in self._values.items()]
+            pairs += [(v, f[f"contacts/{name}/value"]) for name, v in self._contacts.items()]
+            pairs += [(v, f[f"observables/{name}/value"]) for name, v in self._obs.items()]
+            if self._obs:
+                first = next(iter(self._obs))
+                pairs += [(self._otime, f[f"observables/{first}/time"]),
+                          (self._ostep, f[f"observables/{first}/step"])]
+            # step and time last: they commit the frames
+            pairs += [(self._time, old._g["position/time"]), (self._step, old._g["position/step"])]
+            for new, src in pairs:
+                new.resize(n, axis=0)
+                for i in range(0, n, block):
+                    new[i:min(n, i + block)] = src[i:min(n, i + block)]
+        self.n_frames = n
+        self._f.flush()
+
+    def flush(self):
+        """Push everything written to disk (frames are flushed as they are written)."""
+        self._f.flush()
+
     def close(self, summary=None):
         """Close the file; ``summary`` (dict) is added to ``/parameters/summary``."""
         if self._f is None:
             return
-        path = self._f.filename
+        path = self.path
         self._f.close()
         self._f = None
         if summary:

@@ -30,6 +30,7 @@ never overlaps. The build ends when the outflow over the last
 """
 from __future__ import annotations
 
+import functools
 import math
 from collections import deque
 
@@ -232,6 +233,31 @@ class SteadyDetector:
         return False
 
 
+class _Schedule:
+    """What the heap's phases do: pour the wedge, then feed (picklable, for checkpoints)."""
+
+    def __init__(self, space, feeder, damping, L, top, margin, record_feed):
+        self.space, self.feeder, self.damping = space, feeder, damping
+        self.L, self.top, self.margin, self.record_feed = L, top, margin, record_feed
+
+    def pour(self):
+        self.space.damping = min(self.damping, POUR_DAMPING)
+
+    def start_feed(self):
+        self.space.damping = self.damping
+        self.feeder.enabled = True
+
+    def inside(self, p):
+        """Which grains are within the domain (the watchdog's test)."""
+        m = self.margin + 10.0
+        return ((p[:, 0] > -m) & (p[:, 0] < self.L + 2.0)
+                & (p[:, 1] > -m) & (p[:, 1] < self.top + 10.0))
+
+    def extra(self):
+        """Slots still needed once recording starts: the feed to come, its backlog included."""
+        return int(math.ceil(self.record_feed + self.feeder.due)) + 8
+
+
 def feed_rate(scene):
     """Grains per τ for the bulk flux Q = ``heap.flux`` (d²/τ)."""
     return scene.heap.flux * scene.heap.packing_fraction / mean_disk_area(scene.grains)
@@ -246,7 +272,8 @@ def build(scene, rng) -> Setup:
     space = make_space(scene.engine)
     base, n_base = build_base(space, coeffs, L, H, w.wall_grain_d)
     slots = GrainSlots(space, coeffs)
-    slots.draw_radii = lambda n: draw_radii(rng, n, g.size_min, g.size_max)
+    slots.draw_radii = functools.partial(draw_radii, rng, size_min=g.size_min,
+                                         size_max=g.size_max)
 
     slope = math.tan(math.radians(h.initial_angle_deg))
     if slope > 0:
@@ -275,35 +302,21 @@ def build(scene, rng) -> Setup:
                     n_base_grains=n_base, steady_reached=False, steady_time=math.nan,
                     steady_window=h.steady_window * tau, steady_tolerance=h.steady_tolerance)
     steady = SteadyDetector(slots, feeder, h.steady_window, h.steady_tolerance, geometry, tau)
-    damping = scene.engine.damping
-
-    def pour():
-        space.damping = min(damping, POUR_DAMPING)
-
-    def start_feed():
-        space.damping = damping
-        feeder.enabled = True
-
-    phases = [Phase("settle", r_run.settle_time, start=pour),
-              Phase("build", h.max_build_time, start=start_feed, until=steady),
+    schedule = _Schedule(space, feeder, scene.engine.damping, L, top, h.removal_margin_d,
+                         rate * r_run.record_time)
+    phases = [Phase("settle", r_run.settle_time, start=schedule.pour),
+              Phase("build", h.max_build_time, start=schedule.start_feed, until=steady),
               Phase("warm-up", r_run.warmup_time),
               Phase("record", r_run.record_time, record=True)]
     if r_run.settle_time == 0:
-        pour()
+        schedule.pour()
     if h.max_build_time == 0:
-        phases[2].start = start_feed
-
-    def inside(p):
-        return ((p[:, 0] > -h.removal_margin_d - 10.0) & (p[:, 0] < L + 2.0)
-                & (p[:, 1] > -h.removal_margin_d - 10.0) & (p[:, 1] < top + 10.0))
-
+        phases[2].start = schedule.start_feed
     if n_base < 2:
         raise SceneError(f"{scene.path}: heap.length_d = {L:g} holds no rough base")
-    def extra():  # asked when recording starts: the feed still to come, its backlog included
-        return int(math.ceil(rate * r_run.record_time + feeder.due)) + 8
-
     return Setup(space=space, bodies=slots.bodies, radius=slots.radius, mass=slots.mass,
-                 phases=phases, inside=inside,
+                 phases=phases, inside=schedule.inside,
                  max_speed=scene.watchdog.speed_factor * math.sqrt(2 * top),
                  geometry=geometry, slots=slots, hooks=[feeder.hook(), remover.hook()],
-                 extra_capacity=extra, skips=skipper, wall_bodies=(base, space.static_body))
+                 extra_capacity=schedule.extra, skips=skipper,
+                 wall_bodies=(base, space.static_body))

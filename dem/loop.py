@@ -30,9 +30,10 @@ from pathlib import Path
 import numpy as np
 import pymunk
 
-from dem import avalanche, drum, heap
+from dem import avalanche, checkpoint, drum, heap
 from dem.engine import (BEAD_MASS_FACTOR, BodyReader, ContactReader, GrainSlots, Watchdog,
                         kinetic_energy, max_overlap)
+from dem.errors import CheckpointError
 from dem.h5md import TrajectoryWriter
 from dem.scene import Scene, load_scene
 
@@ -55,6 +56,8 @@ class SimulationResult:
     phases: tuple = ()          # ({name, steps, time_tau, ended_early}, ...)
     inserted: int = 0           # grains added over the run (the initial fill included)
     removed: int = 0            # grains that left the domain
+    checkpoints: int = 0        # checkpoints written over the run (all sessions)
+    checkpoint_seconds: float = 0.0   # wall time this session spent on them (s)
 
     def as_dict(self):
         d = dataclasses.asdict(self)
@@ -110,8 +113,9 @@ def write_json_atomic(path, data):
 class _Loop:
     """What hooks, detectors and record intervals see of the running loop (grain units)."""
 
-    def __init__(self, space, slots, reader, dt):
-        self.space, self.slots, self.reader, self.dt = space, slots, reader, dt
+    def __init__(self, space, slots, dt):
+        self.space, self.slots, self.dt = space, slots, dt
+        self.reader = None      # a BodyReader, made by attach() (it does not pickle)
         self.step = 0
         self._cache_step = -1
         self._cache = None
@@ -119,6 +123,17 @@ class _Loop:
         self.phase = None
         self.phase_start_step = 0
         self.patch = None       # callable(pos, vel, ang) filling rows the space lacks (frozen)
+
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        state.update(reader=None, _cache=None, _cache_step=-1, _version=None)
+        return state
+
+    def attach(self):
+        """Make the batch reader for the slots' bodies now (after a restore: new body ids)."""
+        self.reader = BodyReader(self.space, self.slots.bodies)
+        self._version = None
+        self._cache_step = -1
 
     @property
     def t(self):
@@ -159,7 +174,336 @@ def _fixed_slots(setup):
     return slots
 
 
-def simulate(scene, out, *, force=False, progress=None) -> SimulationResult:
+class RunState:
+    """Everything a run needs to go on, and nothing that does not pickle: a checkpoint.
+
+    The scene's setup (its Pymunk space and the objects its phases and hooks
+    use), the random generator they draw from, the loop's counters (phase,
+    step in the phase, next frame, next checkpoint), the running totals and,
+    once the trajectory is open, the arguments it was created with and the
+    number of frames written. The batch readers are made again by
+    :meth:`attach` (Pymunk gives restored bodies new ids).
+    """
+
+    def __init__(self, scene):
+        self.scene = scene
+        eng = scene.engine
+        self.dt = eng.dt
+        self.rng = np.random.default_rng(scene.scene.seed)
+        self.setup = setup = BUILDERS[scene.scene.kind](scene, self.rng)
+        self.space = setup.space
+        self.variable = setup.slots is not None
+        self.slots = setup.slots if self.variable else _fixed_slots(setup)
+        self.loop = _Loop(self.space, self.slots, self.dt)
+        if setup.skips is not None:
+            self.loop.patch = setup.skips.patch
+        self.watchdog = Watchdog(max_overlap=scene.watchdog.max_overlap,
+                                 max_speed=setup.max_speed, inside=setup.inside, dt=self.dt,
+                                 iterations=eng.iterations)
+        self.hooks = list(setup.hooks) + (setup.skips.hooks if setup.skips is not None else [])
+        self.phase_steps = [int(round(p.duration / self.dt)) for p in setup.phases]
+        self.total_steps = sum(self.phase_steps)
+        self.phase_index = 0
+        self.in_phase = False       # the current phase has started
+        self.k = 0                  # steps into the current phase
+        self.next_rec = 0           # phase step of the next frame
+        self.last_rec = -1          # phase step of the last frame
+        self.progress = 0           # steps shown by the progress bar
+        self.worst_overlap = 0.0
+        self.grain_steps = 0
+        self.phase_log = []
+        self.wall_time = 0.0        # s, spent by the sessions before the last checkpoint
+        self.writer_args = None     # TrajectoryWriter arguments, once the trajectory is open
+        self.n_frames = 0           # frames written at the last checkpoint
+        ci = scene.run.checkpoint_interval
+        self.checkpoint_steps = max(1, int(round(ci / self.dt))) if ci > 0 else None
+        self.next_checkpoint = 0 if ci > 0 else None
+        self.n_checkpoints = 0
+        self.attach()
+
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        state["contact_reader"] = None
+        return state
+
+    def attach(self):
+        """Make what does not pickle: the batch readers (restored bodies have new ids)."""
+        self.slots.rebind()
+        self.loop.attach()
+        self.contact_reader = ContactReader(self.space) if self.scene.run.stresses else None
+
+    def restored(self):
+        """Finish a state just unpickled: readers, and the broad phase Pymunk does not pickle."""
+        if self.scene.engine.spatial_index == "spatial_hash":
+            self.space.use_spatial_hash(1.2, 4000)
+        self.attach()
+        return self
+
+    @property
+    def done(self):
+        return self.phase_index == len(self.phase_steps)
+
+    def interval_steps(self, phase):
+        iv = phase.record_interval
+        if iv is None:
+            iv = self.scene.run.record_interval
+        elif callable(iv):
+            iv = iv(self.loop)
+        return max(1, int(round(iv / self.dt)))
+
+    def open_trajectory(self):
+        """The trajectory writer's arguments, fixed now (variable runs: the capacity too)."""
+        scene, setup, slots, dt, tau = self.scene, self.setup, self.slots, self.dt, self.scene.tau
+        eng = scene.engine
+        params = dict(scene_text=scene.text, scene_file=str(scene.path), scene_name=scene.name,
+                      seed=scene.scene.seed, kind=scene.scene.kind, threads=eng.threads,
+                      solver=eng.solver, dt=dt * tau, dt_tau=dt, tau=tau,
+                      checkpoint_interval=scene.run.checkpoint_interval, **versions(),
+                      geometry=setup.geometry)
+        if self.variable:
+            keep = slots.compact()
+            if setup.skips is not None:
+                setup.skips.compacted(keep)
+            extra = setup.extra_capacity
+            capacity = slots.lock(extra() if callable(extra) else extra)
+            # the radius is per slot and written once: the slots still empty have their
+            # radii drawn in advance (GrainSlots.lock), the grains fed later take them
+            radius = np.array(slots.all_radii[:capacity], dtype=float)
+        else:
+            capacity = slots.n_slots
+            radius = np.array(slots.radius, dtype=float)
+        d, rho = scene.grains.diameter, scene.grains.density
+        obs_units = {"kinetic_energy": "J", "grain_count": "1", "max_overlap": "m"}
+        if self.variable:
+            obs_units.update(inserted="1", present="1", removed="1", frozen="1", sleeping="1")
+        # a 2D packing of disks has about 3 contacts per grain (6 neighbours, each
+        # counted twice) and at most 2 with the walls and base: 4 rows per slot
+        self.writer_args = dict(
+            radius=radius * d, mass=BEAD_MASS_FACTOR * radius**3 * rho * d**3,
+            fields=scene.run.fields, observables=obs_units, parameters=params,
+            creator_version=params["suite_version"], variable=self.variable,
+            contacts=4 * capacity if self.contact_reader is not None else 0)
+        return self.writer_args
+
+
+def _pad(a, capacity, fill):
+    if len(a) == capacity:
+        return a
+    full = np.full((capacity,) + a.shape[1:], fill, dtype=a.dtype)
+    full[: len(a)] = a
+    return full
+
+
+class _Driver:
+    """Steps a :class:`RunState` to its end, writing frames and checkpoints into ``out``.
+
+    At each checkpoint the state is pickled, written, and the run goes on from
+    an unpickled copy of it, not from the live objects: Pymunk 7.4 does not
+    continue a restored space exactly as the original (measured: velocities
+    differ after one step), but two restores of one pickle continue bit for
+    bit, so a run resumed from its last checkpoint retraces what the killed
+    run did.
+    """
+
+    def __init__(self, state, out, progress):
+        self.st = state
+        self.out = Path(out)
+        self.traj_path = self.out / "trajectory.h5"
+        self.checkpoint_path = self.out / checkpoint.FILENAME
+        self.progress = progress
+        self.writer = None
+        self.stop = []
+
+    # -- trajectory ---------------------------------------------------------------
+    def open_writer(self):
+        st = self.st
+        if st.writer_args is None:
+            st.open_trajectory()
+        self.writer = TrajectoryWriter(self.traj_path, **st.writer_args)
+
+    def write_frame(self):
+        st = self.st
+        if self.writer is None:
+            self.open_writer()
+        w, loop, slots, scene = self.writer, st.loop, st.slots, st.scene
+        d, tau = scene.grains.diameter, scene.tau
+        V = math.sqrt(scene.run.g * d)
+        M = scene.grains.density * d**3
+        pos, vel, ang = loop.read()
+        ov = max_overlap(st.space)
+        st.worst_overlap = max(st.worst_overlap, ov)
+        st.watchdog.check(pos, vel, ov, loop.t)
+        cap = w.capacity
+        fields = dict(position=pos * d, velocity=vel * V, angular_velocity=ang / tau)
+        fields = {f: _pad(fields[f], cap, np.nan) for f in scene.run.fields}
+        obs = dict(kinetic_energy=kinetic_energy(vel, ang, slots.mass, slots.radius) * M * V * V,
+                   grain_count=float(np.count_nonzero(~np.isnan(pos[:, 0]))),
+                   max_overlap=ov * d)
+        kw = {}
+        skips = st.setup.skips
+        if st.variable:
+            obs.update(inserted=float(slots.inserted), present=float(slots.n_present),
+                       removed=float(slots.removed),
+                       frozen=float(skips.n_frozen if skips else 0),
+                       sleeping=float(skips.n_sleeping() if skips else 0))
+            kw["id"] = _pad(slots.ids, cap, -1)
+        if st.contact_reader is not None:
+            a, b, fc, pt = st.contact_reader.read(slots.bodies, st.dt)
+            kw["contacts"] = (a, b, fc * M * scene.run.g, pt * d)   # force unit ρ·d³·g
+        w.write_frame(loop.step, loop.t * tau, **fields, observables=obs, **kw)
+        el = self.wall()
+        self.bar.set_postfix_str(f"t={loop.t:.0f}τ frames={w.n_frames} "
+                                 f"{st.grain_steps / max(el, 1e-9):.3g} grain-steps/s",
+                                 refresh=False)
+
+    # -- checkpoints ----------------------------------------------------------------
+    def wall(self):
+        """Wall time of the whole run so far (s), earlier sessions included."""
+        return self.st.wall_time + time.perf_counter() - self.t_session
+
+    def checkpoint(self):
+        st = self.st
+        st.wall_time = self.wall()
+        self.t_session = time.perf_counter()
+        st.n_frames = self.writer.n_frames if self.writer is not None else 0
+        if self.writer is not None:
+            self.writer.flush()         # the frames the checkpoint counts are on disk
+        st.next_checkpoint = st.loop.step + st.checkpoint_steps
+        st.n_checkpoints += 1
+        t0 = time.perf_counter()
+        payload = checkpoint.dumps(st)
+        checkpoint.save(self.checkpoint_path, payload, versions=versions(),
+                        scene_name=st.scene.name, step=st.loop.step, time_tau=st.loop.t,
+                        frames=st.n_frames)
+        self.st = checkpoint.loads(payload).restored()
+        self.checkpoint_seconds += time.perf_counter() - t0
+
+    # -- the loop -------------------------------------------------------------------
+    def run(self):
+        from tqdm import tqdm
+
+        st = self.st
+        self.bar = tqdm(total=st.total_steps, initial=st.progress, unit="step",
+                        desc=st.scene.name, dynamic_ncols=True, mininterval=0.5,
+                        disable=(not sys.stderr.isatty()) if self.progress is None
+                        else not self.progress)
+        self.t_session = time.perf_counter()
+        self.checkpoint_seconds = 0.0
+        interrupted = False
+        # Ctrl-C only raises a flag; the loop stops between two steps. A KeyboardInterrupt
+        # raised inside Pymunk's or HDF5's C code can be swallowed there ("exception
+        # ignored") and the run would go on.
+        old_handler = None
+        if threading.current_thread() is threading.main_thread():
+            old_handler = signal.signal(signal.SIGINT,
+                                        lambda signum, frame: self.stop.append(signum))
+        try:
+            if st.writer_args is not None:      # resumed with the trajectory open
+                self.writer = TrajectoryWriter.continue_from(self.traj_path, st.n_frames,
+                                                             **st.writer_args)
+            elif not st.variable:
+                self.open_writer()
+            while not self.st.done:
+                self.run_phase()
+        except KeyboardInterrupt:
+            interrupted = True
+            raise
+        finally:
+            if old_handler is not None:
+                signal.signal(signal.SIGINT, old_handler)
+            self.bar.close()
+            self.finish(interrupted)
+        return self.result()
+
+    def run_phase(self):
+        st = self.st
+        phase = st.setup.phases[st.phase_index]
+        if not st.in_phase:
+            st.loop.phase, st.loop.phase_start_step = phase.name, st.loop.step
+            if phase.start is not None:
+                phase.start()
+            st.k, st.next_rec, st.last_rec, st.in_phase = 0, 0, -1, True
+        self.bar.set_description(f"{st.scene.name}: {phase.name}")
+        ended_early = self.step_phase()
+        st = self.st                            # a checkpoint replaced the state
+        if ended_early:
+            self.bar.update(st.phase_steps[st.phase_index] - st.k)
+            st.progress += st.phase_steps[st.phase_index] - st.k
+        st.phase_log.append(dict(name=phase.name, steps=st.k, time_tau=st.k * st.dt,
+                                 ended_early=ended_early))
+        st.phase_index += 1
+        st.in_phase = False
+
+    def step_phase(self):
+        """Step the current phase to its end; True if its ``until`` ended it early."""
+        check_every = self.st.scene.watchdog.check_interval
+        while True:
+            st = self.st
+            if st.next_checkpoint is not None and st.loop.step >= st.next_checkpoint:
+                self.checkpoint()
+                st = self.st
+            phase, loop = st.setup.phases[st.phase_index], st.loop
+            if phase.record and st.k == st.next_rec:
+                self.write_frame()
+                st.last_rec, st.next_rec = st.k, st.k + st.interval_steps(phase)
+            if st.k == st.phase_steps[st.phase_index]:
+                return False
+            st.space.step(st.dt)
+            if self.stop:
+                raise KeyboardInterrupt
+            loop.step += 1
+            st.k += 1
+            st.grain_steps += st.slots.n_present
+            for hook in st.hooks:
+                if loop.step % hook.every == 0:
+                    hook.func(loop)
+            if loop.step % check_every == 0:
+                pos, vel, _ = loop.read()
+                ov = max_overlap(st.space)
+                st.worst_overlap = max(st.worst_overlap, ov)
+                st.watchdog.check(pos, vel, ov, loop.t)
+                self.bar.update(check_every)
+                st.progress += check_every
+                if phase.until is not None and phase.until(loop):
+                    if phase.record and st.last_rec != st.k:
+                        self.write_frame()   # the frame that ends the phase
+                    return True
+
+    def finish(self, interrupted):
+        st = self.st
+        self.wall_time = self.wall()
+        if self.writer is None:
+            return
+        summary = dict(n_grains=st.slots.n_present, steps=st.loop.step,
+                       frames=self.writer.n_frames, wall_time_s=self.wall_time,
+                       simulated_time_s=st.loop.t * st.scene.tau, interrupted=interrupted,
+                       completed=st.done, max_overlap_d=st.worst_overlap,
+                       grain_steps_per_s=st.grain_steps / max(self.wall_time, 1e-9),
+                       checkpoints=st.n_checkpoints)
+        if st.variable:
+            summary.update(inserted=st.slots.inserted, removed=st.slots.removed,
+                           phases=json.dumps(st.phase_log))
+        self.writer.close(summary)
+
+    def result(self):
+        st = self.st
+        step, tau, wall = st.loop.step, st.scene.tau, self.wall_time
+        res = SimulationResult(
+            trajectory=self.traj_path, n_grains=st.slots.n_present, steps=step,
+            frames=self.writer.n_frames if self.writer is not None else 0,
+            simulated_time=step * st.dt * tau, simulated_time_tau=step * st.dt, wall_time=wall,
+            grain_steps_per_second=st.grain_steps / max(wall, 1e-9),
+            wall_time_per_simulated_second=wall / max(step * st.dt * tau, 1e-300),
+            max_overlap_d=st.worst_overlap, phases=tuple(st.phase_log),
+            inserted=st.slots.inserted, removed=st.slots.removed,
+            checkpoints=st.n_checkpoints, checkpoint_seconds=self.checkpoint_seconds)
+        write_json_atomic(self.out / "summary.json", res.as_dict())
+        # the run is complete: its checkpoint has nothing left to resume
+        self.checkpoint_path.unlink(missing_ok=True)
+        return res
+
+
+def simulate(scene, out, *, force=False, progress=None, resume=False) -> SimulationResult:
     """Run a scene and write ``out/trajectory.h5`` and ``out/summary.json``.
 
     Parameters
@@ -167,199 +511,52 @@ def simulate(scene, out, *, force=False, progress=None) -> SimulationResult:
     scene : Scene or path-like
         A scene or a scene file.
     out : path-like
-        Output directory (created). An existing trajectory is an error unless ``force``.
+        Output directory (created). An existing trajectory or checkpoint is an
+        error unless ``force`` (start again) or ``resume``.
     progress : bool or None
         Show a progress bar (None: only on a terminal).
+    resume : bool
+        If ``out`` holds the checkpoint of an unfinished run of this same scene,
+        go on from it (:func:`resume`); otherwise start (``force`` still decides
+        whether existing files may be replaced).
     """
     if not isinstance(scene, Scene):
         scene = load_scene(scene)
     out = Path(out)
-    traj_path = out / "trajectory.h5"
-    if traj_path.exists() and not force:
-        raise FileExistsError(f"{traj_path} exists; pass --force (force=True) to overwrite it")
+    traj_path, ck_path = out / "trajectory.h5", out / checkpoint.FILENAME
+    if resume and ck_path.exists():
+        try:
+            head, payload = checkpoint.load(ck_path, versions())
+            state = checkpoint.loads(payload)
+        except CheckpointError:
+            state = None
+        if state is not None and state.scene == scene:
+            return _Driver(state.restored(), out, progress).run()
+    if not force:
+        for path, what in ((traj_path, "a trajectory"), (ck_path, "the checkpoint of a run")):
+            if path.exists():
+                raise FileExistsError(
+                    f"{path} exists ({what}); pass --force (force=True) to start again"
+                    + (f", or --resume {out} to continue it" if path == ck_path else ""))
     out.mkdir(parents=True, exist_ok=True)
+    ck_path.unlink(missing_ok=True)
+    return _Driver(RunState(scene), out, progress).run()
 
-    rng = np.random.default_rng(scene.scene.seed)
-    setup = BUILDERS[scene.scene.kind](scene, rng)
-    space, eng = setup.space, scene.engine
-    dt = eng.dt
-    variable = setup.slots is not None
-    slots = setup.slots if variable else _fixed_slots(setup)
-    reader = BodyReader(space, slots.bodies)
-    loop = _Loop(space, slots, reader, dt)
-    if setup.skips is not None:
-        loop.patch = setup.skips.patch
-    wd = Watchdog(max_overlap=scene.watchdog.max_overlap, max_speed=setup.max_speed,
-                  inside=setup.inside, dt=dt, iterations=eng.iterations)
-    contact_reader = ContactReader(space) if scene.run.stresses else None
 
-    d, tau, rho, g = scene.grains.diameter, scene.tau, scene.grains.density, scene.run.g
-    L, V, M = d, math.sqrt(g * d), rho * d**3
-    E = M * V * V
-    F = M * g                      # force unit: impulse M·V over τ
-    obs_units = {"kinetic_energy": "J", "grain_count": "1", "max_overlap": "m"}
-    if variable:
-        obs_units.update(inserted="1", present="1", removed="1", frozen="1", sleeping="1")
-    writer = None
+def resume(out, *, progress=None) -> SimulationResult:
+    """Continue the run killed or interrupted in ``out`` from its last checkpoint.
 
-    def open_writer():
-        nonlocal writer
-        params = dict(scene_text=scene.text, scene_file=str(scene.path), scene_name=scene.name,
-                      seed=scene.scene.seed, kind=scene.scene.kind, threads=eng.threads,
-                      solver=eng.solver, dt=dt * tau, dt_tau=dt, tau=tau, **versions(),
-                      geometry=setup.geometry)
-        if variable:
-            keep = slots.compact()
-            if setup.skips is not None:
-                setup.skips.compacted(keep)
-            extra = setup.extra_capacity
-            capacity = slots.lock(extra() if callable(extra) else extra)
-        else:
-            capacity = slots.n_slots
-        # the radius is per slot and written once: the slots still empty have their
-        # radii drawn in advance (GrainSlots.lock), the grains fed later take them
-        radius = np.zeros(capacity)
-        radius[: capacity] = slots.all_radii[:capacity] if variable else slots.radius
-        mass = BEAD_MASS_FACTOR * radius**3
-        # a 2D packing of disks has about 3 contacts per grain (6 neighbours, each
-        # counted twice) and at most 2 with the walls and base: 4 rows per slot
-        writer = TrajectoryWriter(
-            traj_path, radius * L, mass * M, fields=scene.run.fields, observables=obs_units,
-            parameters=params, creator_version=params["suite_version"], variable=variable,
-            contacts=4 * capacity if contact_reader is not None else 0)
-        return writer
-
-    if not variable:
-        open_writer()
-
-    def pad(a, capacity, fill):
-        if len(a) == capacity:
-            return a
-        full = np.full((capacity,) + a.shape[1:], fill, dtype=a.dtype)
-        full[: len(a)] = a
-        return full
-
-    def write_frame():
-        nonlocal worst_overlap
-        w = writer if writer is not None else open_writer()
-        pos, vel, ang = loop.read()
-        ov = max_overlap(space)
-        worst_overlap = max(worst_overlap, ov)
-        wd.check(pos, vel, ov, loop.t)
-        cap = w.capacity
-        fields = dict(position=pos * L, velocity=vel * V, angular_velocity=ang / tau)
-        fields = {f: pad(fields[f], cap, np.nan) for f in scene.run.fields}
-        obs = dict(kinetic_energy=kinetic_energy(vel, ang, slots.mass, slots.radius) * E,
-                   grain_count=float(np.count_nonzero(~np.isnan(pos[:, 0]))), max_overlap=ov * L)
-        kw = {}
-        if variable:
-            obs.update(inserted=float(slots.inserted), present=float(slots.n_present),
-                       removed=float(slots.removed),
-                       frozen=float(setup.skips.n_frozen if setup.skips else 0),
-                       sleeping=float(setup.skips.n_sleeping() if setup.skips else 0))
-            kw["id"] = pad(slots.ids, cap, -1)
-        if contact_reader is not None:
-            a, b, fc, pt = contact_reader.read(slots.bodies, dt)
-            kw["contacts"] = (a, b, fc * F, pt * L)
-        w.write_frame(loop.step, loop.t * tau, **fields, observables=obs, **kw)
-        el = time.perf_counter() - t_wall
-        bar.set_postfix_str(f"t={loop.t:.0f}τ frames={w.n_frames} "
-                            f"{grain_steps / max(el, 1e-9):.3g} grain-steps/s", refresh=False)
-
-    def interval_steps(phase):
-        iv = phase.record_interval
-        if iv is None:
-            iv = scene.run.record_interval
-        elif callable(iv):
-            iv = iv(loop)
-        return max(1, int(round(iv / dt)))
-
-    hooks = list(setup.hooks) + (setup.skips.hooks if setup.skips is not None else [])
-    phase_steps = [int(round(p.duration / dt)) for p in setup.phases]
-    total = sum(phase_steps)
-    check_every = scene.watchdog.check_interval
-    worst_overlap = 0.0
-    grain_steps = 0
-    phase_log = []
-
-    from tqdm import tqdm
-
-    bar = tqdm(total=total, unit="step", desc=scene.name, dynamic_ncols=True,
-               disable=(not sys.stderr.isatty()) if progress is None else not progress,
-               mininterval=0.5)
-    t_wall = time.perf_counter()
-    interrupted = False
-    # Ctrl-C only raises a flag; the loop stops between two steps. A KeyboardInterrupt
-    # raised inside Pymunk's or HDF5's C code can be swallowed there ("exception
-    # ignored") and the run would go on.
-    stop = []
-    old_handler = None
-    if threading.current_thread() is threading.main_thread():
-        old_handler = signal.signal(signal.SIGINT, lambda signum, frame: stop.append(signum))
-    try:
-        for phase, nsteps in zip(setup.phases, phase_steps):
-            loop.phase, loop.phase_start_step = phase.name, loop.step
-            if phase.start is not None:
-                phase.start()
-            bar.set_description(f"{scene.name}: {phase.name}")
-            next_rec, last_rec, k, ended_early = 0, -1, 0, False
-            while True:
-                if phase.record and k == next_rec:
-                    write_frame()
-                    last_rec, next_rec = k, k + interval_steps(phase)
-                if k == nsteps:
-                    break
-                space.step(dt)
-                if stop:
-                    raise KeyboardInterrupt
-                loop.step += 1
-                k += 1
-                grain_steps += slots.n_present
-                for hook in hooks:
-                    if loop.step % hook.every == 0:
-                        hook.func(loop)
-                if loop.step % check_every == 0:
-                    pos, vel, _ = loop.read()
-                    ov = max_overlap(space)
-                    worst_overlap = max(worst_overlap, ov)
-                    wd.check(pos, vel, ov, loop.t)
-                    bar.update(check_every)
-                    if phase.until is not None and phase.until(loop):
-                        ended_early = True
-                        if phase.record and last_rec != k:
-                            write_frame()   # the frame that ends the phase
-                        break
-            if ended_early:
-                bar.update(nsteps - k)
-            phase_log.append(dict(name=phase.name, steps=k, time_tau=k * dt,
-                                  ended_early=ended_early))
-    except KeyboardInterrupt:
-        interrupted = True
-        raise
-    finally:
-        if old_handler is not None:
-            signal.signal(signal.SIGINT, old_handler)
-        bar.close()
-        wall = time.perf_counter() - t_wall
-        step = loop.step
-        n = slots.n_present
-        if writer is not None:
-            summary = dict(n_grains=n, steps=step, frames=writer.n_frames, wall_time_s=wall,
-                           simulated_time_s=step * dt * tau, interrupted=interrupted,
-                           completed=not interrupted and len(phase_log) == len(setup.phases),
-                           max_overlap_d=worst_overlap,
-                           grain_steps_per_s=grain_steps / max(wall, 1e-9))
-            if variable:
-                summary.update(inserted=slots.inserted, removed=slots.removed,
-                               phases=json.dumps(phase_log))
-            writer.close(summary)
-    result = SimulationResult(
-        trajectory=traj_path, n_grains=n, steps=step,
-        frames=writer.n_frames if writer is not None else 0,
-        simulated_time=step * dt * tau, simulated_time_tau=step * dt, wall_time=wall,
-        grain_steps_per_second=grain_steps / max(wall, 1e-9),
-        wall_time_per_simulated_second=wall / max(step * dt * tau, 1e-300),
-        max_overlap_d=worst_overlap, phases=tuple(phase_log),
-        inserted=slots.inserted, removed=slots.removed)
-    write_json_atomic(out / "summary.json", result.as_dict())
-    return result
+    The trajectory keeps the frames written up to the checkpoint and the run
+    goes on from there; on one thread the result is the same, bit for bit, as
+    if it had never stopped. Raises :class:`~dem.errors.CheckpointError` if
+    there is nothing to resume or the checkpoint was written by other versions.
+    """
+    out = Path(out)
+    ck_path = out / checkpoint.FILENAME
+    if not ck_path.exists():
+        if (out / "summary.json").exists() and (out / "trajectory.h5").exists():
+            raise CheckpointError(f"{out}: the run there is complete; nothing to resume")
+        raise CheckpointError(f"{ck_path}: no checkpoint there (the scene has "
+                              "run.checkpoint_interval = 0, or no run was started in it)")
+    _, payload = checkpoint.load(ck_path, versions())
+    return _Driver(checkpoint.loads(payload).restored(), out, progress).run()

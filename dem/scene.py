@@ -213,6 +213,9 @@ class Run:
                        choices=("position", "velocity", "angular_velocity"),
                        doc="recorded per-grain fields")
     stresses: bool = _f(False, doc="record the contact forces of every frame (for stresses)")
+    checkpoint_interval: float = _f(
+        100.0, lo=0.0, hi=1e8, doc="simulated time between checkpoints (τ; 0 = none); a run "
+        "goes on from its restored checkpoint, so this value is part of the trajectory")
 
 
 @dataclasses.dataclass(frozen=True)

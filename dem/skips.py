@@ -90,7 +90,9 @@ class Freezer:
         self.frozen = np.zeros(0, dtype=bool)
         self.rest = np.zeros(0)
         self.where = np.zeros((0, 2))         # position of each frozen grain (d)
-        self.static = {}                      # slot -> its static circle
+        # slot -> (its static circle, the grain's own shape): a body out of the space
+        # does not pickle its shapes, so the frozen grain's shape is kept here
+        self.static = {}
         self.base = pymunk.Body(body_type=pymunk.Body.STATIC)
         self.space.add(self.base)
         self.n_freezes = 0
@@ -135,19 +137,19 @@ class Freezer:
         c = pymunk.Circle(self.base, shape.radius, (float(x), float(z)))
         c.friction, c.elasticity = shape.friction, shape.elasticity
         self.space.add(c)
-        self.static[s] = c
+        self.static[s] = (c, shape)
         self.frozen[s] = True
         self.where[s] = (x, z)
 
     def release(self, s):
-        c = self.static.pop(s)
+        c, shape = self.static.pop(s)
         self.space.remove(c)              # wakes the sleeping grains it held
         body = self.slots.bodies[s]
         x, z = self.where[s]
         body.position = (float(x), float(z))
         body.velocity = (0.0, 0.0)
         body.angular_velocity = 0.0
-        self.space.add(body, *body.shapes)
+        self.space.add(body, shape)
         self.frozen[s] = False
         self.rest[s] = 0.0
         self.where[s] = np.nan

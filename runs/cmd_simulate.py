@@ -1,6 +1,8 @@
 """``avalanche simulate SCENE -o DIR``: run a DEM scene and write its H5MD trajectory."""
 from __future__ import annotations
 
+from pathlib import Path
+
 from runs import scene_path
 
 
@@ -9,14 +11,20 @@ def register(subparsers):
         "simulate", help="run a DEM scene (drum, heap, avalanche) and write DIR/trajectory.h5",
         description="Run a DEM scene with Pymunk and write DIR/trajectory.h5 (H5MD 1.1) and "
                     "DIR/summary.json. SCENE is a TOML file or the name of a bundled scene "
-                    "(drum, heap, avalanche, and their -small variants).")
+                    "(drum, heap, avalanche, and their -small variants). A run writes "
+                    "DIR/checkpoint.pickle every run.checkpoint_interval; a killed run goes on "
+                    "with --resume DIR, the same, bit for bit, as if it had not stopped.")
     p.add_argument("scene", metavar="SCENE", nargs="?",
                    help="scene file or bundled scene name")
     p.add_argument("--from", dest="from_trajectory", metavar="TRAJECTORY",
                    help="reproduce the run that wrote TRAJECTORY, from the scene text, seed and "
                         "knobs it records (instead of SCENE)")
-    p.add_argument("-o", "--out", metavar="DIR", required=True, help="output directory")
-    p.add_argument("--force", action="store_true", help="overwrite an existing trajectory")
+    p.add_argument("--resume", metavar="DIR",
+                   help="continue the run killed or interrupted in DIR from its last checkpoint "
+                        "(instead of SCENE; written every run.checkpoint_interval)")
+    p.add_argument("-o", "--out", metavar="DIR", help="output directory")
+    p.add_argument("--force", action="store_true",
+                   help="start again over an existing trajectory or checkpoint")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -27,8 +35,17 @@ def run(args):
     import dem
     from dem.errors import SceneError
 
-    if (args.scene is None) == (args.from_trajectory is None):
-        raise SceneError("give either SCENE or --from TRAJECTORY")
+    given = [x for x in (args.scene, args.from_trajectory, args.resume) if x is not None]
+    if len(given) != 1:
+        raise SceneError("give one of SCENE, --from TRAJECTORY or --resume DIR")
+    if args.resume is not None:
+        if args.out is not None and Path(args.out).resolve() != Path(args.resume).resolve():
+            raise SceneError("--resume DIR writes into DIR: leave out -o")
+        out = Path(args.resume)
+    elif args.out is None:
+        raise SceneError("give the output directory: -o DIR")
+    else:
+        out = Path(args.out)
     if args.from_trajectory is not None:
         import pymunk
 
@@ -42,15 +59,30 @@ def run(args):
             print(f"avalanche simulate: warning: {args.from_trajectory} was made with Pymunk "
                   f"{recorded}, this is {pymunk.version}: the run will differ in detail",
                   file=sys.stderr)
-    else:
+    elif args.scene is not None:
         scene = scene_path(args.scene)
+    progress = False if args.no_progress else None
     try:
-        result = dem.simulate(scene, args.out, force=args.force,
-                              progress=False if args.no_progress else None)
+        if args.resume is not None:
+            result = dem.resume(out, progress=progress)
+        else:
+            result = dem.simulate(scene, out, force=args.force, progress=progress)
     except KeyboardInterrupt:
-        print(f"avalanche simulate: interrupted; {args.out}/trajectory.h5 is closed and reads "
-              "up to its last frame (rerun with --force to start again)", file=sys.stderr)
+        print(f"avalanche simulate: interrupted; {out / 'trajectory.h5'} is closed and reads up "
+              f"to its last frame. {_how_to_go_on(out)}", file=sys.stderr)
         return 130
     for line in result.summary_lines():
         print(line)
     return 0
+
+
+def _how_to_go_on(out):
+    from dem import checkpoint
+
+    path = out / checkpoint.FILENAME
+    try:
+        head = checkpoint.read_header(path)
+    except ValueError:
+        return "There is no checkpoint (run.checkpoint_interval = 0): rerun with --force."
+    return (f"Continue it from its last checkpoint (t = {head.get('time_tau', float('nan')):.6g} "
+            f"τ) with: avalanche simulate --resume {out}")
