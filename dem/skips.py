@@ -164,29 +164,33 @@ class Freezer:
         self._grow()
         sk = self.skips
         pos, vel, ang = loop.read()
+        n = len(pos)
         radius = self.slots.radius
         present = ~np.isnan(pos[:, 0])
-        frozen = self.frozen[: len(pos)]
+        frozen = self.frozen[:n]
         dyn = present & ~frozen
-        speed = np.hypot(vel[:, 0], vel[:, 1]) + np.abs(ang) * radius
-        still = dyn & (speed < sk.freeze_speed)
-        rest = self.rest[: len(pos)]
+        with np.errstate(invalid="ignore"):
+            speed = np.hypot(vel[:, 0], vel[:, 1]) + np.abs(ang) * radius
+            still = dyn & (speed < sk.freeze_speed)
+            flowing = dyn & (speed > sk.release_speed)
+        rest = self.rest[:n]
         rest[still] += self.every * self.dt
         rest[~still] = 0.0
-        moving = dyn & ~still
         depth = surface_depth(pos, radius)
+        with np.errstate(invalid="ignore"):
+            candidate = still & (rest >= sk.freeze_rest_time) & (depth > sk.freeze_depth_d)
+            eroded = frozen & (depth < sk.release_depth_d)
+        # only the candidates and the frozen grains need their distance to the flow
+        check = np.flatnonzero(candidate | frozen)
+        dist = np.full(n, np.inf)
+        if check.size and flowing.any():
+            from scipy.spatial import cKDTree
 
-        from scipy.spatial import cKDTree
-
-        reach = max(sk.freeze_depth_d, sk.release_depth_d)
-        dist = np.full(len(pos), np.inf)
-        idx = np.flatnonzero(present)
-        if moving.any() and idx.size:
-            tree = cKDTree(pos[moving])
-            dist[idx] = tree.query(pos[idx], k=1, distance_upper_bound=reach)[0]
-        freeze = (still & (rest >= sk.freeze_rest_time)
-                  & (depth > sk.freeze_depth_d) & (dist > sk.freeze_depth_d))
-        release = frozen & ((dist < sk.release_depth_d) | (depth < sk.release_depth_d))
+            reach = max(sk.freeze_depth_d, sk.release_depth_d)
+            tree = cKDTree(pos[flowing])
+            dist[check] = tree.query(pos[check], k=1, distance_upper_bound=reach)[0]
+        freeze = candidate & (dist > sk.freeze_depth_d)
+        release = eroded | (frozen & (dist < sk.release_depth_d))
         if not (freeze.any() or release.any()):
             return
         for s in np.flatnonzero(release):

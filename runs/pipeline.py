@@ -59,7 +59,8 @@ def build_stages(scene, out, *, calibration=None, cg_options=None, continuum_opt
     continuum_options = dict(continuum_options or {})
 
     sim = Stage("simulate", out / "dem", _scene_settings(scene), ("trajectory.h5",),
-                lambda d: dem.simulate(scene, d, force=True, progress=progress).as_dict())
+                lambda d: dem.simulate(scene, d, force=True, resume=True,
+                                             progress=progress).as_dict())
 
     def run_cg(d):
         cg = coarse_grain.coarse_grain_trajectory(sim.directory / "trajectory.h5", d, force=True,

@@ -184,7 +184,7 @@ def run_task(task: Task) -> dict:
     if task.stages == "simulate":
         import dem
 
-        dem.simulate(scene, out / "dem", force=True, progress=False)
+        dem.simulate(scene, out / "dem", force=True, resume=True, progress=False)
     else:
         from runs.pipeline import run_pipeline
 

@@ -29,10 +29,10 @@ def test_simulate_from_a_trajectory_reproduces_it(tiny_drum_scene, tmp_path, cap
         assert a.parameters["scene_text"] == b.parameters["scene_text"]
         for name in ("position", "velocity", "angular_velocity"):
             np.testing.assert_array_equal(a.read(name), b.read(name))  # one thread: bitwise
-    # SCENE and --from together, or neither: one line, exit status 2
+    # SCENE, --from and --resume together, or none: one line, exit status 2
     capsys.readouterr()
     assert main(["simulate", "-o", str(tmp_path / "c")]) == 2
-    assert "either SCENE or --from" in capsys.readouterr().err
+    assert "give one of SCENE, --from TRAJECTORY or --resume DIR" in capsys.readouterr().err
 
 
 def test_ctrl_c_leaves_a_closed_readable_file(tmp_path):
