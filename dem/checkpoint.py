@@ -29,11 +29,10 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
-import os
 import pickle
-import tempfile
 from pathlib import Path
 
+from dem.atomic import write_atomic
 from dem.errors import CheckpointError
 
 MAGIC = b"granular-surface-flows checkpoint\n"
@@ -91,28 +90,13 @@ def save(path, payload: bytes, **header):
     path = Path(path)
     head = dict(format=FORMAT, sha256=hashlib.sha256(payload).hexdigest(), size=len(payload),
                 **header)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(MAGIC)
-            fh.write(json.dumps(head, sort_keys=True).encode() + b"\n")
-            fh.write(payload)
-            fh.flush()
-            os.fsync(fh.fileno())
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    with contextlib.suppress(OSError):      # the rename itself survives a power cut
-        dfd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(dfd)
-        finally:
-            os.close(dfd)
+
+    def write(fh):
+        fh.write(MAGIC)
+        fh.write(json.dumps(head, sort_keys=True).encode() + b"\n")
+        fh.write(payload)
+
+    write_atomic(path, write, binary=True, sync=True)
 
 
 def _split(path):

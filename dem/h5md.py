@@ -57,6 +57,7 @@ between flushes.
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import os
@@ -437,46 +438,87 @@ class TrajectoryReader:
                 self._f = h5py.File(self.path, "r")
             except OSError:
                 raise TrajectoryError(f"{self.path}: not a readable HDF5 file ({exc})") from None
+        try:
+            self._check_layout()
+        except TrajectoryError:
+            self.close()
+            raise
+        except (KeyError, TypeError, ValueError, IndexError, AttributeError, OSError) as exc:
+            self.close()
+            why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            raise TrajectoryError(f"{self.path}: not a trajectory in the suite's layout or "
+                                  f"damaged ({why})") from None
+
+    def _check_layout(self):
+        """Check the groups, shapes and types the reader relies on (a damaged file: one error)."""
         f = self._f
         try:
             version = tuple(int(v) for v in f["h5md"].attrs["version"])
         except (KeyError, TypeError, ValueError):
-            self.close()
             raise TrajectoryError(f"{self.path}: not an H5MD file (no /h5md version)") from None
-        if version[0] != 1:
-            self.close()
+        if not version or version[0] != 1:
             raise TrajectoryError(f"{self.path}: H5MD version {version} is not supported (1.x)")
         if f"particles/{GROUP}/position/value" not in f:
-            self.close()
             raise TrajectoryError(f"{self.path}: no /particles/{GROUP}/position: "
                                   "not a trajectory in the suite's layout")
-        self._g = f[f"particles/{GROUP}"]
-        self.capacity = self._g["position/value"].shape[1]
-        self.fields = tuple(k for k in FIELDS if k in self._g)
-        self.variable = "id" in self._g
-        n = len(self._g["position/step"])
-        n = min(n, len(self._g["position/time"]))
-        for name in self.fields + (("id",) if self.variable else ()):
-            n = min(n, self._g[name]["value"].shape[0])
-        self.n_frames = n
+        self._g = g = f[f"particles/{GROUP}"]
+
+        def dataset(path, ndim, trailing=(), kind="f"):
+            d = f[path] if path.startswith("/") else g[path]
+            if (not isinstance(d, h5py.Dataset) or d.ndim != ndim or d.dtype.kind not in kind
+                    or tuple(d.shape[ndim - len(trailing):]) != trailing):
+                raise TrajectoryError(f"{self.path}: {d.name} has shape {getattr(d, 'shape', '?')}"
+                                      f" and type {getattr(d, 'dtype', '?')}: not the suite's "
+                                      "layout")
+            return d
+
+        pos = dataset("position/value", 3, (2,))
+        self.capacity = n_slots = pos.shape[1]
+        self.fields = tuple(k for k in FIELDS if k in g)
+        self.variable = "id" in g
+        lengths = [len(dataset("position/step", 1, kind="iu")),
+                   len(dataset("position/time", 1))]
+        for name in self.fields:
+            shape, _ = FIELDS[name]
+            lengths.append(len(dataset(f"{name}/value", 2 + len(shape), (n_slots,) + shape)))
+        if self.variable:
+            lengths.append(len(dataset("id/value", 2, (n_slots,), kind="iu")))
         self.has_contacts = "contacts/index/value" in f
         if self.has_contacts:
-            for name in ("count", "index", "force", "point"):
-                n = min(n, f[f"contacts/{name}/value"].shape[0])
-            self.n_frames = n
-        self._radius = self._g["radius"][()]
-        self._mass = self._g["mass"][()] if "mass" in self._g else np.full_like(self._radius, np.nan)
+            for name, ndim, trailing, kind in (("count", 1, (), "iu"), ("index", 3, (2,), "iu"),
+                                               ("force", 3, (2,), "f"), ("point", 3, (2,), "f")):
+                lengths.append(len(dataset(f"/contacts/{name}/value", ndim, trailing, kind)))
+        self.n_frames = min(lengths)
+        self._radius = dataset("radius", 1, (n_slots,))[()]
+        self._mass = (dataset("mass", 1, (n_slots,))[()] if "mass" in g
+                      else np.full_like(self._radius, np.nan))
+        for name in self.observable_names:
+            for part in ("value", "step", "time"):
+                dataset(f"/observables/{name}/{part}", 1, kind="iuf")
+        self.parameters          # noqa: B018  (attributes that do not decode: an error now)
 
     # -- metadata -------------------------------------------------------------
+    @contextlib.contextmanager
+    def _reading(self, what):
+        """Turn HDF5's errors on damaged data into one clear error."""
+        try:
+            yield
+        except OSError as exc:
+            why = str(exc).splitlines()[0] if str(exc) else "unreadable data"
+            raise TrajectoryError(f"{self.path}: {what} cannot be read, the file is damaged "
+                                  f"({why})") from None
+
     @property
     def times(self):
         """Time of each committed frame (s), shape (T,)."""
-        return self._g["position/time"][: self.n_frames]
+        with self._reading("the frame times"):
+            return self._g["position/time"][: self.n_frames]
 
     @property
     def steps(self):
         """Engine step of each committed frame, shape (T,)."""
-        return self._g["position/step"][: self.n_frames]
+        with self._reading("the frame steps"):
+            return self._g["position/step"][: self.n_frames]
 
     @property
     def radius(self):
@@ -509,7 +551,8 @@ class TrajectoryReader:
                                   f"present: {list(self.observable_names)}")
         el = self._f["observables"][name]
         n = min(len(el["step"]), len(el["time"]), el["value"].shape[0])
-        return el["time"][:n], el["value"][:n]
+        with self._reading(f"observable {name!r}"):
+            return el["time"][:n], el["value"][:n]
 
     # -- frames ---------------------------------------------------------------
     def _index(self, i):
@@ -523,6 +566,10 @@ class TrajectoryReader:
     def frame(self, i):
         """Return :class:`Frame` ``i`` (negative counts from the end), present grains only."""
         i = self._index(i)
+        with self._reading(f"frame {i}"):
+            return self._frame(i)
+
+    def _frame(self, i):
         if self.variable:
             ids = self._g["id/value"][i]
             present = ids != FILL_ID
@@ -550,6 +597,10 @@ class TrajectoryReader:
             raise TrajectoryError(f"{self.path}: no contacts recorded (the scene did not ask "
                                   "for stresses: run.stresses = false)")
         i = self._index(i)
+        with self._reading(f"the contacts of frame {i}"):
+            return self._contacts_of(i)
+
+    def _contacts_of(self, i):
         c = self._f["contacts"]
         n = int(c["count/value"][i])
         idx = c["index/value"][i, :n]
@@ -591,7 +642,8 @@ class TrajectoryReader:
         if name not in self.fields and not (name == "id" and self.variable):
             raise TrajectoryError(f"{self.path}: no field {name!r}; recorded: {list(self.fields)}")
         sl = slice(*slice(start, stop, stride).indices(self.n_frames))
-        return self._g[name]["value"][sl]
+        with self._reading(f"{name} of frames {sl.start}:{sl.stop}"):
+            return self._g[name]["value"][sl]
 
     def close(self):
         if getattr(self, "_f", None) is not None:

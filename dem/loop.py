@@ -18,11 +18,9 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
 import platform
 import signal
 import sys
-import tempfile
 import threading
 import time
 from pathlib import Path
@@ -31,6 +29,7 @@ import numpy as np
 import pymunk
 
 from dem import avalanche, checkpoint, drum, heap
+from dem.atomic import write_atomic
 from dem.engine import (BEAD_MASS_FACTOR, BodyReader, ContactReader, GrainSlots, Watchdog,
                         kinetic_energy, max_overlap)
 from dem.errors import CheckpointError
@@ -94,20 +93,11 @@ def versions():
 
 def write_json_atomic(path, data):
     """Write JSON to ``path`` through a temporary file and a rename."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(data, fh, indent=2, allow_nan=True)
-            fh.write("\n")
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    def write(fh):
+        json.dump(data, fh, indent=2, allow_nan=True)
+        fh.write("\n")
+
+    write_atomic(path, write)
 
 
 class _Loop:

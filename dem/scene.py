@@ -217,7 +217,7 @@ class Run:
                        doc="recorded per-grain fields")
     stresses: bool = _f(False, doc="record the contact forces of every frame (for stresses)")
     checkpoint_interval: float = _f(
-        100.0, lo=0.0, hi=1e8, doc="simulated time between checkpoints (τ; 0 = none); a run "
+        500.0, lo=0.0, hi=1e8, doc="simulated time between checkpoints (τ; 0 = none); a run "
         "goes on from its restored checkpoint, so this value is part of the trajectory")
 
 

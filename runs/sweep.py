@@ -40,6 +40,7 @@ import io
 import itertools
 import json
 import math
+import re
 import tomllib
 import traceback
 from pathlib import Path
@@ -116,8 +117,15 @@ def load_sweep(path) -> Sweep:
             raise SweepError(f"{path}: grid.{k} must be a non-empty list of values")
         if k.count(".") != 1:
             raise SweepError(f"{path}: grid key {k!r} must be 'table.key', e.g. 'drum.froude'")
+        for x in v:   # grid values name the task directories: none may lead outside
+            if isinstance(x, str) and not SAFE_NAME.fullmatch(x):
+                raise SweepError(f"{path}: grid.{k} value {x!r} cannot name a task directory; "
+                                 "allowed: letters, digits and _ . + - (not starting with .)")
     collect = data.get("collect", {})
     for k, v in collect.items():
+        if not SAFE_NAME.fullmatch(k):   # a column names a figure file in the sweep directory
+            raise SweepError(f"{path}: collect column {k!r} cannot name a file; allowed: "
+                             "letters, digits and _ . + - (not starting with .)")
         head = str(v).split(".")[0]
         if head not in COLLECT_FILES:
             raise SweepError(f"{path}: collect.{k} = {v!r} must start with one of "
@@ -128,6 +136,10 @@ def load_sweep(path) -> Sweep:
     return Sweep(name=s.get("name", path.stem), path=path, base=base, stages=stages,
                  seeds=seeds, fixed=data.get("set", {}), grid=grid, collect=collect,
                  fit=data.get("fit"))
+
+
+#: what may name a file or directory the sweep writes (nothing outside its directory)
+SAFE_NAME = re.compile(r"[A-Za-z0-9_+\-][A-Za-z0-9_.+\-]*")
 
 
 def _changes_to_tables(changes):

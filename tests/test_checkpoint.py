@@ -95,17 +95,23 @@ def _resume_and_compare(out, ref, scene_file=None):
 def test_sigkill_at_a_random_moment_then_resume_is_bit_identical(scene_file, reference,
                                                                  tmp_path):
     ref, wall = reference
-    delay = random.uniform(0.2, 0.8) * wall      # after the first checkpoint, at step 0
-    print(f"SIGKILL {delay:.2f} s after the first checkpoint")
+    # a random moment of the run: after a random checkpoint (the last one at 400 τ of the
+    # 490), plus a random part of half an interval's wall time (the machine is shared:
+    # the run must still be going when the kill comes)
+    at = random.choice(np.arange(0.0, 401.0, INTERVAL))
+    extra = random.uniform(0.0, 0.5) * wall * INTERVAL / 490.0
+    print(f"SIGKILL {extra:.2f} s after the checkpoint at {at:g} τ")
     out = tmp_path / "killed"
     proc = _start(scene_file, out)
-    _wait_for_checkpoint(out, proc, 0.0)
-    time.sleep(delay)
+    _wait_for_checkpoint(out, proc, at)
+    time.sleep(extra)
+    assert proc.poll() is None, "the run ended before the kill"
     proc.kill()
     proc.wait()
     head = checkpoint.read_header(out / checkpoint.FILENAME)
-    with TrajectoryReader(out / "trajectory.h5") as tr:   # readable up to its last frame
-        assert tr.n_frames >= head["frames"]
+    if (out / "trajectory.h5").exists():
+        with TrajectoryReader(out / "trajectory.h5") as tr:   # readable up to its last frame
+            assert tr.n_frames >= head["frames"]
     _resume_and_compare(out, ref)
 
 

@@ -82,6 +82,10 @@ def test_power_law_fit_recovers_a_known_exponent():
     ("[sweep]\nbase = 'drum'\n[collect]\na = 'nowhere.x'\n", "must start with one of"),
     ("[sweep]\nbase = 'no-such-scene'\n", "no such scene"),
     ("[sweeps]\nbase = 'drum'\n", "unknown table [sweeps]"),
+    # nothing is written outside the sweep's directory: names that would lead there
+    ("[sweep]\nbase = 'avalanche'\n[grid]\n'avalanche.build' = ['../../x']\n",
+     "cannot name a task directory"),
+    ("[sweep]\nbase = 'drum'\n[collect]\n'../evil' = 'summary.steps'\n", "cannot name a file"),
 ])
 def test_bad_sweep_files(tmp_path, text, message):
     path = tmp_path / "bad.toml"

@@ -12,6 +12,9 @@ Three parts, measured in one run (so their ratios are comparable):
    independent time blocks; the drum's flow surges every 40-70 τ).
 3. **Averaging time**: the statistical error of the angle for shorter
    averaging windows, cut from the default setting's record, against their cost.
+4. **Checkpoint**: the cost of one checkpoint (pickle, write, restore) for the
+   drums of part 1, against Pymunk's own space pickling (quadratic in N), and
+   what it adds to a run at the default ``run.checkpoint_interval``.
 
 Writes ``bench_dem.json``, ``bench_dem.txt`` and ``bench_dem.png`` (run time
 against error, with the lower envelope: the best setting for a budget) under
@@ -34,8 +37,8 @@ def add_arguments(parser):
     parser.add_argument("--quick", action="store_true",
                         help="small drum and short runs (a couple of minutes)")
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="results directory")
-    parser.add_argument("--parts", default="size,knobs,averaging",
-                        help="comma-separated parts to run (size, knobs, averaging)")
+    parser.add_argument("--parts", default="size,knobs,averaging,checkpoint",
+                        help="comma-separated parts to run (size, knobs, averaging, checkpoint)")
 
 
 def _diameter_for(n, base):
@@ -71,6 +74,35 @@ def _measure(scene, tmp):
                 angle=angle, overlap=overlap / d, times=times, trajectory=res.trajectory)
 
 
+def _checkpoint_cost(scene, tmp, pymunk_own=True):
+    """Seconds to pickle, write and restore one checkpoint of ``scene`` after 40 τ of pouring."""
+    import pickle
+
+    from dem import checkpoint
+    from dem.loop import RunState, versions
+
+    st = RunState(scene)
+    st.setup.phases[0].start()
+    for _ in range(int(round(40.0 / st.dt))):
+        st.space.step(st.dt)
+    t0 = time.perf_counter()
+    payload = checkpoint.dumps(st)
+    t1 = time.perf_counter()
+    path = Path(tempfile.mkdtemp(dir=tmp)) / checkpoint.FILENAME
+    checkpoint.save(path, payload, versions=versions())
+    t2 = time.perf_counter()
+    checkpoint.loads(checkpoint.load(path, versions())[1]).restored()
+    t3 = time.perf_counter()
+    row = dict(n_grains=st.slots.n_present, contacts=len(st.space._get_arbiters()),
+               dump_s=t1 - t0, write_s=t2 - t1, restore_s=t3 - t2, total_s=t3 - t0,
+               size_mb=len(payload) / 1e6)
+    if pymunk_own:
+        t0 = time.perf_counter()
+        pickle.dumps(st.space, protocol=5)
+        row["pymunk_dump_s"] = time.perf_counter() - t0
+    return row
+
+
 def _blocks(v, n_blocks):
     from dem.diagnostics import block_stats
 
@@ -86,7 +118,8 @@ def run(args):
     base = load_scene(SCENES / ("drum-small.toml" if args.quick else "drum.toml"))
     args.out.mkdir(parents=True, exist_ok=True)
     tmp = tempfile.mkdtemp(prefix="bench-dem-")
-    report = dict(scene=str(base.path), quick=bool(args.quick), size=[], knobs=[], averaging=[])
+    report = dict(scene=str(base.path), quick=bool(args.quick), size=[], knobs=[], averaging=[],
+                  checkpoint=[])
     lines = []
     t0 = time.perf_counter()
 
@@ -173,6 +206,30 @@ def run(args):
             report["averaging"].append(dict(window_tau=T, windows=len(means),
                                             angle_scatter=scatter, cost=cost))
             lines.append(f"{T:>9g} {len(means):>8} {scatter:>10.2f} {cost:>7.1f}")
+            print(lines[-1], flush=True)
+
+    if "checkpoint" in parts:
+        interval = base.run.checkpoint_interval or 500.0
+        lines.append("")
+        lines.append(f"Checkpoint (one pickle + write + restore after 40 τ of pouring; share of "
+                     f"a run at one per {interval:g} τ, from part 1's wall time)")
+        lines.append(f"{'N':>6} {'contacts':>8} {'total s':>8} {'dump s':>7} {'write s':>7} "
+                     f"{'restore s':>9} {'MB':>6} {'Pymunk dump s':>13} {'share':>7}")
+        sizes = (500, 2000) if args.quick else (500, 2000, 8000)
+        wall_per_tau = {r["target"]: r["wall_time"] / 70.0 for r in report["size"]
+                        if r.get("wall_time")}   # part 1 runs 70 τ
+        for n in sizes:
+            sc = base.replace(drum={"diameter_d": _diameter_for(n, base)})
+            # Pymunk's own pickling takes 36 s at 8000 grains (measured): shown up to 2000
+            row = dict(target=n, **_checkpoint_cost(sc, tmp, pymunk_own=n <= 2000))
+            w = wall_per_tau.get(n)
+            row["share"] = row["total_s"] / (row["total_s"] + interval * w) if w else None
+            report["checkpoint"].append(row)
+            share = f"{100 * row['share']:>6.2f}%" if row["share"] is not None else f"{'-':>7}"
+            lines.append(f"{row['n_grains']:>6} {row['contacts']:>8} {row['total_s']:>8.3f} "
+                         f"{row['dump_s']:>7.3f} {row['write_s']:>7.3f} {row['restore_s']:>9.3f} "
+                         f"{row['size_mb']:>6.2f} {row.get('pymunk_dump_s', np.nan):>13.3f} "
+                         f"{share}")
             print(lines[-1], flush=True)
 
     report["total_wall_time"] = time.perf_counter() - t0
