@@ -21,8 +21,8 @@ moment leaves the previous checkpoint or the new one, never half of one.
 Pymunk 7.4 pickles a space in O(N²): for each cached contact it rebuilds maps
 of all the space's bodies and shapes (``pymunk.arbiter._arbiter_to_dict``).
 :func:`dumps` hands that function a view holding just the contact's two shapes,
-which gives the same bytes (tested) in linear time: 36 s → 0.4 s at 8000 grains
-on this machine.
+which gives the same bytes (tested) in linear time: 36 s → 0.95 s at 8000 grains
+on this machine (``avalanche bench dem --parts size,checkpoint``).
 """
 from __future__ import annotations
 
