@@ -165,9 +165,9 @@ class Skips:
     freeze: bool = _f(True, doc="freeze deep grains at rest into the static base")
     freeze_speed: float = _f(0.02, lo=0.0, lo_open=True, hi=10.0,
                              doc="a grain slower than this is at rest (√(g·d))")
-    release_speed: float = _f(0.1, lo=0.0, lo_open=True, hi=10.0,
-                              doc="a grain faster than this flows: no grain is frozen near it "
-                                  "and frozen grains near it are released (√(g·d))")
+    release_speed: float = _f(0.0, lo=0.0, hi=10.0,
+                              doc="a grain faster than this releases the frozen grains near it "
+                                  "(√(g·d); 0: freeze_speed)")
     freeze_rest_time: float = _f(10.0, lo=0.0, lo_open=True, hi=1e6,
                                  doc="time at rest before a grain may be frozen (τ)")
     freeze_depth_d: float = _f(5.0, lo=1.0, hi=1000.0,
@@ -411,7 +411,7 @@ def _check_open_pile(scene, path):
         raise SceneError(f"{path}: skips.release_depth_d = {sk.release_depth_d:g} is larger than "
                          f"skips.freeze_depth_d = {sk.freeze_depth_d:g}: grains would be frozen and "
                          "released at once")
-    if sk.release_speed < sk.freeze_speed:
+    if 0 < sk.release_speed < sk.freeze_speed:
         raise SceneError(f"{path}: skips.release_speed = {sk.release_speed:g} is below "
                          f"skips.freeze_speed = {sk.freeze_speed:g}: a grain at rest would count "
                          "as flowing")

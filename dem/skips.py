@@ -11,12 +11,24 @@ in the scene's ``[skips]`` table (grain units: speeds in √(g·d), times in τ)
   ``freeze_depth_d`` from any moving grain is frozen: its body is taken out
   of the space and replaced by a static circle at the same place on one
   static body (the frozen base), so it is out of the solver. A frozen grain
-  within ``release_depth_d`` of a moving grain (or of the free surface, if the
-  flow eroded down to it) is released: its static circle goes and its own
-  body comes back, at rest, with the same id. The frozen depth follows the
-  flow. Frozen grains stay in the trajectory (present, at their place,
-  velocity zero); only the contacts between two frozen grains are no longer
-  computed.
+  within ``release_depth_d`` of a grain faster than ``release_speed`` (0, the
+  default: ``freeze_speed``) or of the free surface, if the flow eroded down
+  to it, is released: its static circle goes and its own body comes back, at
+  rest, with the same id. The frozen depth follows the flow. Frozen grains
+  stay in the trajectory (present, at their place, velocity zero); only the
+  contacts between two frozen grains are no longer computed.
+
+  Why creeping grains keep their neighbours dynamic (measured on the
+  L = 100 d scenes, seeds 1-3, ``runs/bench/dem_skips.py``): below the
+  flowing layer the pile creeps (median 0.005-0.02 √(g·d) at 10-20 d
+  depth), and the creep sets the slope. Counting as moving only the grains
+  faster than 0.1 √(g·d) (for freezing and release alike) froze two to three
+  times as many grains and ran 1.5x as fast as without skips, but steepened
+  the heap by 0.8° and the avalanche's final slope by 0.6° (seed scatter
+  0.3°); 0.05 √(g·d) kept the heap's angle (seeds 2, 3) and ran no faster
+  than the default. Freezing every grain deeper than 10 d would make a step
+  4x cheaper, but the flowing layer of the fed heap (Q = 3 d·√(g·d)) reaches
+  8-12 d.
 
   Why not ``body.body_type = STATIC``: Chipmunk then keeps arbiters between
   static and sleeping bodies with stale contacts (overlaps of several d that
@@ -160,6 +172,17 @@ class Freezer:
             self.release(s)
             self.n_releases += 1
 
+    @staticmethod
+    def _distance(pos, source, which, reach):
+        """Distance (d) of the ``which`` grains to the nearest ``source`` grain (inf beyond ``reach``)."""
+        dist = np.full(len(pos), np.inf)
+        idx = np.flatnonzero(which)
+        if idx.size and source.any():
+            from scipy.spatial import cKDTree
+
+            dist[idx] = cKDTree(pos[source]).query(pos[idx], k=1, distance_upper_bound=reach)[0]
+        return dist
+
     def __call__(self, loop):
         self._grow()
         sk = self.skips
@@ -172,7 +195,8 @@ class Freezer:
         with np.errstate(invalid="ignore"):
             speed = np.hypot(vel[:, 0], vel[:, 1]) + np.abs(ang) * radius
             still = dyn & (speed < sk.freeze_speed)
-            flowing = dyn & (speed > sk.release_speed)
+            flowing = dyn & (speed > (sk.release_speed or sk.freeze_speed))
+        moving = dyn & ~still
         rest = self.rest[:n]
         rest[still] += self.every * self.dt
         rest[~still] = 0.0
@@ -180,17 +204,11 @@ class Freezer:
         with np.errstate(invalid="ignore"):
             candidate = still & (rest >= sk.freeze_rest_time) & (depth > sk.freeze_depth_d)
             eroded = frozen & (depth < sk.release_depth_d)
-        # only the candidates and the frozen grains need their distance to the flow
-        check = np.flatnonzero(candidate | frozen)
-        dist = np.full(n, np.inf)
-        if check.size and flowing.any():
-            from scipy.spatial import cKDTree
-
-            reach = max(sk.freeze_depth_d, sk.release_depth_d)
-            tree = cKDTree(pos[flowing])
-            dist[check] = tree.query(pos[check], k=1, distance_upper_bound=reach)[0]
-        freeze = candidate & (dist > sk.freeze_depth_d)
-        release = eroded | (frozen & (dist < sk.release_depth_d))
+        # distances to what moves, only for the grains that may change state
+        near_moving = self._distance(pos, moving, candidate, sk.freeze_depth_d)
+        near_flow = self._distance(pos, flowing, frozen, sk.release_depth_d)
+        freeze = candidate & (near_moving > sk.freeze_depth_d)
+        release = eroded | (frozen & (near_flow < sk.release_depth_d))
         if not (freeze.any() or release.any()):
             return
         for s in np.flatnonzero(release):

@@ -130,6 +130,9 @@ def test_contact_forces_balance_the_weight_of_a_pile_at_rest(tmp_path):
 def test_skip_scene_errors_are_one_line():
     with pytest.raises(SceneError, match="release_depth_d = 6 is larger"):
         parse_scene('[scene]\nkind = "avalanche"\n[skips]\nrelease_depth_d = 6.0\n')
+    with pytest.raises(SceneError, match="release_speed = 0.01 is below"):
+        parse_scene('[scene]\nkind = "heap"\n[skips]\nrelease_speed = 0.01\n')
+    assert parse_scene('[scene]\nkind = "heap"\n[skips]\nrelease_speed = 0.1\n').skips.release_speed == 0.1
     with pytest.raises(SceneError, match=r"\[skips\] is not used by scene.kind = 'drum'"):
         parse_scene('[scene]\nkind = "drum"\n[skips]\nsleep = false\n')
     with pytest.raises(SceneError, match="not below avalanche.repose_angle_deg"):

@@ -28,7 +28,7 @@ Results: a terminal table, ``dem_skips.json`` and ``dem_skips.png`` under
 ``runs/bench/results/dem_skips/`` (``--out``). Run one benchmark at a time: the
 timings assume an otherwise idle core.
 
-    python -m runs.bench.dem_skips [--quick] [--repeat N] [--seeds 1 2 3]
+    python -m runs.bench.dem_skips [--quick] [--repeat N] [--seeds 1 2 3] [--variants ...]
 """
 from __future__ import annotations
 
@@ -60,6 +60,10 @@ def add_arguments(parser):
                         help="seeds of the scatter runs (default 1 2 3; --quick 1 2)")
     parser.add_argument("--scenes", nargs="+", default=["heap", "avalanche"],
                         choices=["heap", "avalanche"], help="which scenes")
+    parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS),
+                        metavar="VARIANT",
+                        help="which variants to time (default all; 'all on' and 'all off' are "
+                             "always run, with every seed)")
     parser.add_argument("--heap-record-time", type=float, default=200.0, metavar="TAU",
                         help="record time of the heap runs (τ; default 200, the scene says 1000)")
     parser.add_argument("--heap-build-time", type=float, default=600.0, metavar="TAU",
@@ -231,7 +235,8 @@ def run(args):
     rows = []
     t0 = time.perf_counter()
     for name in args.scenes:
-        for variant in VARIANTS:
+        variants = [v for v in VARIANTS if v in args.variants or v in ("all on", "all off")]
+        for variant in variants:
             for _ in range(max(1, args.repeat)):
                 rows.append(_one(name, variant, seeds[0], args))
         for seed in seeds[1:]:
