@@ -245,7 +245,8 @@ class RunState:
         """The trajectory writer's arguments, fixed now (variable runs: the capacity too)."""
         scene, setup, slots, dt, tau = self.scene, self.setup, self.slots, self.dt, self.scene.tau
         eng = scene.engine
-        params = dict(scene_text=scene.text, scene_file=str(scene.path), scene_name=scene.name,
+        params = dict(scene_text=scene.text, scene_changes=json.dumps(scene.changes),
+                      scene_file=str(scene.path), scene_name=scene.name,
                       seed=scene.scene.seed, kind=scene.scene.kind, threads=eng.threads,
                       solver=eng.solver, dt=dt * tau, dt_tau=dt, tau=tau,
                       checkpoint_interval=scene.run.checkpoint_interval, **versions(),

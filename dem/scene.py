@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import json
 import math
 import tomllib
 import typing
@@ -246,6 +247,9 @@ class Scene:
     watchdog: Watchdog = dataclasses.field(default_factory=Watchdog)
     text: str = dataclasses.field(default="", repr=False, compare=False)
     path: str = dataclasses.field(default="", compare=False)
+    #: knobs changed by :meth:`replace` after the text was read ({table: {key: value}});
+    #: the trajectory records them beside the text, so ``--from`` rebuilds this scene
+    changes: dict = dataclasses.field(default_factory=dict, repr=False, compare=False)
 
     @property
     def name(self):
@@ -259,12 +263,14 @@ class Scene:
     def replace(self, **tables):
         """A copy with some knobs changed: ``scene.replace(engine={"dt": 0.01})``."""
         new = {}
+        recorded = {t: dict(c) for t, c in self.changes.items()}
         for table, changes in tables.items():
             current = getattr(self, table)
             merged = {f.name: getattr(current, f.name) for f in dataclasses.fields(current)}
             merged.update(changes)
             new[table] = _build(type(current), merged, self.path or "<scene>", table)
-        out = dataclasses.replace(self, **new)
+            recorded.setdefault(table, {}).update(changes)
+        out = dataclasses.replace(self, **new, changes=recorded)
         _check_scene(out, self.path or "<scene>")
         return out
 
@@ -541,4 +547,6 @@ def load_scene_from_trajectory(path) -> Scene:
     text = params.get("scene_text")
     if not text:
         raise SceneError(f"{path}: the trajectory keeps no scene text in /parameters")
-    return parse_scene(text, f"{path}:/parameters/scene_text")
+    scene = parse_scene(text, f"{path}:/parameters/scene_text")
+    changes = json.loads(params.get("scene_changes") or "{}")
+    return scene.replace(**changes) if changes else scene

@@ -20,13 +20,17 @@ pytestmark = pytest.mark.slow
 def test_simulate_from_a_trajectory_reproduces_it(tiny_drum_scene, tmp_path, capsys):
     import dem
 
-    first = dem.simulate(tiny_drum_scene, tmp_path / "a", progress=False)
+    # knobs changed after the text was read (as sweeps do) are recorded and reapplied
+    scene = tiny_drum_scene.replace(drum={"froude": 4e-3}, scene={"seed": 11})
+    first = dem.simulate(scene, tmp_path / "a", progress=False)
     assert main(["simulate", "--from", str(first.trajectory), "-o", str(tmp_path / "b"),
                  "--no-progress"]) == 0
     with TrajectoryReader(first.trajectory) as a, \
             TrajectoryReader(tmp_path / "b" / "trajectory.h5") as b:
         assert a.parameters["seed"] == b.parameters["seed"]
         assert a.parameters["scene_text"] == b.parameters["scene_text"]
+        assert a.parameters["seed"] == 11
+        assert a.geometry["froude"] == b.geometry["froude"] == 4e-3
         for name in ("position", "velocity", "angular_velocity"):
             np.testing.assert_array_equal(a.read(name), b.read(name))  # one thread: bitwise
     # SCENE, --from and --resume together, or none: one line, exit status 2
