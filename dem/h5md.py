@@ -418,26 +418,28 @@ class TrajectoryReader:
             raise TrajectoryError(f"{self.path}: no such trajectory file")
         if self.path.stat().st_size == 0:
             raise TrajectoryError(f"{self.path}: empty file, not an HDF5 trajectory")
-        # A reader opened in SWMR mode does not compare the file's size with the end
-        # of file its superblock records, and reading past the end of a truncated
-        # file (an interrupted copy) then retries without end: a plain open checks
-        # it. A plain open also fails on a file that a live or killed SWMR writer
-        # left flagged as open for writing; that file is then read in SWMR mode.
+        # A file closed by its writer is opened plainly. Two things of the SWMR mode make
+        # it a poor first choice: a SWMR reader does not compare the file's size with the
+        # end of file its superblock records, so reading past the end of a truncated file
+        # (an interrupted copy) retries without end; and it retries a metadata block whose
+        # checksum fails for up to an hour, so a damaged file hangs. The SWMR mode is kept
+        # for a file that a live or killed SWMR writer left flagged as open for writing,
+        # which a plain open refuses (a damaged file of a killed run can still hang it).
         try:
-            with h5py.File(self.path, "r", locking=False):
-                pass
+            self._f = h5py.File(self.path, "r", locking=False)
         except OSError as exc:
             if "truncated file" in str(exc):
                 raise TrajectoryError(f"{self.path}: truncated HDF5 file "
                                       f"({self.path.stat().st_size} bytes; the file was cut "
                                       "short, e.g. by an interrupted copy)") from None
-        try:
-            self._f = h5py.File(self.path, "r", libver="latest", swmr=True)
-        except OSError as exc:
-            try:  # files written without SWMR (other DEM codes) open plainly
-                self._f = h5py.File(self.path, "r")
-            except OSError:
-                raise TrajectoryError(f"{self.path}: not a readable HDF5 file ({exc})") from None
+            if "already open for write" not in str(exc):
+                why = str(exc).splitlines()[0]
+                raise TrajectoryError(f"{self.path}: not a readable HDF5 file ({why})") from None
+            try:
+                self._f = h5py.File(self.path, "r", libver="latest", swmr=True)
+            except OSError as exc2:
+                why = str(exc2).splitlines()[0]
+                raise TrajectoryError(f"{self.path}: not a readable HDF5 file ({why})") from None
         try:
             self._check_layout()
         except TrajectoryError:
