@@ -35,6 +35,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import shlex
 import statistics
 import sys
 import tempfile
@@ -245,7 +246,7 @@ def run(args):
     table = _table(rows, seeds)
     print()
     _print(table)
-    command = "python -m runs.bench.dem_skips " + " ".join(sys.argv[1:])
+    command = "python -m runs.bench.dem_skips " + shlex.join(sys.argv[1:])
     result = dict(command=command.strip(), quick=args.quick, repeat=args.repeat, seeds=seeds,
                   heap_record_time_tau=args.heap_record_time,
                   heap_build_time_tau=args.heap_build_time, runs=rows, table=table,
