@@ -14,6 +14,7 @@ BENCHES = {
     "coarse-grain": "runs.bench.coarse_grain",
     "continuum": "runs.bench.continuum",
     "stability": "runs.bench.stability",
+    "restore-effect": "runs.bench.restore_effect",
 }
 
 

@@ -11,7 +11,10 @@ iterations):
 - ``heap-small``: the mean surface angle over the record (column tops between
   0.2 L and 0.8 L) and the outflow rate.
 
-Runs the watchdog stops are counted and left out of the means.
+Runs the watchdog stops are counted and left out of the means. With
+``--drum``, also ``drum-small``'s regression figures (the whole chain) with a
+checkpoint every ``--interval``, for the seeds of ``tests/regression/reference.json``,
+against the stored means, which were made without checkpoints.
 
 ``python -m runs.bench.restore_effect [--seeds 8] [--interval 100] [--iterations 10 30]``
 writes ``restore_effect.json`` and ``restore_effect.txt`` under ``--out``.
@@ -81,12 +84,55 @@ def _heap(seed, interval, iterations, tmp):
     return dict(angle_deg=angle, outflow_per_s=rate)
 
 
+def _drum(seed, interval, tmp):
+    from dem.scene import load_scene
+    from runs import SCENES
+    from runs.pipeline import run_pipeline
+    from runs.regression import figures_of
+
+    sc = load_scene(SCENES / "drum-small.toml").replace(
+        scene={"seed": seed}, run={"checkpoint_interval": interval})
+    out = Path(tempfile.mkdtemp(dir=tmp)) / "drum-small"
+    run_pipeline(sc, out, progress=False)
+    figures = figures_of(out, "drum-small")
+    shutil.rmtree(out.parent)
+    return figures
+
+
+def _drum_rows(args, tmp, pool):
+    import json
+
+    from runs.regression import REFERENCE
+
+    ref = json.loads(Path(REFERENCE).read_text())["scenes"]["drum-small"]
+    seeds = [int(k) for k in next(iter(ref.values()))["per_seed"]]
+    futures = [pool.submit(_drum, seed, args.interval, tmp) for seed in seeds]
+    per_seed = [f.result() for f in futures]
+    rows, lines = [], ["", f"drum-small regression figures with a checkpoint every "
+                           f"{args.interval:g} τ (seeds {seeds[0]}-{seeds[-1]}) against the "
+                           "stored means (no checkpoint)",
+                       f"{'figure':>24} {'with checkpoints':>18} {'stored':>18} {'z':>6}"]
+    for name, stored in ref.items():
+        v = np.array([p[name] for p in per_seed])
+        m, sd = float(v.mean()), float(v.std(ddof=1))
+        # the difference of two means of len(v) seeds, in its standard error
+        z = (m - stored["mean"]) / (math.hypot(sd, stored["seed_std"]) / math.sqrt(len(v)))
+        rows.append(dict(scene="drum-small", checkpoint_interval=args.interval, figure=name,
+                         per_seed=v.tolist(), mean=m, seed_std=sd,
+                         stored_mean=stored["mean"], stored_seed_std=stored["seed_std"], z=z))
+        lines.append(f"{name:>24} {m:>9.4g} ± {sd:<6.2g} {stored['mean']:>9.4g} ± "
+                     f"{stored['seed_std']:<6.2g} {z:>+6.2f}")
+    return rows, lines
+
+
 def add_arguments(parser):
     parser.add_argument("--seeds", type=int, default=8, help="seeds 1..N (default 8)")
     parser.add_argument("--interval", type=float, default=100.0,
                         help="checkpoint interval of the restored runs (τ, default 100)")
     parser.add_argument("--iterations", type=int, nargs="+", default=[10],
                         help="solver iterations to compare at (default 10)")
+    parser.add_argument("--drum", action="store_true",
+                        help="also drum-small's regression figures with checkpoints (3 min)")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="results directory")
 
@@ -108,6 +154,7 @@ def run(args):
         futures = {c: pool.submit(funcs[c[0]], c[3], c[2], c[1], tmp) for c in cases}
         for c in tqdm(cases, unit="run", disable=None):
             results[c] = futures[c].result()
+        drum_rows, drum_lines = _drum_rows(args, tmp, pool) if args.drum else ([], [])
     rows, lines = [], [f"Restores and the physics (seeds 1-{args.seeds}; mean ± seed std)"]
     lines.append(f"{'scene':>16} {'it':>3} {'checkpoint τ':>12} {'figure':>16} {'value':>16}")
     for kind in ("avalanche-small", "heap-small"):
@@ -127,13 +174,16 @@ def run(args):
                                  f"{row['mean']:>8.3g} ± {row['seed_std']:<6.2g}"
                                  + (f" ({row['stopped']} stopped by the watchdog)"
                                     if row["stopped"] else ""))
+    rows += drum_rows
+    lines += drum_lines
     text = "\n".join(lines)
     print(text)
     args.out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(args.out / "restore_effect.json",
                       dict(command="python -m runs.bench.restore_effect " + " ".join(
                           [f"--seeds {args.seeds}", f"--interval {args.interval:g}",
-                           "--iterations " + " ".join(map(str, args.iterations))]), rows=rows))
+                           "--iterations " + " ".join(map(str, args.iterations))]
+                          + (["--drum"] if args.drum else [])), rows=rows))
     (args.out / "restore_effect.txt").write_text(text + "\n")
     shutil.rmtree(tmp, ignore_errors=True)
     return 0
