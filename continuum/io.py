@@ -19,6 +19,7 @@ The file is written to a temporary name in the same folder, then renamed.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import tempfile
@@ -35,16 +36,28 @@ VARIABLES = {
 }
 
 
+@contextlib.contextmanager
+def _atomic(path, suffix):
+    """Yield a temporary file name beside ``path``; rename it to ``path`` once written.
 
-def _publish(tmp, path):
-    """Rename a finished temporary file to ``path`` with the usual permissions.
-
-    ``tempfile.mkstemp`` creates files readable by their owner only.
+    The file gets the usual permissions (``tempfile.mkstemp`` makes it readable
+    by its owner only); on an error it is removed and ``path`` is left alone.
     """
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)
-    os.replace(tmp, path)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}-", suffix=suffix, dir=path.parent)
+    os.close(fd)
+    try:
+        yield tmp
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
 
 def _version():
     try:
@@ -59,10 +72,7 @@ def write_solution(path, result) -> Path:
     import h5netcdf
 
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".solution-", suffix=".h5.tmp", dir=path.parent)
-    os.close(fd)
-    try:
+    with _atomic(path, ".h5.tmp") as tmp:
         with h5netcdf.File(tmp, "w") as f:
             f.dimensions = {"t": len(result.t), "x": len(result.x)}
             for name, data, unit, long in (("t", result.t, "s", "time"),
@@ -84,11 +94,6 @@ def write_solution(path, result) -> Path:
                 parameters=json.dumps(result.params.as_dict()),
                 info=json.dumps(result.info, default=float), description=result.description,
                 code_version=_version(), Conventions="CF-1.8")
-        _publish(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
     return path
 
 
@@ -107,26 +112,15 @@ def read_solution(path) -> dict:
 def write_json(path, obj) -> Path:
     """Write JSON atomically (temp file, then os.replace)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}-", suffix=".tmp", dir=path.parent)
-    with os.fdopen(fd, "w") as fh:
+    with _atomic(path, ".json.tmp") as tmp, open(tmp, "w") as fh:
         json.dump(obj, fh, indent=2, default=float)
         fh.write("\n")
-    _publish(tmp, path)
     return path
 
 
 def save_figure(fig, path) -> Path:
     """Save a matplotlib figure atomically as PNG."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}-", suffix=".png", dir=path.parent)
-    os.close(fd)
-    try:
+    with _atomic(path, ".png") as tmp:
         fig.savefig(tmp, dpi=120, format="png")
-        _publish(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
     return path
