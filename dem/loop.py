@@ -52,7 +52,7 @@ class SimulationResult:
     grain_steps_per_second: float
     wall_time_per_simulated_second: float
     max_overlap_d: float
-    phases: tuple = ()          # ({name, steps, time_tau, ended_early}, ...)
+    phases: tuple = ()          # ({name, steps, time_tau, ended_early, wall_time_s, grain_steps}, ...)
     inserted: int = 0           # grains added over the run (the initial fill included)
     removed: int = 0            # grains that left the domain
     checkpoints: int = 0        # checkpoints written over the run (all sessions)
@@ -74,6 +74,8 @@ class SimulationResult:
             f"({self.wall_time_per_simulated_second:.3g} s per simulated second)",
             f"throughput          {self.grain_steps_per_second:.3g} grain-steps/s",
             f"largest overlap     {self.max_overlap_d:.3g} d",
+            *(f"  phase {p['name']:12s}{p['time_tau']:8.4g} τ {p['wall_time_s']:8.3g} s"
+              for p in self.phases if "wall_time_s" in p),
             f"trajectory          {self.trajectory}",
         ]
 
@@ -203,6 +205,8 @@ class RunState:
         self.grain_steps = 0
         self.phase_log = []
         self.wall_time = 0.0        # s, spent by the sessions before the last checkpoint
+        self.phase_start_wall = 0.0  # s, the run's clock when the current phase began
+        self.phase_start_grain_steps = 0
         self.writer_args = None     # TrajectoryWriter arguments, once the trajectory is open
         self.n_frames = 0           # frames written at the last checkpoint
         ci = scene.run.checkpoint_interval
@@ -414,6 +418,8 @@ class _Driver:
             if phase.start is not None:
                 phase.start()
             st.k, st.next_rec, st.last_rec, st.in_phase = 0, 0, -1, True
+            # on the run's clock (summed over resumed sessions): kept by a checkpoint
+            st.phase_start_wall, st.phase_start_grain_steps = self.wall(), st.grain_steps
         self.bar.set_description(f"{st.scene.name}: {phase.name}")
         ended_early = self.step_phase()
         st = self.st                            # a checkpoint replaced the state
@@ -421,7 +427,9 @@ class _Driver:
             self.bar.update(st.phase_steps[st.phase_index] - st.k)
             st.progress += st.phase_steps[st.phase_index] - st.k
         st.phase_log.append(dict(name=phase.name, steps=st.k, time_tau=st.k * st.dt,
-                                 ended_early=ended_early))
+                                 ended_early=ended_early,
+                                 wall_time_s=self.wall() - st.phase_start_wall,
+                                 grain_steps=st.grain_steps - st.phase_start_grain_steps))
         st.phase_index += 1
         st.in_phase = False
 

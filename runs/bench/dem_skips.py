@@ -105,9 +105,76 @@ def _observables(path):
             return dict(angle=float(np.nanmean(angles)), outflow=count_rate(t, removed),
                         outflow_unit="grains/s", feed=geo["feed_rate"])
         fr = tr.frame(-1)
-        return dict(angle=pile_surface_angle(fr.position, fr.radius, 0.15 * L, 0.85 * L) - a,
+        tf, frozen = tr.observable("frozen")
+        early = tf <= tf[0] + 10.0 * math.sqrt(geo["d"] / geo["g"])
+        return dict(frozen_at_tilt=int(frozen[0]), frozen_min_10tau=int(frozen[early].min()),
+                    present_at_tilt=int(tr.observable("present")[1][0]),angle=pile_surface_angle(fr.position, fr.radius, 0.15 * L, 0.85 * L) - a,
                     outflow=float(removed[-1] - removed[0]), outflow_unit="grains",
                     duration=float(t[-1] - t[0]))
+
+
+def _rest_analysis(path, freeze_speed, rest_time, bin_d=2.0):
+    """What freezing could give at most, read from the recorded frames of a run without skips.
+
+    A grain-frame is *freezable* when the grain was slower than ``freeze_speed``
+    (√(g·d), the freezer's speed ``|v| + |ω|·r``) in that frame and in every
+    frame of the ``rest_time`` (τ) before it. The frames sample the speed once
+    per interval and the freezer also asks for depth and distance to moving
+    grains, so the freezable fraction f bounds what the freezer can take out of
+    the solver from above. If a frozen grain cost nothing and a step cost in
+    proportion to its dynamic grains, the skip could not run faster than
+    ``1/(1 - f)``. Also returned: the median speed per depth bin below the free
+    surface (``bin_d`` d; middle 70 % of the base and never within 6 d of the
+    wall, where the grains falling in the feed zone would be taken for the
+    surface), and the depth below which two thirds of those grains lie (what a
+    ×3 would have to freeze).
+    """
+    import numpy as np
+
+    from dem.h5md import TrajectoryReader
+    from dem.skips import surface_depth
+
+    with TrajectoryReader(path) as tr:
+        geo = tr.geometry
+        d, L = geo["d"], geo["base_length"]
+        v_unit = math.sqrt(geo["g"] * d)
+        frames = list(tr.frames())
+    if len(frames) < 2:
+        raise ValueError(f"{path}: fewer than two frames, no rest can be measured")
+    interval = (frames[1].time - frames[0].time) / math.sqrt(d / geo["g"])
+    need = max(1, int(math.ceil(rest_time / interval - 1e-9))) + 1   # frames slow in a row
+    still_run = np.zeros(0, dtype=np.int64)
+    freezable = total = 0
+    depths, speeds = [], []
+    for f in frames:
+        ang = f.angular_velocity if f.angular_velocity is not None else 0.0
+        speed = (np.hypot(f.velocity[:, 0], f.velocity[:, 1]) + np.abs(ang) * f.radius) / v_unit
+        if f.id.max(initial=-1) >= len(still_run):
+            still_run = np.concatenate([still_run, np.zeros(f.id.max() + 1 - len(still_run),
+                                                             dtype=np.int64)])
+        slow = speed < freeze_speed
+        run = np.where(slow, still_run[f.id] + 1, 0)
+        keep = np.zeros(len(still_run), dtype=bool)
+        keep[f.id] = True
+        still_run[~keep] = 0                      # a grain that left starts again
+        still_run[f.id] = run
+        freezable += int((run >= need).sum())
+        total += len(f.id)
+        depth = surface_depth(f.position / d, f.radius / d)
+        mid = (f.position[:, 0] > 0.15 * L) & (f.position[:, 0] < min(0.85 * L, L - 6 * d))
+        depths.append(depth[mid])
+        speeds.append(speed[mid])
+    depth, speed = np.concatenate(depths), np.concatenate(speeds)
+    edges = np.arange(0.0, np.nanmax(depth) + bin_d, bin_d)
+    k = np.digitize(depth, edges) - 1
+    profile = [dict(depth_d=float(edges[i] + 0.5 * bin_d),
+                    median_speed=float(np.median(speed[k == i])),
+                    p90_speed=float(np.percentile(speed[k == i], 90)), count=int((k == i).sum()))
+               for i in range(len(edges) - 1) if (k == i).sum() >= 20]
+    frac = freezable / max(total, 1)
+    return dict(freeze_speed=freeze_speed, rest_time_tau=rest_time, frames=len(frames),
+                freezable_fraction=frac, speedup_bound=1.0 / max(1.0 - frac, 1e-12),
+                depth_for_x3_d=float(np.quantile(depth, 1.0 / 3.0)), profile=profile)
 
 
 def _one(name, variant, seed, args):
@@ -120,12 +187,17 @@ def _one(name, variant, seed, args):
         r = dem.simulate(scene, tmp, progress=False)
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         obs = _observables(Path(tmp) / "trajectory.h5")
+        if name == "heap" and variant == "all off":
+            obs["rest"] = _rest_analysis(Path(tmp) / "trajectory.h5", scene.skips.freeze_speed,
+                                         scene.skips.freeze_rest_time)
     grain_steps = r.grain_steps_per_second * r.wall_time
     row = dict(scene=name, variant=variant, seed=seed, wall_time_s=wall, cpu_time_s=cpu,
                steps=r.steps, grains=r.n_grains, grain_steps_per_s=r.grain_steps_per_second,
                grain_steps_per_cpu_s=grain_steps / max(cpu, 1e-9),
                simulated_time_tau=r.simulated_time_tau,
-               phases={p["name"]: p["time_tau"] for p in r.phases}, **obs)
+               phases={p["name"]: dict(time_tau=p["time_tau"], wall_time_s=p["wall_time_s"],
+                                       grain_steps=p["grain_steps"]) for p in r.phases},
+               **obs)
     print(f"  {name:9s} {variant:9s} seed {seed}: {wall:7.1f} s  "
           f"{r.grain_steps_per_second:9.3g} grain-steps/s  angle "
           f"{math.degrees(obs['angle']):5.2f}°  outflow {obs['outflow']:.4g} {obs['outflow_unit']}",
@@ -175,8 +247,40 @@ def _table(rows, seeds):
                 on_minus_off_mean_angle_deg=math.degrees(scatter["angle_on_mean"]
                                                          - scatter["angle_off_mean"]),
                 on_minus_off_mean_outflow=scatter["outflow_on_mean"] - scatter["outflow_off_mean"],
-                outflow_unit=v[0]["outflow_unit"]))
+                outflow_unit=v[0]["outflow_unit"],
+                phase_speedup=_phase_speedups(rs, variant), phase_wall_share=_phase_shares(v[0]),
+                **_bound(rs, variant)))
     return out
+
+
+def _phase_gs(row, phase):
+    p = row["phases"].get(phase)
+    return p["grain_steps"] / max(p["wall_time_s"], 1e-9) if p else math.nan
+
+
+def _phase_speedups(rows, variant):
+    """Per phase: median grain-steps/s of ``variant`` over that of 'all off' (all runs)."""
+    out = {}
+    for phase in rows[0]["phases"]:
+        on = [_phase_gs(r, phase) for r in rows if r["variant"] == variant]
+        off = [_phase_gs(r, phase) for r in rows if r["variant"] == "all off"]
+        out[phase] = statistics.median(on) / statistics.median(off)
+    return out
+
+
+def _phase_shares(row):
+    total = sum(p["wall_time_s"] for p in row["phases"].values())
+    return {k: p["wall_time_s"] / max(total, 1e-9) for k, p in row["phases"].items()}
+
+
+def _bound(rows, variant):
+    """The freezing bound of the 'all off' runs (heap only), median over seeds."""
+    rest = [r["rest"] for r in rows if r["variant"] == "all off" and "rest" in r]
+    if variant != "all on" or not rest:
+        return {}
+    return dict(freezable_fraction=statistics.median(x["freezable_fraction"] for x in rest),
+                speedup_bound=statistics.median(x["speedup_bound"] for x in rest),
+                depth_for_x3_d=statistics.median(x["depth_for_x3_d"] for x in rest))
 
 
 def _print(table, file=sys.stdout):
@@ -196,16 +300,28 @@ def _print(table, file=sys.stdout):
           "the machine); dθ, d outflow: this variant minus "
           "'all off' (same seed); ±seeds: standard deviation of 'all off' over the seeds. "
           "Outflow: grains/s (heap), grains lost after the tilt (avalanche).", file=file)
+    print(file=file)
+    for t in table:
+        if t["variant"] != "all on":
+            continue
+        parts = ", ".join(f"{k} ×{t['phase_speedup'][k]:.2f} ({100 * share:.0f} % of the "
+                          f"wall time)" for k, share in t["phase_wall_share"].items())
+        print(f"{t['scene']}, all on, by phase: {parts}", file=file)
+        if "speedup_bound" in t:
+            print(f"{t['scene']}: {100 * t['freezable_fraction']:.0f} % of the grain-frames of "
+                  f"'all off' rest long enough to be frozen: freezing cannot beat "
+                  f"×{t['speedup_bound']:.2f}; ×3 would need every grain deeper than "
+                  f"{t['depth_for_x3_d']:.1f} d frozen", file=file)
 
 
-def _plot(table, path):
+def _plot(table, rows, path):
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     scenes = list(dict.fromkeys(t["scene"] for t in table))
-    fig, axes = plt.subplots(2, len(scenes), figsize=(5.5 * len(scenes), 7), squeeze=False)
+    fig, axes = plt.subplots(3, len(scenes), figsize=(5.5 * len(scenes), 10.5), squeeze=False)
     for j, name in enumerate(scenes):
         ts = [t for t in table if t["scene"] == name]
         labels = [t["variant"] for t in ts]
@@ -223,8 +339,37 @@ def _plot(table, path):
             ax.axhspan(-sc, sc, color="0.85", label="± seed scatter", zorder=0)
         ax.set_ylabel("change of the surface angle (°)")
         ax.legend()
-        for a in axes[:, j]:
+        for a in axes[:2, j]:
             a.tick_params(axis="x", rotation=30)
+        ax = axes[2, j]
+        rest = [r for r in rows if r["scene"] == name and "rest" in r]
+        if rest:          # the heap: where the grains rest, from the runs without skips
+            for r in rest:
+                prof = r["rest"]["profile"]
+                ax.semilogy([q["depth_d"] for q in prof], [q["median_speed"] for q in prof],
+                            marker=".", label=f"median, seed {r['seed']}")
+            ax.axhline(rest[0]["rest"]["freeze_speed"], color="tab:red", ls="--",
+                       label="freeze speed")
+            on = [t for t in ts if "depth_for_x3_d" in t]
+            if on:
+                ax.axvline(on[0]["depth_for_x3_d"], color="k", ls=":",
+                           label="×3 needs all deeper frozen")
+            ax.set_xlabel("depth below the free surface (d)")
+            ax.set_ylabel("speed, all off (√(g d))")
+            ax.legend(fontsize=8)
+        else:             # where the wall time goes, phase by phase (first seed)
+            bottom = {}
+            for t in ts:
+                v = [r for r in rows if r["scene"] == name and r["variant"] == t["variant"]][0]
+                b = 0.0
+                for i, (k, ph) in enumerate(v["phases"].items()):
+                    ax.bar(t["variant"], ph["wall_time_s"], bottom=b, color=f"C{i}",
+                           label=k if not bottom else None)
+                    b += ph["wall_time_s"]
+                bottom[t["variant"]] = b
+            ax.set_ylabel(f"wall time, seed {rows[0]['seed']} (s)")
+            ax.legend(fontsize=8)
+            ax.tick_params(axis="x", rotation=30)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -252,7 +397,7 @@ def run(args):
                   heap_build_time_tau=args.heap_build_time, runs=rows, table=table,
                   total_wall_time_s=time.perf_counter() - t0)
     (args.out / "dem_skips.json").write_text(json.dumps(result, indent=2, default=float) + "\n")
-    _plot(table, args.out / "dem_skips.png")
+    _plot(table, rows, args.out / "dem_skips.png")
     print(f"\nwrote {args.out / 'dem_skips.json'} and {args.out / 'dem_skips.png'}")
     return 0
 
