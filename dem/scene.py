@@ -159,9 +159,12 @@ class Skips:
 
     On by default where safe: freezing keeps ``freeze_depth_d`` of grains dynamic
     under the free surface and around anything that moves (5 d; the bundled
-    avalanche scenes use 8 d, deeper than their avalanches fail), and sleeping starts only
-    once the whole pile rests (never while the freezer acts). A drum scene has no
-    ``[skips]`` table (its bed rotates: nothing is at rest).
+    avalanche scenes use 8 d, deeper than their avalanches fail), and sleeping
+    starts only once the whole pile rests (never while the freezer acts). The
+    bundled heap scenes switch freezing off: a fed heap creeps under its
+    flowing layer, so it freezes too few grains to pay and its outflow fell
+    below the feed with it (measured by ``runs/bench/dem_skips.py``). A drum
+    scene has no ``[skips]`` table (its bed rotates: nothing is at rest).
     """
     freeze: bool = _f(True, doc="freeze deep grains at rest into the static base")
     freeze_speed: float = _f(0.02, lo=0.0, lo_open=True, hi=10.0,

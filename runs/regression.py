@@ -24,6 +24,8 @@ import subprocess
 import tempfile
 from pathlib import Path
 
+from dem.atomic import write_atomic
+
 ROOT = Path(__file__).resolve().parents[1]
 REFERENCE = ROOT / "tests" / "regression" / "reference.json"
 SEEDS = (1, 2, 3, 4, 5, 6)
@@ -97,17 +99,46 @@ def _provenance():
                 command="python -m runs.regression", seeds=list(SEEDS), k_sigma=K_SIGMA)
 
 
+def merged_reference(old, entries, prov):
+    """The reference file's content: the new ``entries`` (scene -> figures), the others kept from ``old``.
+
+    ``prov`` (:func:`_provenance`) describes this regeneration; its ``scenes``
+    item says, per scene, the date, commit and command that made its entry.
+    """
+    scenes = list(entries)
+    prov = dict(prov)
+    prov["command"] = "python -m runs.regression" + (
+        "" if set(scenes) == set(FIGURES) else " --scenes " + " ".join(scenes))
+    made, kept = {}, {}
+    if old is not None:
+        old_prov = old.get("provenance", {})
+        for s, entry in old.get("scenes", {}).items():
+            if s in FIGURES and s not in entries:
+                kept[s] = entry
+                made[s] = old_prov.get("scenes", {}).get(
+                    s, {k: old_prov.get(k) for k in ("date", "commit", "command")})
+    for s in scenes:
+        made[s] = {k: prov[k] for k in ("date", "commit", "command")}
+    prov["scenes"] = {s: made[s] for s in FIGURES if s in made}
+    both = {**kept, **entries}
+    return dict(provenance=prov, scenes={s: both[s] for s in FIGURES if s in both})
+
+
 def regenerate(scenes=tuple(FIGURES), workers=2, path=REFERENCE):
-    """Run every scene for every seed and store mean, scatter and tolerance per figure."""
+    """Run every scene for every seed and store mean, scatter and tolerance per figure.
+
+    Regenerating some of the scenes keeps the stored entries of the others; the
+    provenance then says, per scene, which commit and command made its entry.
+    """
     import multiprocessing as mp
 
     import numpy as np
 
-    ref = dict(provenance=_provenance(), scenes={})
     with tempfile.TemporaryDirectory(prefix="regression-") as tmp, \
             cf.ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
         jobs = {(s, seed): pool.submit(_measure, s, seed, tmp) for s in scenes for seed in SEEDS}
         values = {k: f.result() for k, f in jobs.items()}
+    entries = {}
     for s in scenes:
         entry = {}
         for name in FIGURES[s]:
@@ -116,19 +147,23 @@ def regenerate(scenes=tuple(FIGURES), workers=2, path=REFERENCE):
             mean, std = float(np.nanmean(v)), float(np.nanstd(v, ddof=1))
             entry[name] = dict(per_seed=dict(zip(map(str, SEEDS), per_seed)), mean=mean,
                                seed_std=std, tolerance=K_SIGMA * std)
-        ref["scenes"][s] = entry
+        entries[s] = entry
+    old = json.loads(path.read_text()) if path.exists() else None
+    ref = merged_reference(old, entries, _provenance())
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(ref, indent=2) + "\n")
+    write_atomic(path, lambda fh: fh.write(json.dumps(ref, indent=2) + "\n"))
     return ref
 
 
 def main(argv=None):
     p = argparse.ArgumentParser(prog="python -m runs.regression", description=__doc__)
     p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--scenes", nargs="*", default=list(FIGURES))
+    p.add_argument("--scenes", nargs="+", default=list(FIGURES), choices=list(FIGURES),
+                   help="regenerate these scenes only (the others' entries are kept)")
     args = p.parse_args(argv)
     ref = regenerate(tuple(args.scenes), workers=args.workers)
-    for s, entry in ref["scenes"].items():
+    for s in args.scenes:
+        entry = ref["scenes"][s]
         print(s)
         for name, e in entry.items():
             print(f"  {name:>24} = {e['mean']:.4g} ± {e['seed_std']:.2g} (seed scatter); "

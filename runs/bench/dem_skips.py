@@ -3,7 +3,9 @@
 For each scene (``heap.toml``, ``avalanche.toml``: L = 100 d, about 20 d deep on
 average; ``--quick``: the ``-small`` scenes) the benchmark runs
 
-- ``all on``: the scene's skips (deep grains frozen into the base, sleeping);
+- ``all on``: both skips (deep grains frozen into the base, sleeping), with
+  the scene's thresholds (``heap.toml`` itself switches freezing off: this
+  benchmark is why);
 - ``no freeze``, ``no sleep``: one skip off;
 - ``all off``: neither;
 - ``contacts``: all off, and the contact forces recorded every frame
@@ -43,7 +45,7 @@ import time
 from pathlib import Path
 
 VARIANTS = {
-    "all on": {},
+    "all on": {"skips": {"freeze": True, "sleep": True}},
     "no freeze": {"skips": {"freeze": False}},
     "no sleep": {"skips": {"freeze": True, "sleep": False}},
     "all off": {"skips": {"freeze": False, "sleep": False}},
@@ -122,8 +124,9 @@ def _rest_analysis(path, freeze_speed, rest_time, bin_d=2.0):
     per interval and the freezer also asks for depth and distance to moving
     grains, so the freezable fraction f bounds what the freezer can take out of
     the solver from above. If a frozen grain cost nothing and a step cost in
-    proportion to its dynamic grains, the skip could not run faster than
-    ``1/(1 - f)``. Also returned: the median speed per depth bin below the free
+    proportion to its dynamic grains, the skip would run ``1/(1 - f)`` times as
+    fast (``speedup_bound``: an estimate, not a strict bound, since the deep,
+    denser grains have more contacts than the average). Also returned: the median speed per depth bin below the free
     surface (``bin_d`` d; middle 70 % of the base and never within 6 d of the
     wall, where the grains falling in the feed zone would be taken for the
     surface), and the depth below which two thirds of those grains lie (what a
@@ -309,8 +312,9 @@ def _print(table, file=sys.stdout):
         print(f"{t['scene']}, all on, by phase: {parts}", file=file)
         if "speedup_bound" in t:
             print(f"{t['scene']}: {100 * t['freezable_fraction']:.0f} % of the grain-frames of "
-                  f"'all off' rest long enough to be frozen: freezing cannot beat "
-                  f"×{t['speedup_bound']:.2f}; ×3 would need every grain deeper than "
+                  f"'all off' rest long enough to be frozen: about ×{t['speedup_bound']:.2f} "
+                  f"if a step costs in proportion to its dynamic grains, in which ×3 would "
+                  f"need every grain deeper than "
                   f"{t['depth_for_x3_d']:.1f} d frozen", file=file)
 
 
