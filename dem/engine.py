@@ -36,8 +36,9 @@ def make_space(engine, gravity=(0.0, -1.0)) -> pymunk.Space:
     if engine.idle_speed_threshold > 0:
         space.idle_speed_threshold = engine.idle_speed_threshold
     space.sleep_time_threshold = engine.sleep_time_threshold
-    space.solver_mode = (pymunk.SolverMode.AUTO if engine.solver == "auto"
-                         else pymunk.SolverMode.BASELINE)
+    if not space.threaded:        # the threaded space has its own (baseline) solver only
+        space.solver_mode = (pymunk.SolverMode.AUTO if engine.solver == "auto"
+                             else pymunk.SolverMode.BASELINE)
     if engine.spatial_index == "spatial_hash":
         space.use_spatial_hash(1.2, 4000)
     return space

@@ -203,7 +203,8 @@ class Engine:
                                      doc="speed below which a body is idle (√(g·d); 0 = Pymunk's)")
     sleep_time_threshold: float = _f(math.inf, lo=0.0, lo_open=True,
                                      doc="idle time before sleeping (τ; inf = never)")
-    threads: int = _f(1, lo=1, hi=2, doc="solver threads (1 is deterministic)")
+    threads: int = _f(1, lo=1, hi=2, doc="solver threads (1 is deterministic; 2 needs "
+                                         "solver = 'baseline')")
     solver: str = _f("auto", choices=("auto", "baseline"), doc="Pymunk SolverMode")
     spatial_index: str = _f("bbtree", choices=("bbtree", "spatial_hash"), doc="broad phase")
 
@@ -390,6 +391,10 @@ def _check_scene(scene, path):
                          "frames; allowed: at most 1e6")
     if "position" not in r.fields:
         raise SceneError(f"{path}: run.fields must include 'position'")
+    if scene.engine.threads > 1 and scene.engine.solver != "baseline":
+        raise SceneError(f"{path}: engine.threads = {scene.engine.threads} runs Chipmunk's "
+                         "threaded space, which has only the baseline contact solver; set "
+                         "engine.solver = \"baseline\" with it")
     if scene.scene.kind == "drum":
         d = scene.drum
         if d.diameter_d < 4 * g.size_max:

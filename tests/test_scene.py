@@ -47,6 +47,7 @@ def test_bundled_scenes_load():
     ('[drum]\ndiameter_d = 1000.0\nfill_fraction = 0.9\n', ["grains", "at most"]),
     ('[run]\nrecord_time = 1e8\nrecord_interval = 1.0\n', ["frames", "at most 1e6"]),
     ('[run]\nrecord_interval = 0.001\n', ["record_interval", "shorter than"]),
+    ('[engine]\nthreads = 2\n', ["engine.threads = 2", 'engine.solver = "baseline"']),
 ])
 def test_bad_scene_message(body, expected):
     with pytest.raises(SceneError) as info:
@@ -124,3 +125,15 @@ def test_version_and_help(capsys):
             main([name, "--help"])
         assert info.value.code == 0
         assert "usage:" in capsys.readouterr().out
+
+
+def test_two_threads_run_chipmunks_threaded_space():
+    """threads = 2 (with the baseline solver it needs) builds and steps a drum."""
+    import dem.drum
+    import numpy as np
+
+    scene = parse_scene(MINIMAL + '[engine]\nthreads = 2\nsolver = "baseline"\n')
+    setup = dem.drum.build(scene, np.random.default_rng(1))
+    assert setup.space.threaded and setup.space.threads == 2
+    for _ in range(20):
+        setup.space.step(scene.engine.dt)
