@@ -15,6 +15,7 @@ BENCHES = {
     "continuum": "runs.bench.continuum",
     "stability": "runs.bench.stability",
     "restore-effect": "runs.bench.restore_effect",
+    "threads": "runs.bench.threads",
 }
 
 
