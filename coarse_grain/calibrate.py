@@ -133,7 +133,7 @@ class Calibration:
     def _measure(self, fields, b, x_p=None, Z=None, require_flow=True):
         """Everything measured on the mean fields of block b (None: the whole window)."""
         geo = fields.geometry
-        d, g = geo["d"], geo["g"]
+        d = geo["d"]
         phi, ux, uz, stress = fields.block(b)
         layer = FlowingLayer(**self.layer_args).compute(fields.x, fields.z, phi, ux, uz, geo,
                                                         require_flow=require_flow)

@@ -32,7 +32,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from continuum.models import (exchange, exchange_rate, flux, godunov, static_speed,
+from continuum.models import (exchange, exchange_rate, godunov, static_speed,
                               wave_speed)
 
 # boundary codes

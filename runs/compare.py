@@ -143,7 +143,6 @@ def _fmt(v, spec=".3g"):
 
 
 def drum_table(result, cal, geo):
-    d, g = geo["d"], geo.get("g", 9.81)
     g0, g0e = _cal_value(cal, "gamma0")
     g0d, g0de = _cal_value(cal, "gamma0_dimensionless")
     th, the = _cal_value(cal, "theta_dyn")
@@ -255,7 +254,6 @@ def compare_heap(cg_dir, cont_dir, cal_file, out_dir, *, scene=None):
     with h5netcdf.File(Path(cont_dir) / "solution.h5", "r") as f:
         x_c = f.variables["x"][...]
         R_c = f.variables["R"][...][-1]
-        th_c = f.variables["theta"][...][-1]
     Rp_c = R_c * math.cos(math.radians(theta_dyn_deg))
     err_c = _errors(Rp_dem[sel], np.interp(x[sel], x_c, Rp_c), x[sel])
     mean_Rp = float(np.nanmean(Rp_dem[sel]))

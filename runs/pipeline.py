@@ -21,7 +21,7 @@ import math
 import time
 from pathlib import Path
 
-from runs.stages import Stage, write_json_atomic
+from runs.stages import Stage
 
 STAGE_NAMES = ("simulate", "coarse-grain", "calibrate", "continuum", "compare")
 

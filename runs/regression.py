@@ -19,7 +19,6 @@ import argparse
 import concurrent.futures as cf
 import datetime
 import json
-import math
 import subprocess
 import tempfile
 from pathlib import Path

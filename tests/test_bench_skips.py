@@ -1,4 +1,4 @@
-"""The freezing bound of the skips benchmark, on a synthetic pile whose resting grains are known."""
+"""The skips benchmark: its freezing bound on a synthetic pile whose resting grains are known, its stored command."""
 from __future__ import annotations
 
 import math
@@ -74,3 +74,14 @@ def test_needs_two_frames(tmp_path):
     w.close()
     with pytest.raises(ValueError, match="fewer than two frames"):
         _rest_analysis(tmp_path / "one.h5", freeze_speed=0.02, rest_time=3.0)
+
+
+def test_stored_command_names_the_way_the_bench_was_run(monkeypatch):
+    from runs.bench import command_line
+
+    monkeypatch.setattr("sys.argv", ["/venv/bin/avalanche", "bench", "dem-skips", "--seeds",
+                                     "1", "2"])
+    assert command_line("runs.bench.dem_skips") == "avalanche bench dem-skips --seeds 1 2"
+    monkeypatch.setattr("sys.argv", ["/work/runs/bench/dem_skips.py", "--variants", "all on"])
+    assert command_line("runs.bench.dem_skips") == \
+        "python -m runs.bench.dem_skips --variants 'all on'"

@@ -1,7 +1,6 @@
 """Sweeps: process pool and Dask give the same table; failures are named; reruns skip."""
 from __future__ import annotations
 
-import json
 
 import numpy as np
 import pytest

@@ -20,7 +20,6 @@ simulates the bundled scene ``--scene`` (drum-small by default).
 """
 from __future__ import annotations
 
-import json
 import math
 import tempfile
 import time

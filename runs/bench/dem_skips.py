@@ -37,12 +37,13 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import shlex
 import statistics
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+from runs.bench import command_line
 
 VARIANTS = {
     "all on": {"skips": {"freeze": True, "sleep": True}},
@@ -395,8 +396,8 @@ def run(args):
     table = _table(rows, seeds)
     print()
     _print(table)
-    command = "python -m runs.bench.dem_skips " + shlex.join(sys.argv[1:])
-    result = dict(command=command.strip(), quick=args.quick, repeat=args.repeat, seeds=seeds,
+    command = command_line("runs.bench.dem_skips")
+    result = dict(command=command, quick=args.quick, repeat=args.repeat, seeds=seeds,
                   heap_record_time_tau=args.heap_record_time,
                   heap_build_time_tau=args.heap_build_time, runs=rows, table=table,
                   total_wall_time_s=time.perf_counter() - t0)

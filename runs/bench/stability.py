@@ -831,7 +831,6 @@ def add_arguments(parser):
 
 
 def run(args):
-    from runs.stages import write_json_atomic
 
     if args.report_only:
         import json

@@ -18,13 +18,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import shlex
 import shutil
 import statistics
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+from runs.bench import command_line
 
 SETTINGS = {
     "1 auto": dict(threads=1, solver="auto"),
@@ -90,8 +91,8 @@ def run(args):
         print(f"{t['setting']:10s} {t['grain_steps_per_s']:13.3g} {t['ratio']:8.2f}  "
               f"{t['repeats_bit_identical']}")
     args.out.mkdir(parents=True, exist_ok=True)
-    command = "python -m runs.bench.threads " + shlex.join(sys.argv[1:])
-    result = dict(command=command.strip(), scene=scene.name, repeat=args.repeat, runs=rows,
+    command = command_line("runs.bench.threads")
+    result = dict(command=command, scene=scene.name, repeat=args.repeat, runs=rows,
                   table=table)
     (args.out / "threads.json").write_text(json.dumps(result, indent=2) + "\n")
     print(f"\nwrote {args.out / 'threads.json'}")
