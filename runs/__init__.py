@@ -15,8 +15,13 @@ SCENES = Path(__file__).resolve().parent / "scenes"
 
 
 def scene_path(name_or_path):
-    """Return the path of a scene: an existing file, or a bundled scene name."""
+    """Return the path of a scene: an existing file, or a bundled scene name.
+
+    A directory of the same name (a run's output, ``avalanche run drum-small -o
+    drum-small``) does not hide the bundled scene.
+    """
     p = Path(name_or_path)
-    if p.exists() or p.suffix == ".toml":
+    bundled = SCENES / f"{name_or_path}.toml"
+    if p.is_file() or p.suffix == ".toml" or (p.exists() and not bundled.is_file()):
         return p
     return SCENES / f"{name_or_path}.toml"

@@ -4,6 +4,7 @@ from __future__ import annotations
 import math
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -137,3 +138,15 @@ def test_two_threads_run_chipmunks_threaded_space():
     assert setup.space.threaded and setup.space.threads == 2
     for _ in range(20):
         setup.space.step(scene.engine.dt)
+
+
+def test_a_directory_named_like_a_bundled_scene_does_not_hide_it(tmp_path, monkeypatch):
+    from runs import SCENES, scene_path
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "drum-small").mkdir()              # e.g. a run's output directory
+    assert scene_path("drum-small") == SCENES / "drum-small.toml"
+    (tmp_path / "mine").mkdir()                     # not a bundled name: the caller's error
+    assert scene_path("mine") == Path("mine")
+    (tmp_path / "own.toml").write_text("")
+    assert scene_path("own.toml") == Path("own.toml")

@@ -16,3 +16,26 @@ def command_line(module):
     if Path(sys.argv[0]).name == "avalanche":
         return f"avalanche {args}".strip()
     return f"python -m {module} {args}".strip()
+
+
+def run_module(module, argv=None):
+    """``python -m runs.bench.NAME``: the benchmark's own arguments and run, as ``avalanche bench`` has them."""
+    import argparse
+
+    name = module.__spec__.name if module.__spec__ is not None else module.__name__
+    parser = argparse.ArgumentParser(prog=f"python -m {name}",
+                                     description=module.__doc__.splitlines()[0])
+    module.add_arguments(parser)
+    return module.run(parser.parse_args(argv))
+
+
+def write_result(out_dir, name, result):
+    """Write a benchmark's ``result`` (JSON-able, numpy floats allowed) as ``out_dir/name``; its path."""
+    import json
+
+    from dem.atomic import write_atomic
+
+    path = Path(out_dir) / name
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_atomic(path, lambda fh: fh.write(json.dumps(result, indent=2, default=float) + "\n"))
+    return path

@@ -34,8 +34,6 @@ timings assume an otherwise idle core.
 """
 from __future__ import annotations
 
-import argparse
-import json
 import math
 import statistics
 import sys
@@ -43,7 +41,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from runs.bench import command_line
+from runs.bench import command_line, run_module, write_result
 
 VARIANTS = {
     "all on": {"skips": {"freeze": True, "sleep": True}},
@@ -401,17 +399,14 @@ def run(args):
                   heap_record_time_tau=args.heap_record_time,
                   heap_build_time_tau=args.heap_build_time, runs=rows, table=table,
                   total_wall_time_s=time.perf_counter() - t0)
-    (args.out / "dem_skips.json").write_text(json.dumps(result, indent=2, default=float) + "\n")
+    path = write_result(args.out, "dem_skips.json", result)
     _plot(table, rows, args.out / "dem_skips.png")
-    print(f"\nwrote {args.out / 'dem_skips.json'} and {args.out / 'dem_skips.png'}")
+    print(f"\nwrote {path} and {args.out / 'dem_skips.png'}")
     return 0
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(prog="python -m runs.bench.dem_skips",
-                                     description=__doc__.splitlines()[0])
-    add_arguments(parser)
-    return run(parser.parse_args(argv))
+    return run_module(sys.modules[__name__], argv)
 
 
 if __name__ == "__main__":

@@ -21,13 +21,15 @@ writes ``restore_effect.json`` and ``restore_effect.txt`` under ``--out``.
 """
 from __future__ import annotations
 
-import argparse
 import math
 import shutil
+import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
+
+from runs.bench import run_module
 
 DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "restore_effect"
 
@@ -190,9 +192,7 @@ def run(args):
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    add_arguments(parser)
-    return run(parser.parse_args(argv))
+    return run_module(sys.modules[__name__], argv)
 
 
 if __name__ == "__main__":

@@ -16,8 +16,6 @@ frames compared). Results: a terminal table and ``threads.json`` under
 """
 from __future__ import annotations
 
-import argparse
-import json
 import shutil
 import statistics
 import sys
@@ -25,7 +23,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from runs.bench import command_line
+from runs.bench import command_line, run_module, write_result
 
 SETTINGS = {
     "1 auto": dict(threads=1, solver="auto"),
@@ -90,20 +88,15 @@ def run(args):
     for t in table:
         print(f"{t['setting']:10s} {t['grain_steps_per_s']:13.3g} {t['ratio']:8.2f}  "
               f"{t['repeats_bit_identical']}")
-    args.out.mkdir(parents=True, exist_ok=True)
-    command = command_line("runs.bench.threads")
-    result = dict(command=command, scene=scene.name, repeat=args.repeat, runs=rows,
-                  table=table)
-    (args.out / "threads.json").write_text(json.dumps(result, indent=2) + "\n")
-    print(f"\nwrote {args.out / 'threads.json'}")
+    path = write_result(args.out, "threads.json",
+                        dict(command=command_line("runs.bench.threads"), scene=scene.name,
+                             repeat=args.repeat, runs=rows, table=table))
+    print(f"\nwrote {path}")
     return 0
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(prog="python -m runs.bench.threads",
-                                     description=__doc__.splitlines()[0])
-    add_arguments(parser)
-    return run(parser.parse_args(argv))
+    return run_module(sys.modules[__name__], argv)
 
 
 if __name__ == "__main__":
