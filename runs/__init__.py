@@ -24,4 +24,4 @@ def scene_path(name_or_path):
     bundled = SCENES / f"{name_or_path}.toml"
     if p.is_file() or p.suffix == ".toml" or (p.exists() and not bundled.is_file()):
         return p
-    return SCENES / f"{name_or_path}.toml"
+    return bundled
