@@ -190,6 +190,7 @@ def build(scene, rng) -> Setup:
         rate = a.flux * SETTLED_PACKING / mean_disk_area(g)
         x_max = L - 1.0
         schedule.feeder = Feeder(space, slots, rng, scene, rate, x_max - 4.0, x_max, H + 3.0, 1.0)
+        skipper.feeder = schedule.feeder
         steady = SteadyDetector(slots, schedule.feeder, a.steady_window, a.steady_tolerance,
                                 geometry, tau)
         hooks.append(schedule.feeder.hook())

@@ -36,7 +36,9 @@ from dem.atomic import write_atomic
 from dem.errors import CheckpointError
 
 MAGIC = b"granular-surface-flows checkpoint\n"
-FORMAT = 1
+#: raised when the pickled state changes shape within one suite version
+#: (2: the loop's per-phase clock, the skipper's feeder)
+FORMAT = 2
 FILENAME = "checkpoint.pickle"
 
 

@@ -291,6 +291,7 @@ def build(scene, rng) -> Setup:
     every = max(1, int(round(0.5 / dt)))
     remover = Remover(slots, h.removal_margin_d, every)
     skipper = Skipper(scene.skips, space, slots, dt)
+    skipper.feeder = feeder
 
     d, tau = g.diameter, scene.tau
     geometry = dict(kind="heap", g=r_run.g, d=d, density=g.density, flow_direction=-1,

@@ -181,6 +181,8 @@ class Skips:
                                 doc="release frozen grains within this distance of a moving grain (d)")
     freeze_interval: float = _f(0.5, lo=0.0, lo_open=True, hi=1e4,
                                 doc="between freeze/release passes (τ)")
+    freeze_while_fed: bool = _f(True, doc="freeze while the feed runs too (false: only once "
+                                          "it stops)")
     sleep: bool = _f(True, doc="let piles at rest sleep (Pymunk sleeping)")
     sleep_speed: float = _f(0.02, lo=0.0, lo_open=True, hi=10.0,
                             doc="Pymunk idle speed threshold (√(g·d))")

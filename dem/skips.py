@@ -251,6 +251,7 @@ class Skipper:
         self.rest = 0.0
         self.every = max(1, int(round(skips.freeze_interval / dt)))
         self.n_sleep_periods = 0
+        self.feeder = None              # the scene's feeder, if any (skips.freeze_while_fed)
 
     @property
     def hooks(self):
@@ -271,7 +272,8 @@ class Skipper:
                     self.asleep = True
                     self.n_sleep_periods += 1
                     configure_sleep(self.space, sk)
-        if self.freezer is not None and not self.asleep:
+        fed = self.feeder is not None and self.feeder.enabled
+        if self.freezer is not None and not self.asleep and (sk.freeze_while_fed or not fed):
             self.freezer(loop)
 
     def wake(self):

@@ -157,6 +157,15 @@ def test_checkpoint_from_another_pymunk_is_refused(tmp_path, capsys):
     assert err.count("\n") == 1 and "pymunk 7.3.0" in err and "Traceback" not in err
 
 
+def test_checkpoint_of_an_older_format_is_refused(tmp_path, monkeypatch):
+    monkeypatch.setattr(checkpoint, "FORMAT", checkpoint.FORMAT - 1)
+    path = _write_checkpoint(tmp_path)            # written as the previous format
+    monkeypatch.undo()
+    with pytest.raises(CheckpointError, match=f"format {checkpoint.FORMAT - 1}; this suite "
+                                              f"reads format {checkpoint.FORMAT}"):
+        checkpoint.load(path, versions())
+
+
 @pytest.mark.parametrize("damage", ["flip", "truncate", "header", "foreign"])
 def test_damaged_checkpoint_is_refused(tmp_path, damage):
     path = _write_checkpoint(tmp_path)

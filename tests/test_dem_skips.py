@@ -140,3 +140,21 @@ def test_skip_scene_errors_are_one_line():
                     'depth_d = 50\nrepose_angle_deg = 20\n')
     with pytest.raises(SceneError, match="did you mean 'freeze'"):
         parse_scene('[scene]\nkind = "heap"\n[skips]\nfreez = true\n')
+
+
+@pytest.mark.slow
+def test_freeze_while_fed_false_waits_for_the_feed_to_stop(tmp_path):
+    """heap-small with freezing on: it freezes under its feed, and with freeze_while_fed = false never."""
+    from dem.scene import load_scene
+    from runs import SCENES
+
+    base = load_scene(SCENES / "heap-small.toml")
+    frozen = {}
+    for fed in (True, False):
+        scene = base.replace(skips={"freeze": True, "freeze_while_fed": fed})
+        out = tmp_path / str(fed)
+        dem.simulate(scene, out, progress=False)
+        with TrajectoryReader(out / "trajectory.h5") as tr:
+            frozen[fed] = tr.observable("frozen")[1]
+    assert frozen[True].max() > 0            # a few (seed 1: up to 3 while recorded)
+    assert frozen[False].max() == 0
