@@ -75,7 +75,7 @@ class SimulationResult:
             f"throughput          {self.grain_steps_per_second:.3g} grain-steps/s",
             f"largest overlap     {self.max_overlap_d:.3g} d",
             *(f"  phase {p['name']:12s}{p['time_tau']:8.4g} τ {p['wall_time_s']:8.3g} s"
-              for p in self.phases if "wall_time_s" in p),
+              for p in self.phases),
             f"trajectory          {self.trajectory}",
         ]
 

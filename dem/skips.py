@@ -28,7 +28,7 @@ in the scene's ``[skips]`` table (grain units: speeds in √(g·d), times in τ)
   0.3°); 0.05 √(g·d) kept the heap's angle (seeds 2, 3) and ran no faster
   than the default. Freezing every grain deeper than 10 d would make a step
   4x cheaper, but the flowing layer of the fed heap (Q = 3 d·√(g·d)) reaches
-  8-12 d: only 18-20 % of its grain-frames rest for ``freeze_rest_time``
+  8-12 d: only 12-20 % of its grain-frames rest for ``freeze_rest_time``
   (``runs/bench/dem_skips.py`` measures it). At the avalanche's tilt the
   freezer releases almost every frozen grain (seed 1: 1276 of 2079 frozen
   at the tilt, 613 2 τ later, 285 after 10 τ, 37 after 30 τ): the pile
