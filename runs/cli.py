@@ -2,15 +2,19 @@
 
 Each sub-command lives in its own module under ``runs/`` that defines
 ``register(subparsers)``; this module only assembles them and turns the stages'
-user-facing errors into one line on stderr and exit status 2.
+user-facing errors (and every OSError: a file that is missing, in the way, or
+not writable) into one line on stderr and exit status 2.
 """
 from __future__ import annotations
 
-import argparse
+import errno
 import importlib
+import os
 import sys
+from pathlib import Path
 
 from runs import __version__
+from runs.argcheck import Parser, missing_dirs, remove_if_empty
 
 #: Modules that add a sub-command (each defines ``register(subparsers)``).
 COMMANDS = [
@@ -33,12 +37,11 @@ def _user_errors():
     from dem.errors import DEMError
     from runs.sweep import SweepError
 
-    return (DEMError, CoarseGrainError, ContinuumError, SweepError, FileNotFoundError,
-            FileExistsError)
+    return (DEMError, CoarseGrainError, ContinuumError, SweepError)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+def build_parser() -> Parser:
+    parser = Parser(
         prog="avalanche",
         description="DEM reference suite for granular surface flows: simulate bead piles "
         "with Pymunk, coarse-grain them, calibrate and run the continuum models.",
@@ -56,16 +59,54 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def os_error_message(exc):
+    """One line for an OSError: the file it concerns and the reason, in plain words.
+
+    ``[Errno 17] File exists: 'afile'`` from making a directory where a regular
+    file is becomes ``afile: exists and is not a directory``; a path under a
+    regular file names that file; a reason given by the suite (``strerror``) is kept.
+    """
+    name = exc.filename
+    if name is None:
+        text = str(exc).strip()
+        return text.splitlines()[0] if text else type(exc).__name__
+    name = os.fsdecode(name)
+    reason = exc.strerror or type(exc).__name__
+    standard = exc.errno is not None and reason == os.strerror(exc.errno)
+    if exc.errno == errno.ENOTDIR and standard:
+        name, reason = _blocking_file(name), "exists and is not a directory"
+    elif exc.errno == errno.EEXIST and standard:
+        reason = "exists and is not a directory" if (os.path.lexists(name) and not
+                                                      os.path.isdir(name)) else "already exists"
+    if reason[:1].isupper() and not reason[1:2].isupper():   # "No such file" -> "no such file"
+        reason = reason[:1].lower() + reason[1:]
+    return f"{name}: {reason}"
+
+
+def _blocking_file(name):
+    """The first component of ``name`` that exists and is not a directory (else ``name``)."""
+    for q in reversed((Path(name), *Path(name).parents)):
+        if q.exists() and not q.is_dir():
+            return str(q)
+    return name
+
+
+def _message(exc):
+    if isinstance(exc, OSError):
+        return os_error_message(exc)
+    text = str(exc)
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    created = missing_dirs(getattr(args, "out", None))
     try:
         return int(args.func(args) or 0)
-    except _user_errors() as exc:
-        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        if isinstance(exc, FileNotFoundError) and exc.filename:
-            msg = f"{exc.filename}: no such file"
-        print(f"avalanche {args.command}: error: {msg}", file=sys.stderr)
+    except (*_user_errors(), OSError) as exc:
+        remove_if_empty(created)   # a failed command leaves no empty output directory
+        print(f"avalanche {args.command}: error: {_message(exc)}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
         print(f"avalanche {args.command}: interrupted", file=sys.stderr)
