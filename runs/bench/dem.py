@@ -4,12 +4,14 @@ Three parts, measured in one run (so their ratios are comparable):
 
 1. **Size**: wall time per simulated second and grain-steps per second for drums
    of about 500, 2000 and 8000 grains (default knobs).
-2. **Knobs**: the default drum at several time steps and iteration counts, each
-   with its error on the free-surface angle and on the grain overlap against the
-   finest setting (dt = 0.005 τ, 20 iterations). The error has two parts: the
-   *bias* of the setting (its mean minus the finest setting's mean) and the
-   *statistical* error of a finite averaging time (the standard error from
-   independent time blocks; the drum's flow surges every 40-70 τ).
+2. **Knobs** (:mod:`runs.bench.knobs`): the default drum at several time steps,
+   iteration counts, collision slops, biases and persistences, over several
+   seeds each (in parallel, resumable), through the whole calibration: the bias
+   of θ_dyn, the free-surface angle, Γ0, the layer thickness and φ_bulk against
+   the most accurate setting (dt = 0.005 τ, 20 iterations), with its error from
+   the seeds' standard errors, against CPU seconds per run. Writes
+   ``bench_knobs.{json,txt,png}``; each finished (setting, seed) is kept under
+   ``knobs_tasks/`` and skipped by a rerun.
 3. **Averaging time**: the statistical error of the angle for shorter
    averaging windows, cut from the default setting's record, against their cost.
 4. **Checkpoint**: the cost of one checkpoint (pickle, write, restore) for the
@@ -39,6 +41,13 @@ def add_arguments(parser):
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="results directory")
     parser.add_argument("--parts", default="size,knobs,averaging,checkpoint",
                         help="comma-separated parts to run (size, knobs, averaging, checkpoint)")
+    parser.add_argument("--seeds", type=int, nargs="+", default=None,
+                        help="knobs: N (seeds 1..N) or a list of seeds (default 4; 2 with --quick)")
+    parser.add_argument("--workers", type=int, default=2,
+                        help="knobs: parallel runs (default 2)")
+    parser.add_argument("--knob-settings", nargs="+", default=None, metavar="NAME",
+                        help="knobs: only these settings (and the reference); names in "
+                             "runs/bench/knobs.py")
 
 
 def _diameter_for(n, base):
@@ -103,12 +112,6 @@ def _checkpoint_cost(scene, tmp, pymunk_own=True):
     return row
 
 
-def _blocks(v, n_blocks):
-    from dem.diagnostics import block_stats
-
-    return block_stats(v, n_blocks)
-
-
 def run(args):
     from runs.stages import write_json_atomic
     from dem.scene import load_scene
@@ -142,52 +145,23 @@ def run(args):
             print(lines[-1], flush=True)
 
     record = base.run.record_time
-    n_blocks = 5
-    ref = None
-    default_run = None
-    if "knobs" in parts or "averaging" in parts:
-        settings = [("reference", 0.005, 20)]
-        if "knobs" in parts:
-            settings += [("dt", 0.01, 10), ("dt", 0.02, 10), ("dt", 0.04, 10), ("dt", 0.08, 10),
-                         ("iterations", 0.02, 5), ("iterations", 0.02, 20)]
-        else:
-            settings += [("dt", 0.02, 10)]
-        lines.append("")
-        lines.append(f"Knobs ({base.name}, record {record:g} τ, error = |bias| and "
-                     f"block standard error over {n_blocks} blocks, against dt = 0.005 τ, 20 it.)")
-        lines.append(f"{'knob':>10} {'dt/τ':>6} {'it':>3} {'wall s':>7} {'angle °':>8} "
-                     f"{'bias °':>7} {'stat °':>7} {'overlap/d':>10} {'ov. bias':>9}")
-        for label, dt, it in settings:
-            sc = base.replace(engine={"dt": dt, "iterations": it})
-            m = _measure(sc, tmp)
-            row = dict(knob=label, dt=dt, iterations=it)
-            if "stopped" in m:
-                row["stopped"] = m["stopped"]
-                lines.append(f"{label:>10} {dt:>6g} {it:>3} stopped by the watchdog: "
-                             f"{m['stopped'][:60]}")
-                report["knobs"].append(row)
-                print(lines[-1], flush=True)
-                continue
-            a_mean, a_err = _blocks(m["angle"], n_blocks)
-            o_mean = float(np.mean(m["overlap"]))
-            row.update(wall_time=m["wall_time"], angle=a_mean, angle_stat=a_err,
-                       overlap=o_mean, grain_steps_per_s=m["grain_steps_per_s"])
-            if label == "reference":
-                ref = row
-            row["angle_bias"] = a_mean - ref["angle"]
-            row["overlap_bias"] = o_mean - ref["overlap"]
-            row["angle_error"] = math.hypot(row["angle_bias"], math.hypot(a_err, ref["angle_stat"])
-                                            if label != "reference" else a_err)
-            if (dt, it) == (base.engine.dt, base.engine.iterations):
-                default_run = (row, m)
-            report["knobs"].append(row)
-            lines.append(f"{label:>10} {dt:>6g} {it:>3} {m['wall_time']:>7.1f} {a_mean:>8.2f} "
-                         f"{row['angle_bias']:>+7.2f} {a_err:>7.2f} {o_mean:>10.4f} "
-                         f"{row['overlap_bias']:>+9.4f}")
-            print(lines[-1], flush=True)
+    if "knobs" in parts:
+        from runs.bench import knobs
 
-    if "averaging" in parts and default_run is not None:
-        row, m = default_run
+        rows, knob_lines = knobs.run_knobs(args, base)
+        report["knobs"] = rows
+        lines.append("")
+        lines += knob_lines
+
+    default_run = None
+    if "averaging" in parts:
+        m = _measure(base, tmp)
+        if "stopped" in m:
+            lines.append(f"Averaging: the default drum was stopped by the watchdog: {m['stopped']}")
+        else:
+            default_run = m
+    if default_run is not None:
+        m = default_run
         wall_per_tau = m["wall_per_tau"]
         fixed = (base.run.settle_time + base.run.warmup_time) * wall_per_tau
         lines.append("")
@@ -238,7 +212,7 @@ def run(args):
     print(text)
     write_json_atomic(args.out / "bench_dem.json", report)
     (args.out / "bench_dem.txt").write_text(text + "\n")
-    if report["knobs"] or report["averaging"]:
+    if report["averaging"]:
         _plot(report, args.out / "bench_dem.png")
     print(f"\nwrote {args.out}/bench_dem.{{json,txt,png}} in {report['total_wall_time']:.0f} s")
     return 0
@@ -250,32 +224,20 @@ def _plot(report, path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from runs.bench.knobs import lower_front
     from runs.figures import save_figure_atomic
 
     fig, ax = plt.subplots(figsize=(6.4, 4.4))
     pts = []
-    for r in report["knobs"]:
-        if "angle_error" not in r or r["knob"] == "reference":
-            continue
-        ax.plot(r["wall_time"], r["angle_error"], "o", color="C0")
-        ax.annotate(f"dt={r['dt']:g}, it={r['iterations']}", (r["wall_time"], r["angle_error"]),
-                    fontsize=7, xytext=(3, 3), textcoords="offset points")
-        pts.append((r["wall_time"], r["angle_error"]))
     for r in report["averaging"]:
         if np.isfinite(r["angle_scatter"]):
             ax.plot(r["cost"], r["angle_scatter"], "s", color="C1")
             ax.annotate(f"{r['window_tau']:g} τ", (r["cost"], r["angle_scatter"]), fontsize=7,
                         xytext=(3, -9), textcoords="offset points")
             pts.append((r["cost"], r["angle_scatter"]))
-    if pts:
-        pts.sort()
-        front, best = [], math.inf
-        for x, y in pts:
-            if y < best:
-                front.append((x, y))
-                best = y
+    front = lower_front(pts)
+    if front:
         ax.plot(*zip(*front), "-", color="k", lw=1, label="lower envelope")
-    ax.plot([], [], "o", color="C0", label="knobs: |bias| ⊕ block error")
     ax.plot([], [], "s", color="C1", label="averaging window: scatter")
     ax.set_xscale("log")
     ax.set_yscale("log")

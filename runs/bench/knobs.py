@@ -1,0 +1,480 @@
+"""The engine knobs' bias on the calibration, over seeds (``avalanche bench dem --parts knobs``).
+
+For each setting of the contact physics (time step, solver iterations,
+collision slop, bias and persistence) the default drum is run for several
+seeds; each run is simulated, coarse-grained and calibrated as ``avalanche
+run`` does it, and gives
+
+    theta_dyn         interface angle of the calibration (deg)
+    surface_angle     free-surface angle, mean over the recorded frames (deg)
+    gamma0            Γ0·√(d/g) of the calibration (1)
+    R_mean, R_max     mean and largest rolling thickness 𝓡 over the flowing columns (d)
+    phi_bulk          bulk packing fraction of the coarse-grained fields (1)
+
+A setting's value is the mean over its seeds ± the standard error; its *bias*
+is that mean minus the reference's (the most accurate setting), with both
+standard errors in quadrature as its error. The statistical error a user of
+*one* run gets is the seed-to-seed standard deviation; the total error of one
+run is |bias| ⊕ that standard deviation. Cost: CPU seconds per run (the worker's
+``time.process_time`` around the task; wall time recorded too).
+
+Each finished (setting, seed) is kept as its own JSON under
+``OUT/knobs_tasks/``: a rerun skips it, so a long bench can be stopped and
+extended with more seeds. Results: ``bench_knobs.json``, ``bench_knobs.txt``
+and ``bench_knobs.png`` (total error of θ_dyn and Γ0 against CPU time per
+run, with the lower front and the targets) under ``OUT``.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+#: observables of one run: name -> (label, unit, relative bias?)
+OBSERVABLES = {
+    "theta_dyn": ("θ_dyn", "°", False),
+    "surface_angle": ("surface", "°", False),
+    "gamma0": ("Γ0√(d/g)", "", True),
+    "R_mean": ("mean 𝓡/d", "", False),
+    "R_max": ("max 𝓡/d", "", False),
+    "phi_bulk": ("φ_bulk", "", False),
+}
+
+#: a single run's total error the user asks for, and the bias resolution wanted
+#: (θ_dyn in degrees, Γ0 relative)
+TARGETS = {"theta_dyn": 0.5, "gamma0": 0.04}
+RESOLUTION = {"theta_dyn": 0.3, "gamma0": 0.03}
+
+TASK_DIR = "knobs_tasks"
+REFERENCE = "reference"
+
+
+@dataclasses.dataclass(frozen=True)
+class Setting:
+    """A named set of ``[engine]`` changes to the scene."""
+    name: str
+    engine: dict
+
+    def label(self, base_engine):
+        """The changed knobs against ``base_engine``, e.g. ``dt=0.005 it=20``."""
+        short = {"dt": "dt", "iterations": "it", "collision_slop": "slop",
+                 "collision_bias": "bias", "collision_persistence": "pers"}
+        parts = [f"{short.get(k, k)}={v:g}" for k, v in self.engine.items()
+                 if getattr(base_engine, k) != v]
+        return " ".join(parts) or "default"
+
+
+def default_settings():
+    """The settings of the full bench (the reference first; the scene's defaults are dt 0.02, 10 it)."""
+    s = [Setting(REFERENCE, {"dt": 0.005, "iterations": 20}),
+         Setting("dt0.01", {"dt": 0.01, "iterations": 10}),
+         Setting("default", {"dt": 0.02, "iterations": 10}),
+         Setting("dt0.04", {"dt": 0.04, "iterations": 10}),
+         Setting("it5", {"dt": 0.02, "iterations": 5}),
+         Setting("it20", {"dt": 0.02, "iterations": 20}),
+         Setting("dt0.04-it20", {"dt": 0.04, "iterations": 20}),
+         Setting("slop0.005", {"collision_slop": 0.005}),
+         Setting("slop0.02", {"collision_slop": 0.02}),
+         Setting("bias0.05", {"collision_bias": 0.05}),
+         Setting("bias0.2", {"collision_bias": 0.2}),
+         Setting("pers1", {"collision_persistence": 1}),
+         Setting("pers10", {"collision_persistence": 10})]
+    return s
+
+
+def quick_settings():
+    """``--quick``: a coarse reference and the default."""
+    return [Setting(REFERENCE, {"dt": 0.01, "iterations": 20}),
+            Setting("default", {"dt": 0.02, "iterations": 10})]
+
+
+#: ``--quick``: drum-small's schedule cut down to seconds per run (τ)
+QUICK_RUN = {"settle_time": 20.0, "warmup_time": 40.0, "record_time": 80.0,
+             "record_interval": 1.0, "checkpoint_interval": 0.0}
+
+
+def relative_cost(setting, base_engine):
+    """Steps × iterations against the base engine: the order of the tasks (longest first)."""
+    e = dict(dataclasses.asdict(base_engine), **setting.engine)
+    return (base_engine.dt / e["dt"]) * (e["iterations"] / base_engine.iterations)
+
+
+# --------------------------------------------------------------------------- one task
+def task_scene(base, setting, seed):
+    """``base`` with the setting's engine knobs and ``seed``."""
+    return base.replace(engine=setting.engine, scene={"seed": int(seed)})
+
+
+def scene_digest(scene):
+    """A hash of everything in the scene that the run depends on."""
+    from runs.pipeline import _scene_settings
+    from runs.stages import digest
+
+    return digest(_scene_settings(scene))
+
+
+def measure_run(scene, work):
+    """Simulate, coarse-grain and calibrate ``scene`` in ``work`` (as ``avalanche run``); its numbers."""
+    import coarse_grain
+    import dem
+    from dem.diagnostics import block_stats, free_surface_angle
+    from dem.h5md import TrajectoryReader
+
+    work = Path(work)
+    res = dem.simulate(scene, work / "dem", progress=False, force=True)
+    with TrajectoryReader(res.trajectory) as tr:
+        R, d = tr.geometry["radius"], tr.geometry["d"]
+        angle = np.degrees([free_surface_angle(fr.position, fr.radius, (0.0, 0.0), R)
+                            for fr in tr.frames()])
+        _, overlap = tr.observable("max_overlap")
+    surface, surface_err = block_stats(angle, 5)
+    cg_dir = work / "cg"
+    coarse_grain.coarse_grain_trajectory(res.trajectory, cg_dir, force=True, figures=False)
+    cal = coarse_grain.calibrate_directory(cg_dir, force=True, figures=False)
+    v = cal.values
+    layer = cal.layer
+    Rp = np.asarray(layer.R_perp, float)
+    Rp = Rp[np.isfinite(Rp)] / d
+    return dict(theta_dyn=v["theta_dyn"][0], theta_dyn_block_err=v["theta_dyn"][1],
+                gamma0=v["gamma0_dimensionless"][0],
+                gamma0_block_err=v["gamma0_dimensionless"][1],
+                surface_angle=surface, surface_angle_block_err=surface_err,
+                R_mean=float(Rp.mean()) if Rp.size else math.nan,
+                R_max=float(Rp.max()) if Rp.size else math.nan,
+                phi_bulk=float(layer.phi_bulk),
+                overlap=float(np.mean(overlap) / d),
+                n_grains=int(res.n_grains), sim_wall_time=float(res.wall_time))
+
+
+def run_task(base, setting, seed):
+    """One (setting, seed) in a temporary directory: its record (numbers, CPU and wall time).
+
+    A run the watchdog stops, or whose layer cannot be calibrated, is a result
+    too (``status`` "stopped" or "failed" with the message).
+    """
+    from coarse_grain.errors import CoarseGrainError
+    from dem.errors import DEMError
+
+    scene = task_scene(base, setting, seed)
+    rec = dict(setting=setting.name, engine=dict(setting.engine), seed=int(seed),
+               scene=str(base.path), digest=scene_digest(scene))
+    work = tempfile.mkdtemp(prefix="bench-knobs-")
+    t0, c0 = time.perf_counter(), time.process_time()
+    try:
+        rec.update(status="ok", **measure_run(scene, work))
+    except DEMError as exc:      # the watchdog's WatchdogError is one
+        rec.update(status="stopped", message=str(exc))
+    except CoarseGrainError as exc:
+        rec.update(status="failed", message=str(exc))
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    rec.update(cpu_time=time.process_time() - c0, wall_time=time.perf_counter() - t0)
+    return rec
+
+
+# --------------------------------------------------------------------------- resumable task list
+def task_path(out, setting, seed):
+    return Path(out) / TASK_DIR / f"{setting.name}_seed{int(seed)}.json"
+
+
+def load_finished(out, base, setting, seed):
+    """The stored record of (setting, seed), or None when absent or made for another scene."""
+    import json
+
+    path = task_path(out, setting, seed)
+    if not path.exists():
+        return None
+    try:
+        rec = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return rec if rec.get("digest") == scene_digest(task_scene(base, setting, seed)) else None
+
+
+def run_tasks(base, settings, seeds, out, *, workers=2, task=None, progress=None):
+    """Every (setting, seed) record: the stored ones, and the missing ones run on ``workers``.
+
+    Each finished task is written to ``OUT/knobs_tasks/`` as it arrives. ``task``
+    (default :func:`run_task`) is called as ``task(base, setting, seed)``.
+    Returns {(setting name, seed): record}.
+    """
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    from tqdm import tqdm
+
+    from runs.stages import write_json_atomic
+
+    task = run_task if task is None else task
+    records, todo = {}, []
+    for seed in seeds:
+        for s in sorted(settings, key=lambda s: -relative_cost(s, base.engine)):
+            rec = load_finished(out, base, s, seed)
+            if rec is None:
+                todo.append((s, seed))
+            else:
+                records[(s.name, seed)] = rec
+    print(f"knobs: {len(records)} tasks stored, {len(todo)} to run on {workers} workers",
+          flush=True)
+    if not todo:
+        return records
+    failures = []
+    with ProcessPoolExecutor(workers) as pool, \
+            tqdm(total=len(todo), unit="run", disable=progress is False) as bar:
+        futures = {pool.submit(task, base, s, seed): (s, seed) for s, seed in todo}
+        for fut in as_completed(futures):
+            s, seed = futures[fut]
+            bar.update(1)
+            try:
+                rec = fut.result()
+            except Exception as exc:  # not stored: a rerun tries again
+                failures.append(f"{s.name} seed {seed}: {type(exc).__name__}: {exc}")
+                bar.write(f"knobs: {failures[-1]}")
+                continue
+            write_json_atomic(task_path(out, s, seed), rec)
+            records[(s.name, seed)] = rec
+            bar.set_postfix_str(f"{s.name} s{seed} {rec['cpu_time']:.0f} cpu-s")
+    if failures:
+        print(f"knobs: {len(failures)} tasks raised (not stored; rerun to retry)", flush=True)
+    return records
+
+
+# --------------------------------------------------------------------------- statistics
+def seed_stats(values):
+    """Mean, seed-to-seed standard deviation, standard error and count of the finite ``values``."""
+    v = np.asarray(values, float)
+    v = v[np.isfinite(v)]
+    n = int(v.size)
+    mean = float(v.mean()) if n else math.nan
+    std = float(v.std(ddof=1)) if n > 1 else math.nan
+    return dict(mean=mean, std=std, se=std / math.sqrt(n) if n > 1 else math.nan, n=n)
+
+
+def bias(stats, ref):
+    """(bias, its error): the difference of the means, both standard errors in quadrature."""
+    return stats["mean"] - ref["mean"], math.hypot(stats["se"], ref["se"])
+
+
+def total_error(b, b_err, std, n):
+    """A single run's total error |b| ⊕ σ and its uncertainty.
+
+    The uncertainty propagates the bias's error and that of the standard
+    deviation of ``n`` seeds, σ/√(2(n−1)).
+    """
+    if not (math.isfinite(b) and math.isfinite(std)):
+        return math.nan, math.nan
+    tot = math.hypot(b, std)
+    d_std = std / math.sqrt(2 * (n - 1)) if n > 1 else math.nan
+    err = math.hypot(b * b_err, std * d_std) / tot if tot > 0 else math.nan
+    return tot, err
+
+
+def lower_front(points):
+    """The lower envelope (Pareto front) of (cost, error) points: each point cheaper than
+    every better one, sorted by cost. Points with a non-finite coordinate are left out."""
+    pts = sorted((float(x), float(y)) for x, y in points
+                 if math.isfinite(x) and math.isfinite(y))
+    front, best = [], math.inf
+    for x, y in pts:
+        if y < best:
+            front.append((x, y))
+            best = y
+    return front
+
+
+def aggregate(records, settings, seeds, reference=REFERENCE):
+    """One row per setting: statistics of every observable, biases, total errors and costs."""
+    by = {s.name: [records[(s.name, k)] for k in seeds if (s.name, k) in records]
+          for s in settings}
+    stats = {name: {obs: seed_stats([r.get(obs, math.nan) for r in recs if r["status"] == "ok"])
+                    for obs in OBSERVABLES} for name, recs in by.items()}
+    ref = stats.get(reference)
+    rows = []
+    for s in settings:
+        recs = by[s.name]
+        cpu = [r["cpu_time"] for r in recs if r["status"] == "ok"]
+        wall = [r["wall_time"] for r in recs if r["status"] == "ok"]
+        row = dict(setting=s.name, engine=dict(s.engine), n_tasks=len(recs),
+                   n_ok=sum(r["status"] == "ok" for r in recs),
+                   not_ok=[dict(seed=r["seed"], status=r["status"], message=r.get("message"))
+                           for r in recs if r["status"] != "ok"],
+                   cpu_time=seed_stats(cpu), wall_time=seed_stats(wall), obs={})
+        for obs, (_, _, relative) in OBSERVABLES.items():
+            st = dict(stats[s.name][obs])
+            if ref is not None and ref[obs]["n"]:
+                b, be = bias(st, ref[obs])
+                if relative:
+                    b, be = b / ref[obs]["mean"], be / abs(ref[obs]["mean"])
+                    std = st["std"] / abs(ref[obs]["mean"])
+                else:
+                    std = st["std"]
+                st.update(bias=b, bias_err=be)
+                if s.name == reference:
+                    st.update(bias=0.0, bias_err=math.nan)
+                    b, be = 0.0, 0.0
+                st["total"], st["total_err"] = total_error(b, be, std, st["n"])
+                st["std_used"] = std
+            row["obs"][obs] = st
+        row["verdict"] = verdict(row) if s.name != reference else {}
+        rows.append(row)
+    return rows
+
+
+def verdict(row):
+    """Per target observable: is the bias within the target, and is it resolved?"""
+    out = {}
+    for obs, target in TARGETS.items():
+        st = row["obs"][obs]
+        b, be = st.get("bias", math.nan), st.get("bias_err", math.nan)
+        out[obs] = dict(within=bool(math.isfinite(b) and abs(b) < target),
+                        resolved=bool(math.isfinite(be) and be <= RESOLUTION[obs]),
+                        significant=bool(math.isfinite(be) and abs(b) > 2 * be),
+                        single_run_ok=bool(math.isfinite(st.get("total", math.nan))
+                                           and st["total"] < target))
+    return out
+
+
+def cheapest_within(rows):
+    """The cheapest setting (CPU per run) whose biases of θ_dyn and Γ0 are within the targets."""
+    ok = [r for r in rows if (r["setting"] == REFERENCE or r["verdict"] and all(
+          v["within"] for v in r["verdict"].values())) and math.isfinite(r["cpu_time"]["mean"])]
+    return min(ok, key=lambda r: r["cpu_time"]["mean"]) if ok else None
+
+
+# --------------------------------------------------------------------------- report
+def _fmt_pm(m, e, spec):
+    if not math.isfinite(m):
+        return "-"
+    return f"{m:{spec}}±{e:{spec.lstrip('+')}}" if math.isfinite(e) else f"{m:{spec}}"
+
+
+def table_lines(rows, base, seeds):
+    """The text table: per setting, mean ± s.e., seed std and bias ± error of each observable."""
+    specs = {"theta_dyn": ".2f", "surface_angle": ".2f", "gamma0": ".4f", "R_mean": ".2f",
+             "R_max": ".2f", "phi_bulk": ".4f"}
+    lines = [f"Knobs ({base.name}, {base.run.settle_time + base.run.warmup_time + base.run.record_time:g} τ "
+             f"per run of which {base.run.record_time:g} τ recorded; seeds {seeds[0]}-{seeds[-1]}; "
+             "mean ± standard error over seeds; bias against the reference ± both standard errors "
+             "in quadrature (Γ0 in %); σ1 = seed-to-seed standard deviation of one run)"]
+    for obs, (label, unit, relative) in OBSERVABLES.items():
+        lines.append("")
+        lines.append(f"{label}{' (' + unit + ')' if unit else ''}")
+        lines.append(f"{'setting':>12} {'knobs':>18} {'n':>2} {'mean±se':>16} {'σ1':>8} "
+                     f"{'bias' + (' %' if relative else ''):>16} {'total 1 run':>14}")
+        for r in rows:
+            st = r["obs"][obs]
+            k = 100.0 if relative else 1.0
+            std = st.get("std_used", st["std"]) * k
+            tot = _fmt_pm(st.get("total", math.nan) * k, st.get("total_err", math.nan) * k, ".2f")
+            lines.append(f"{r['setting']:>12} {Setting(r['setting'], r['engine']).label(base.engine):>18} "
+                         f"{st['n']:>2} {_fmt_pm(st['mean'], st['se'], specs[obs]):>16} "
+                         f"{std:>8.3g} "
+                         f"{_fmt_pm(st.get('bias', math.nan) * k, st.get('bias_err', math.nan) * k, '+' + (specs[obs] if not relative else '.2f')):>16} "
+                         f"{tot:>14}")
+    lines.append("")
+    lines.append(f"{'setting':>12} {'CPU s/run':>10} {'wall s/run':>10} {'stopped/failed':>14}  "
+                 f"verdict (|bias| < {TARGETS['theta_dyn']}° and {100 * TARGETS['gamma0']:g} %; "
+                 f"resolved: error ≤ {RESOLUTION['theta_dyn']}° / {100 * RESOLUTION['gamma0']:g} %)")
+    for r in rows:
+        v = r["verdict"]
+        text = "; ".join(f"{o}: {'within' if x['within'] else 'OUTSIDE'}"
+                         f"{'' if x['resolved'] else ' (not resolved)'}"
+                         f"{', significant' if x['significant'] else ''}"
+                         for o, x in v.items()) if v else "reference"
+        lines.append(f"{r['setting']:>12} {_fmt_pm(r['cpu_time']['mean'], r['cpu_time']['se'], '.0f'):>10} "
+                     f"{r['wall_time']['mean']:>10.0f} {len(r['not_ok']):>14}  {text}")
+    best = cheapest_within(rows)
+    lines.append("")
+    lines.append("cheapest setting with both biases within the targets: "
+                 + (f"{best['setting']} ({best['cpu_time']['mean']:.0f} CPU s/run; "
+                    + ("resolved" if all(x["resolved"] for x in best["verdict"].values())
+                       else "NOT resolved for " + ", ".join(
+                           o for o, x in best["verdict"].items() if not x["resolved"]))
+                    + ")" if best else "none"))
+    return lines
+
+
+def plot(rows, path):
+    """Total error of one run (θ_dyn, Γ0) against CPU seconds per run, with the lower front."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from runs.figures import save_figure_atomic
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.4))
+    for ax, obs, k, unit in ((axes[0], "theta_dyn", 1.0, "°"), (axes[1], "gamma0", 100.0, "%")):
+        pts = []
+        for r in rows:
+            st = r["obs"][obs]
+            x, y = r["cpu_time"]["mean"], st.get("total", math.nan) * k
+            if not (math.isfinite(x) and math.isfinite(y)):
+                continue
+            ax.errorbar(x, y, xerr=r["cpu_time"]["se"] if math.isfinite(r["cpu_time"]["se"])
+                        else None, yerr=st["total_err"] * k, fmt="o",
+                        color="C3" if r["setting"] == REFERENCE else "C0", ms=4, capsize=2)
+            ax.annotate(r["setting"], (x, y), fontsize=7, xytext=(3, 3),
+                        textcoords="offset points")
+            pts.append((x, y))
+        front = lower_front(pts)
+        if front:
+            ax.step(*zip(*front), where="post", color="k", lw=1, label="lower front")
+        ax.axhline(TARGETS[obs] * k, color="C2", ls="-", lw=1,
+                   label=f"target, one run: {TARGETS[obs] * k:g} {unit}")
+        ax.axhline(RESOLUTION[obs] * k, color="C2", ls="--", lw=1,
+                   label=f"bias resolution: {RESOLUTION[obs] * k:g} {unit}")
+        ax.set_xscale("log")
+        ax.set_xlabel("CPU time per run (s)")
+        ax.set_ylabel(f"total error of one run, |bias| ⊕ σ1 ({unit})")
+        ax.set_title(OBSERVABLES[obs][0])
+        ax.legend(fontsize=7)
+    fig.suptitle("DEM drum: the engine knobs' error against cost (mean over seeds)")
+    fig.tight_layout()
+    save_figure_atomic(fig, path)
+    plt.close(fig)
+
+
+# --------------------------------------------------------------------------- entry point
+def seeds_of(spec):
+    """``--seeds``: N (seeds 1..N) or an explicit list."""
+    spec = [int(v) for v in spec]
+    return list(range(1, spec[0] + 1)) if len(spec) == 1 else sorted(set(spec))
+
+
+def run_knobs(args, base):
+    """The knobs part of ``bench dem``: run the missing tasks, aggregate, write the results."""
+    from runs.bench import command_line
+    from runs.stages import write_json_atomic
+
+    from dem.errors import DEMError
+
+    if args.quick:
+        base = base.replace(run=QUICK_RUN)
+    settings = quick_settings() if args.quick else default_settings()
+    if getattr(args, "knob_settings", None):
+        known = {s.name: s for s in settings}
+        unknown = [n for n in args.knob_settings if n not in known]
+        if unknown:
+            raise DEMError(f"unknown knob settings {', '.join(unknown)}; known: "
+                           f"{', '.join(known)}")
+        settings = [known[REFERENCE]] + [known[n] for n in args.knob_settings if n != REFERENCE]
+    seeds = seeds_of(args.seeds) if args.seeds else ([1, 2] if args.quick else [1, 2, 3, 4])
+    out = Path(args.out)
+    records = run_tasks(base, settings, seeds, out, workers=args.workers)
+    rows = aggregate(records, settings, seeds)
+    lines = table_lines(rows, base, seeds)
+    best = cheapest_within(rows)
+    report = dict(command=command_line("runs.bench.dem"), scene=str(base.path),
+                  quick=bool(args.quick), seeds=seeds, reference=REFERENCE,
+                  targets=TARGETS, resolution=RESOLUTION, rows=rows,
+                  cheapest_within=best["setting"] if best else None,
+                  tasks=[records[k] for k in sorted(records)])
+    write_json_atomic(out / "bench_knobs.json", report)
+    (out / "bench_knobs.txt").write_text("\n".join(lines) + "\n")
+    plot(rows, out / "bench_knobs.png")
+    return rows, lines
