@@ -1,6 +1,8 @@
 """``avalanche coarse-grain TRAJECTORY -o DIR`` and ``avalanche calibrate DIR``."""
 from __future__ import annotations
 
+from runs.argcheck import check_out_dir, finite_float, fraction, positive_float, positive_int
+
 
 def _kernels():
     from coarse_grain.kernels import KERNELS
@@ -18,18 +20,18 @@ def register(subparsers):
     p.add_argument("-o", "--out", metavar="DIR", required=True, help="output directory")
     p.add_argument("--kernel", choices=_kernels(), default="gaussian",
                    help="kernel shape (default: gaussian, cut at 3 w)")
-    p.add_argument("--width", type=float, default=None, metavar="W_IN_D",
+    p.add_argument("--width", type=positive_float, default=None, metavar="W_IN_D",
                    help="kernel width in grain diameters (default: 0.5 gaussian, 1.5 lucy)")
-    p.add_argument("--spacing", type=float, default=0.25, metavar="DX_IN_D",
+    p.add_argument("--spacing", type=positive_float, default=0.25, metavar="DX_IN_D",
                    help="grid spacing in grain diameters (default: 0.25)")
-    p.add_argument("--window", type=float, nargs=2, default=None, metavar=("T0", "T1"),
+    p.add_argument("--window", type=finite_float, nargs=2, default=None, metavar=("T0", "T1"),
                    help="time window averaged over, in s (default: the whole record)")
-    p.add_argument("--stride", type=int, default=1, help="use every N-th frame (default: 1)")
-    p.add_argument("--blocks", type=int, default=4,
+    p.add_argument("--stride", type=positive_int, default=1, help="use every N-th frame (default: 1)")
+    p.add_argument("--blocks", type=positive_int, default=4,
                    help="time blocks for the uncertainties (default: 4)")
     p.add_argument("--interface", choices=["fit", "threshold"], default="fit",
                    help="interface definition for h, R per frame (default: fit)")
-    p.add_argument("--snapshots", type=int, default=200, metavar="N",
+    p.add_argument("--snapshots", type=positive_int, default=200, metavar="N",
                    help="at most N frames keep their own fields in fields.h5 (the means use "
                         "every frame; default: 200)")
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
@@ -44,9 +46,9 @@ def register(subparsers):
     c.add_argument("directory", metavar="DIR", help="output directory of coarse-grain")
     c.add_argument("--interface", choices=["fit", "threshold"], default="fit",
                    help="interface definition (default: fit, the zero of the linear fit)")
-    c.add_argument("--band", type=float, nargs=2, default=(0.2, 0.8), metavar=("LO", "HI"),
+    c.add_argument("--band", type=fraction, nargs=2, default=(0.2, 0.8), metavar=("LO", "HI"),
                    help="fitted speed band, fractions of the largest speed (default: 0.2 0.8)")
-    c.add_argument("--profiles", type=int, default=5,
+    c.add_argument("--profiles", type=positive_int, default=5,
                    help="number of profile positions along the slope (default: 5)")
     c.add_argument("--force", action="store_true", help="overwrite existing outputs")
     c.set_defaults(func=run_calibrate)
@@ -55,6 +57,7 @@ def register(subparsers):
 def run_coarse_grain(args):
     import coarse_grain
 
+    check_out_dir(args.out)
     cg = coarse_grain.coarse_grain_trajectory(
         args.trajectory, args.out, kernel=args.kernel, width_d=args.width,
         spacing_d=args.spacing, window=args.window, stride=args.stride, n_blocks=args.blocks,

@@ -7,23 +7,31 @@ disks lie in the x-z plane of the fixed frame, written as the x-y plane).
 """
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import tempfile
 from pathlib import Path
 
+import numpy as np
+
+from runs.argcheck import check_out_file, int_range, positive_int
 from runs.stages import publish
 
-import numpy as np
+#: frames per second of a movie: GIF frame times are whole hundredths of a second
+FPS = int_range(1, 100)
 
 
 def register(subparsers):
-    p = subparsers.add_parser("export", help="write a trajectory as extended XYZ (OVITO, ASE)",
-                              description=__doc__.splitlines()[0])
+    p = subparsers.add_parser(
+        "export", help="write a trajectory as extended XYZ (OVITO, ASE)",
+        description="Write the present grains of a trajectory as extended XYZ (one block per "
+                    "frame: grain count, a comment line with Lattice, Properties, Time, pbc, "
+                    "then 'X x y z vx vy vz radius id' per grain in SI), for OVITO and ASE.")
     p.add_argument("trajectory", type=Path, metavar="TRAJECTORY")
     p.add_argument("--format", choices=("extxyz",), default="extxyz")
     p.add_argument("-o", "--out", type=Path, help="output file (default: beside the trajectory)")
-    p.add_argument("--stride", type=int, default=1, help="write every STRIDE-th frame")
+    p.add_argument("--stride", type=positive_int, default=1, help="write every STRIDE-th frame")
     p.add_argument("--force", action="store_true", help="overwrite an existing file")
     p.set_defaults(func=run_export)
 
@@ -36,21 +44,77 @@ def register(subparsers):
                    "beside the trajectory)")
     m.add_argument("--fields", type=Path, help="fields.h5 from coarse-graining, for the "
                    "surface and interface lines")
-    m.add_argument("--stride", type=int, default=1, help="render every STRIDE-th frame")
-    m.add_argument("--fps", type=int, default=15)
+    m.add_argument("--stride", type=positive_int, default=1, help="render every STRIDE-th frame")
+    m.add_argument("--fps", type=FPS, default=15, help="frames per second, 1 to 100 (default 15)")
     m.add_argument("--force", action="store_true", help="overwrite an existing file")
     m.set_defaults(func=run_movie)
 
 
 def _target(args, default_name):
-    out = args.out or args.trajectory.with_name(default_name)
-    if out.exists() and not args.force:
-        raise FileExistsError(f"{out} exists; pass --force to overwrite it")
-    if args.stride < 1:
-        from dem.errors import TrajectoryError
+    """The output file: its directory writable, not there already unless --force."""
+    if not args.trajectory.is_file():
+        _missing_input(args.trajectory, "trajectory")
+    return check_out_file(args.out or args.trajectory.with_name(default_name), args.force)
 
-        raise TrajectoryError(f"--stride must be >= 1, got {args.stride}")
-    return out
+
+def _missing_input(path, what):
+    import errno
+
+    if path.exists():
+        raise IsADirectoryError(errno.EISDIR, f"is a directory, not a {what} file", str(path))
+    raise FileNotFoundError(errno.ENOENT, f"no such {what} file", str(path))
+
+
+def check_fields_source(fields_path, trajectory):
+    """Refuse a ``fields.h5`` that was not coarse-grained from ``trajectory``.
+
+    The source path the fields record is not trusted either way (a run
+    directory may move; a trajectory rerun in place is another pile): the φ of
+    the first and the last snapshot are computed again from ``trajectory``'s
+    frames at those times with the recorded kernel, width and grid, and must
+    match the stored ones.
+
+    Raises
+    ------
+    coarse_grain.errors.CoarseGrainError
+        not a fields file, or made from another trajectory.
+    """
+    import h5netcdf
+
+    from coarse_grain.errors import CoarseGrainError
+
+    try:
+        with h5netcdf.File(fields_path, "r") as f:
+            method = json.loads(f.attrs["method"])
+            t = np.asarray(f.variables["t"][...], dtype=np.float64)
+            snaps = {k: np.asarray(f.variables["phi"][k], dtype=np.float64) for k in (0, -1)}
+    except (OSError, KeyError, IndexError, ValueError) as exc:
+        raise CoarseGrainError(f"{fields_path}: not a fields file of `avalanche coarse-grain` "
+                               f"({type(exc).__name__}: {exc})") from None
+    for k, stored in snaps.items():
+        again = _phi_at(trajectory, method, float(t[k]))
+        if again is None or again.shape != stored.shape or not np.allclose(
+                again, stored, rtol=1e-5, atol=1e-6):
+            raise CoarseGrainError(
+                f"{fields_path}: coarse-grained from another trajectory (recorded source "
+                f"{method.get('trajectory')}), not from {trajectory}: its packing fraction at "
+                f"t = {t[k]:.6g} s is not this trajectory's")
+
+
+def _phi_at(trajectory, method, time):
+    """φ (z, x) of ``trajectory``'s frame at ``time`` on the grid of ``method``; None if no frame."""
+    from coarse_grain.errors import CoarseGrainError
+    from coarse_grain.fields import KernelFields
+
+    x0, x1, z0, z1 = method["grid_extent_m"]
+    half = 0.5 * method["grid_spacing_m"]
+    cg = KernelFields(method["kernel"], width_d=method["kernel_width_d"],
+                      spacing_d=method["grid_spacing_d"], window=(time, time), n_blocks=1,
+                      extent=(x0, x1 + half, z0, z1 + half), max_snapshots=1)
+    try:
+        return cg.compute(trajectory).fields.phi[0]
+    except CoarseGrainError:       # no frame at that time: not this trajectory's record
+        return None
 
 
 def write_extxyz(reader, path, stride=1):
@@ -121,6 +185,8 @@ def run_movie(args):
     from dem.h5md import TrajectoryReader
 
     out = _target(args, "movie.gif")
+    if args.fields is not None and not args.fields.is_file():
+        _missing_input(args.fields, "fields")
     if out.suffix not in (".mp4", ".gif"):
         from dem.errors import TrajectoryError
 
@@ -128,6 +194,8 @@ def run_movie(args):
     if out.suffix == ".mp4" and shutil.which("ffmpeg") is None:
         raise FileNotFoundError("ffmpeg is needed for MP4 (apt-get install ffmpeg); "
                                 "or ask for a .gif")
+    if args.fields:
+        check_fields_source(args.fields, args.trajectory)
     overlay = _overlay_lines(args.fields) if args.fields else None
     with TrajectoryReader(args.trajectory) as tr:
         idx = list(range(0, tr.n_frames, args.stride))

@@ -4,6 +4,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from runs import scene_path
+from runs.argcheck import check_out_dir
 
 
 def register(subparsers):
@@ -25,6 +26,7 @@ def register(subparsers):
 def run(args):
     from runs.pipeline import run_pipeline
 
+    check_out_dir(args.out)
     res = run_pipeline(scene_path(args.scene), args.out, calibration=args.calibration,
                        force=args.force, progress=False if args.no_progress else None)
     for name, ran in res.ran.items():

@@ -4,6 +4,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from runs import scene_path
+from runs.argcheck import check_out_dir
 
 
 def register(subparsers):
@@ -45,7 +46,7 @@ def run(args):
     elif args.out is None:
         raise SceneError("give the output directory: -o DIR")
     else:
-        out = Path(args.out)
+        out = check_out_dir(Path(args.out))
     if args.from_trajectory is not None:
         import pymunk
 

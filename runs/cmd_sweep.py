@@ -3,6 +3,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from runs.argcheck import check_out_dir, positive_int
+
 
 def register(subparsers):
     p = subparsers.add_parser(
@@ -14,7 +16,7 @@ def register(subparsers):
     p.add_argument("sweep", type=Path, metavar="SWEEP", help="sweep file (TOML), or a bundled "
                    "sweep name (avalanche-length, drum-speed)")
     p.add_argument("-o", "--out", type=Path, help="output directory (default: out/sweeps/NAME)")
-    p.add_argument("--workers", type=int, default=2, help="local worker processes (default 2)")
+    p.add_argument("--workers", type=positive_int, default=2, help="local worker processes (default 2)")
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="address of a dask.distributed scheduler, e.g. tcp://host:8786")
     p.add_argument("--no-progress", action="store_true")
@@ -22,13 +24,12 @@ def register(subparsers):
 
 
 def run(args):
-    from runs.sweep import SweepError, run_sweep
+    from runs.sweep import run_sweep
 
     path = args.sweep
     if not path.exists() and path.suffix != ".toml":
         path = Path(__file__).resolve().parent / "sweeps" / f"{path}.toml"
-    if args.workers < 1:
-        raise SweepError(f"--workers must be >= 1, got {args.workers}")
+    check_out_dir(args.out)
     summary = run_sweep(path, args.out, workers=args.workers, scheduler=args.scheduler,
                         progress=False if args.no_progress else None)
     rows = summary["rows"]

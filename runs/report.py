@@ -10,13 +10,13 @@ from __future__ import annotations
 
 import base64
 import datetime
+import errno
 import html
 import json
-import os
-import tempfile
 from pathlib import Path
 
-from runs.stages import publish
+from dem.atomic import write_atomic
+from runs.argcheck import check_out_file
 
 
 def register(subparsers):
@@ -60,10 +60,19 @@ def _table(rows):
     return f"<table><tr><th>quantity</th><th>value</th><th>unit</th></tr>{body}</table>"
 
 
-def build_report(directory: Path) -> str:
+def _run_directory(directory):
+    """``directory`` if it is a directory; else the reason it is not, as an OSError."""
     directory = Path(directory)
-    if not directory.is_dir():
-        raise FileNotFoundError(2, "no such run directory", str(directory))
+    if directory.is_dir():
+        return directory
+    if directory.exists():
+        raise NotADirectoryError(errno.ENOTDIR, "exists and is not a directory (give a run "
+                                 "directory)", str(directory))
+    raise FileNotFoundError(errno.ENOENT, "no such run directory", str(directory))
+
+
+def build_report(directory: Path) -> str:
+    directory = _run_directory(directory)
     parts = [f"<h1>Run report: {html.escape(directory.name)}</h1>",
              f"<p>Directory <code>{html.escape(str(directory.resolve()))}</code>, page made "
              f"{datetime.datetime.now().isoformat(timespec='seconds')}.</p>"]
@@ -102,13 +111,9 @@ def build_report(directory: Path) -> str:
 
 
 def run(args):
-    out = args.out or args.directory / "report.html"
-    if out.exists() and not args.force:
-        raise FileExistsError(f"{out} exists; pass --force to overwrite it")
+    _run_directory(args.directory)
+    out = check_out_file(args.out or args.directory / "report.html", args.force)
     page = build_report(args.directory)
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.")
-    with os.fdopen(fd, "w", encoding="utf-8") as fh:
-        fh.write(page)
-    publish(tmp, out)
+    write_atomic(out, lambda fh: fh.write(page.encode("utf-8")), binary=True)
     print(f"wrote {out}")
     return 0
