@@ -44,7 +44,9 @@ def register(subparsers):
 def run(args) -> int:
     from continuum.errors import ContinuumError
     from continuum.runner import run_case
+    from runs.argcheck import check_out_dir
 
+    check_out_dir(args.out)  # a file in the way or an unwritable DIR: refused before solving
     geometry = {}
     if args.start is not None:
         if args.case != "drum":
