@@ -89,6 +89,19 @@ class Parameters:
         return out
 
 
+#: the entries of ``calibration.json`` (``coarse_grain.calibrate`` writes them all; the
+#: heap adds ``gamma0_flux``, a run with stresses ``mu_stress``); ``method`` is free-form
+CALIBRATION_KEYS = ("d", "g", "gamma0", "gamma0_dimensionless", "theta_dyn", "mu_dyn", "Gamma",
+                    "v_up", "theta_n", "gamma0_flux", "mu_stress")
+#: the fields of one entry, ``{"value": ..., "uncertainty": ..., "unit": ...}``
+ENTRY_FIELDS = ("value", "uncertainty", "unit")
+#: entries the continuum does not use: a number or null (not measured), any sign
+_CROSS_CHECKS = ("gamma0_flux", "mu_stress")
+#: relative tolerance of the consistency checks beyond the written rounding: the file's
+#: derived values are floats computed from the same measured ones (agreement to ~1e-15)
+REL_TOL = 1e-6
+
+
 def _value(cal, key, path):
     entry = cal[key]
     if isinstance(entry, dict):
@@ -98,27 +111,135 @@ def _value(cal, key, path):
     return float(entry)
 
 
-def from_calibration(cal: dict, path="calibration") -> Parameters:
-    """Parameters from the parsed content of ``calibration.json`` (see module doc)."""
+def _check_keys(cal, path):
+    """Unknown top-level keys (a misspelled one would be silently ignored) and entries."""
+    import difflib
+
+    known = CALIBRATION_KEYS + ("method",)
+    for key, entry in cal.items():
+        if key not in known:
+            close = difflib.get_close_matches(key, known, n=1, cutoff=0.6)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise ContinuumError(f"{path}: unknown key {key!r}{hint}; known: {', '.join(known)}")
+        if key == "method":
+            continue
+        if isinstance(entry, dict):
+            unc = entry.get("uncertainty")
+            if unc is not None and (isinstance(unc, bool) or not isinstance(unc, (int, float))
+                                    or not math.isfinite(unc) or unc < 0):
+                raise ContinuumError(f"{path}: {key}.uncertainty = {unc!r}; allowed: a finite "
+                                     "number >= 0, or null (not measured)")
+        if key in _CROSS_CHECKS:
+            value = entry.get("value") if isinstance(entry, dict) else entry
+            if value is not None:
+                _value(cal, key, path)
+
+
+def _check_ranges(get, path):
+    """Every used value positive and finite, the angles in (0°, 90°)."""
+    for key, v in get.items():
+        if key in ("theta_dyn", "theta_n"):
+            if not 0.0 < v < 90.0:
+                raise ContinuumError(f"{path}: {key} = {v!r} deg; allowed: 0 < {key} < 90")
+        elif key not in _CROSS_CHECKS and not v > 0.0:
+            raise ContinuumError(f"{path}: {key} = {v!r}; allowed: > 0")
+
+
+def _rounding(v):
+    """Half a unit in the last digit of ``v`` as written (the shortest repr of a float)."""
+    from decimal import Decimal
+
+    return 0.5 * 10.0 ** Decimal(repr(v)).as_tuple().exponent
+
+
+def _check_relation(path, key, get, relation, expected, inputs):
+    """Refuse ``get[key]`` unless it equals ``expected(get)`` within the rounding.
+
+    The allowance is the written rounding of ``get[key]`` plus the change of
+    ``expected`` when each of its measured ``inputs`` moves by its own written
+    rounding (a hand-written file: 33.4 for Γ = 33.38), and at least ``REL_TOL``
+    relative (files written by ``coarse_grain.calibrate``: every digit kept).
+    """
+    value, want = get[key], expected(get)
+    allowed = _rounding(value)
+    for name in inputs:
+        allowed += abs(expected(dict(get, **{name: get[name] + _rounding(get[name])})) - want)
+    allowed = max(allowed, REL_TOL * abs(want))
+    if not abs(value - want) <= allowed:
+        raise ContinuumError(
+            f"{path}: {key} = {value!r} contradicts {relation} = {want!r} (from "
+            f"{', '.join(inputs)}); they must agree within {allowed:.3g}")
+
+
+def _gamma0(c):
+    """Γ0 (1/s) from ``gamma0`` or ``gamma0_dimensionless`` of ``c`` (file units)."""
+    return c["gamma0"] if "gamma0" in c else c["gamma0_dimensionless"] * math.sqrt(c["g"] / c["d"])
+
+
+def _theta(c):
+    """θ_dyn (rad) from ``theta_dyn`` (deg) or ``mu_dyn`` of ``c``."""
+    return math.radians(c["theta_dyn"]) if "theta_dyn" in c else math.atan(c["mu_dyn"])
+
+
+def _relations(get):
+    """The section 4.1 relations among the keys present: (key, relation, function, inputs).
+
+    Γ0 and θ_dyn are the measured values; the others follow from them (and d, g).
+    """
+    g0 = "gamma0" if "gamma0" in get else "gamma0_dimensionless"
+    th = "theta_dyn" if "theta_dyn" in get else "mu_dyn"
+
+    def Gamma(c):
+        return _gamma0(c) * math.cos(_theta(c)) ** 2
+
+    if "Gamma" in get:
+        v_up = ("v_up", "g/Gamma", lambda c: c["g"] / c["Gamma"], ["Gamma"])
+    else:
+        v_up = ("v_up", f"g/({g0}·cos²({th}))", lambda c: c["g"] / Gamma(c), [g0, th])
+    out = [("gamma0_dimensionless", "gamma0·sqrt(d/g)",
+            lambda c: c["gamma0"] * math.sqrt(c["d"] / c["g"]), ["gamma0"]),
+           ("mu_dyn", "tan(theta_dyn)", lambda c: math.tan(math.radians(c["theta_dyn"])),
+            ["theta_dyn"]),
+           ("Gamma", f"{g0}·cos²({th})", Gamma, [g0, th]),
+           v_up,
+           ("theta_n", th if th == "theta_dyn" else "arctan(mu_dyn)",
+            lambda c: math.degrees(_theta(c)), [th])]
+    return [(k, rel, f, inputs) for k, rel, f, inputs in out
+            if k in get and all(i in get for i in inputs)]
+
+
+def check_calibration(cal, path="calibration") -> dict:
+    """Check the parsed ``calibration.json``; return its used values (file units).
+
+    Every key known, every used value a positive finite number, θ_dyn and θ_n in
+    (0°, 90°), and the values present consistent with each other (section 4.1):
+    Γ = Γ0·cos²θ_dyn, v_up = g/Γ, θ_n = θ_dyn, μ_dyn = tan θ_dyn and
+    Γ0·√(d/g) = ``gamma0_dimensionless`` (d and g the file's, or the defaults).
+    A contradiction is one :class:`ContinuumError` line naming both keys and values:
+    otherwise the loader's precedence (Γ and v_up over Γ0) would ignore one silently.
+    """
     if not isinstance(cal, dict):
         raise ContinuumError(f"{path}: expected a JSON object at the top level")
-    get = {k: _value(cal, k, path) for k in
-           ("d", "g", "gamma0", "gamma0_dimensionless", "theta_dyn", "mu_dyn", "Gamma",
-            "v_up", "theta_n") if k in cal}
-    d = get.get("d", D_DEFAULT)
-    g = get.get("g", G_DEFAULT)
-    if "gamma0" in get:
-        gamma0 = get["gamma0"]
-    elif "gamma0_dimensionless" in get:
-        gamma0 = get["gamma0_dimensionless"] * math.sqrt(g / d)
-    else:
+    _check_keys(cal, path)
+    get = {k: _value(cal, k, path) for k in CALIBRATION_KEYS
+           if k in cal and k not in _CROSS_CHECKS}
+    _check_ranges(get, path)
+    if "gamma0" not in get and "gamma0_dimensionless" not in get:
         raise ContinuumError(f"{path}: missing key 'gamma0' (or 'gamma0_dimensionless')")
-    if "theta_dyn" in get:
-        theta_dyn = math.radians(get["theta_dyn"])
-    elif "mu_dyn" in get:
-        theta_dyn = math.atan(get["mu_dyn"])
-    else:
+    if "theta_dyn" not in get and "mu_dyn" not in get:
         raise ContinuumError(f"{path}: missing key 'theta_dyn' (or 'mu_dyn')")
+    full = dict(dict(d=D_DEFAULT, g=G_DEFAULT), **get)
+    for key, relation, expected, inputs in _relations(get):
+        _check_relation(path, key, full, relation, expected, inputs)
+    return full
+
+
+def from_calibration(cal: dict, path="calibration") -> Parameters:
+    """Parameters from the parsed content of ``calibration.json`` (see module doc).
+
+    The file is checked first (:func:`check_calibration`).
+    """
+    get = check_calibration(cal, path)
     kw = {}
     if "Gamma" in get:
         kw["Gamma"] = get["Gamma"]
@@ -126,7 +247,8 @@ def from_calibration(cal: dict, path="calibration") -> Parameters:
         kw["v_up"] = get["v_up"]
     if "theta_n" in get:
         kw["theta_n"] = math.radians(get["theta_n"])
-    return Parameters(d=d, g=g, gamma0=gamma0, theta_dyn=theta_dyn, source=str(path), **kw)
+    return Parameters(d=get["d"], g=get["g"], gamma0=_gamma0(get), theta_dyn=_theta(get),
+                      source=str(path), **kw)
 
 
 def load_calibration(path) -> Parameters:
