@@ -16,10 +16,14 @@ This module is the only one that writes or reads it. The tree::
      \\-- z_s, z_i, h, R, R_perp, theta: Float[t][x] per frame, and *_mean: Float[x]
 
 Every variable carries ``units`` (CF) and ``unit`` (the suite's convention).
+The (t or block, z, x) fields are stored one frame (block) per chunk, the
+(t, x) series and the 2-D means in one chunk each, all deflated
+(``COMPRESSION``); the 1-D variables are stored plain.
 ``xarray.open_dataset(path, engine="h5netcdf")`` opens it.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import tempfile
@@ -64,59 +68,107 @@ def _atomic_path(path):
     return Path(tmp)
 
 
-def write_fields(fields: FieldSet, path):
-    """Write ``fields`` to ``path`` atomically (a temporary file, then os.replace)."""
-    import h5netcdf
+def _fsync(path):
+    """Push a file (or a folder's entries) to the disk."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
+
+@contextlib.contextmanager
+def _atomic(path):
+    """Yield a temporary file beside ``path``; once written, fsync it and rename it to ``path``.
+
+    The folder is made if missing. On an error the temporary file is removed
+    and an existing ``path`` is left as it was.
+    """
     path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = _atomic_path(path)
     try:
-        with h5netcdf.File(tmp, "w") as f:
-            f.attrs["title"] = "coarse-grained granular fields (granular-surface-flows)"
-            f.attrs["Conventions"] = "CF-1.8"
-            f.attrs["geometry"] = json.dumps(fields.geometry)
-            f.attrs["method"] = json.dumps(_jsonable(fields.method))
-            nb = fields.n_blocks
-            f.dimensions = {"t": len(fields.t), "z": len(fields.z), "x": len(fields.x),
-                            "block": nb}
-
-            def var(name, dims, data, unit, long_name=None, dtype=None):
-                v = f.create_variable(name, dims, data=np.asarray(data, dtype=dtype))
-                v.attrs["units"] = unit
-                v.attrs["unit"] = unit
-                if long_name:
-                    v.attrs["long_name"] = long_name
-                return v
-
-            var("t", ("t",), fields.t, "s", "time", np.float64)
-            var("z", ("z",), fields.z, "m", "height, fixed frame", np.float64)
-            var("x", ("x",), fields.x, "m", "horizontal position, fixed frame (uphill +x)",
-                np.float64)
-            f.create_variable("block", ("block",), data=np.arange(nb, dtype=np.int32))
-            for name, (unit, ln) in _FRAMES.items():
-                var(name, ("t", "z", "x"), getattr(fields, name), unit, ln, np.float32)
-            for name, (unit, ln) in _MEANS.items():
-                var(name, ("z", "x"), getattr(fields, name), unit, ln, np.float64)
-            for name, unit in _BLOCKS.items():
-                var(name, ("block", "z", "x"), getattr(fields, name), unit,
-                    "mean over a time block", np.float64)
-            if fields.stress is not None:
-                for k, v in fields.stress.items():
-                    var(f"sigma_{k}", ("z", "x"), v, "Pa m",
-                        f"stress {k} (kinetic + contact), tension positive", np.float64)
-                    var(f"sigma_{k}_block", ("block", "z", "x"), fields.stress_block[k],
-                        "Pa m", "mean over a time block", np.float64)
-            if fields.layer:
-                for name, (unit, ln) in _LAYER.items():
-                    if name in fields.layer:
-                        var(name, ("t", "x"), fields.layer[name], unit, ln, np.float64)
-                    if name + "_mean" in fields.layer:
-                        var(name + "_mean", ("x",), fields.layer[name + "_mean"], unit,
-                            ln + ", from the time-averaged fields", np.float64)
+        yield tmp
+        _fsync(tmp)
         os.replace(tmp, path)
+        with contextlib.suppress(OSError):
+            _fsync(path.parent)
     finally:
         if tmp.exists():
             tmp.unlink()
+
+
+#: HDF5 filter of every variable with a time or block axis and of the 2-D means:
+#: deflate (gzip) with byte shuffling, which every netCDF-4 reader has (lzf is
+#: h5py's own). On drum-small (151 frames of 109 x 109 nodes, medians of 3) level 4
+#: cut fields.h5 from 24.4 MB to 8.8 MB, its write from 0.12 s to 0.48 s and its
+#: read from 0.05 s to 0.20 s; level 1 gave 9.0 MB, level 9 8.6 MB for a 2.3 s
+#: write (the velocities' float32 noise does not deflate further, losslessly).
+COMPRESSION = dict(compression="gzip", compression_opts=4, shuffle=True)
+
+
+def _storage(dims, shape):
+    """Chunking and compression of a variable: one chunk per frame (or block) of a field."""
+    if len(dims) < 2 or 0 in shape:
+        return {}
+    if len(dims) == 3:                 # (t or block, z, x): one frame per chunk
+        return dict(COMPRESSION, chunks=(1, *shape[1:]))
+    return dict(COMPRESSION, chunks=tuple(shape))   # (t, x) series and (z, x) means: small
+
+
+def write_fields(fields: FieldSet, path):
+    """Write ``fields`` to ``path``: all or nothing (``_atomic``), compressed; the path.
+
+    Per-frame and per-block fields are stored one frame per chunk, deflated
+    (``COMPRESSION``), so a reader of one frame inflates one frame. JSON
+    attributes (geometry, method) follow :func:`write_json`'s policy.
+    """
+    import h5netcdf
+
+    path = Path(path)
+    with _atomic(path) as tmp, h5netcdf.File(tmp, "w") as f:
+        f.attrs["title"] = "coarse-grained granular fields (granular-surface-flows)"
+        f.attrs["Conventions"] = "CF-1.8"
+        f.attrs["geometry"] = _dumps(fields.geometry)
+        f.attrs["method"] = _dumps(fields.method)
+        nb = fields.n_blocks
+        f.dimensions = {"t": len(fields.t), "z": len(fields.z), "x": len(fields.x),
+                        "block": nb}
+
+        def var(name, dims, data, unit, long_name=None, dtype=None):
+            data = np.asarray(data, dtype=dtype)
+            v = f.create_variable(name, dims, data=data, **_storage(dims, data.shape))
+            v.attrs["units"] = unit
+            v.attrs["unit"] = unit
+            if long_name:
+                v.attrs["long_name"] = long_name
+            return v
+
+        var("t", ("t",), fields.t, "s", "time", np.float64)
+        var("z", ("z",), fields.z, "m", "height, fixed frame", np.float64)
+        var("x", ("x",), fields.x, "m", "horizontal position, fixed frame (uphill +x)",
+            np.float64)
+        f.create_variable("block", ("block",), data=np.arange(nb, dtype=np.int32))
+        for name, (unit, ln) in _FRAMES.items():
+            var(name, ("t", "z", "x"), getattr(fields, name), unit, ln, np.float32)
+        for name, (unit, ln) in _MEANS.items():
+            var(name, ("z", "x"), getattr(fields, name), unit, ln, np.float64)
+        for name, unit in _BLOCKS.items():
+            var(name, ("block", "z", "x"), getattr(fields, name), unit,
+                "mean over a time block", np.float64)
+        if fields.stress is not None:
+            for k, v in fields.stress.items():
+                var(f"sigma_{k}", ("z", "x"), v, "Pa m",
+                    f"stress {k} (kinetic + contact), tension positive", np.float64)
+                var(f"sigma_{k}_block", ("block", "z", "x"), fields.stress_block[k],
+                    "Pa m", "mean over a time block", np.float64)
+        if fields.layer:
+            for name, (unit, ln) in _LAYER.items():
+                if name in fields.layer:
+                    var(name, ("t", "x"), fields.layer[name], unit, ln, np.float64)
+                if name + "_mean" in fields.layer:
+                    var(name + "_mean", ("x",), fields.layer[name + "_mean"], unit,
+                        ln + ", from the time-averaged fields", np.float64)
     return path
 
 
@@ -160,21 +212,28 @@ def read_fields(path) -> FieldSet:
 
 
 def write_json(obj, path):
-    """Write JSON atomically (a temporary file, then os.replace)."""
+    """Write ``obj`` as JSON to ``path``: all or nothing, synced to the disk; the path.
+
+    A temporary file beside ``path``, fsync, rename (``_atomic``). NaN and
+    ±inf are written as ``null``, meaning "not measured / undefined" (the JSON
+    standard has no NaN); numpy values as plain numbers and lists. The same
+    policy as ``dem.atomic.write_json_atomic`` and ``continuum.io.write_json``.
+    """
     path = Path(path)
-    tmp = _atomic_path(path)
-    try:
-        with open(tmp, "w") as fh:
-            json.dump(_jsonable(obj), fh, indent=2, allow_nan=False)
-            fh.write("\n")
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    ready = _jsonable(obj)
+    with _atomic(path) as tmp, open(tmp, "w") as fh:
+        json.dump(ready, fh, indent=2, allow_nan=False)
+        fh.write("\n")
     return path
 
 
+def _dumps(obj):
+    """JSON text under :func:`write_json`'s policy (NaN and ±inf as ``null``)."""
+    return json.dumps(_jsonable(obj), allow_nan=False)
+
+
 def _jsonable(obj):
+    """``obj`` with NaN and ±inf as ``None`` and numpy values as Python ones."""
     from coarse_grain.calibrate import _clean
 
     return _clean(obj)

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import tempfile
 from pathlib import Path
@@ -37,18 +38,21 @@ VARIABLES = {
 
 
 @contextlib.contextmanager
-def _atomic(path, suffix):
-    """Yield a temporary file name beside ``path``; rename it to ``path`` once written.
+def _atomic(path, suffix=".tmp"):
+    """Yield a temporary file name beside ``path``; once written, fsync it and rename it to ``path``.
 
-    The file gets the usual permissions (``tempfile.mkstemp`` makes it readable
-    by its owner only); on an error it is removed and ``path`` is left alone.
+    The folder is made if missing; the file gets the usual permissions
+    (``tempfile.mkstemp`` makes it readable by its owner only); after the
+    rename the folder is synced too. On an error the temporary file is removed
+    and an existing ``path`` is left as it was.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}-", suffix=suffix, dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
     os.close(fd)
     try:
         yield tmp
+        _fsync(tmp)
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)
@@ -57,6 +61,39 @@ def _atomic(path, suffix):
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+    with contextlib.suppress(OSError):
+        _fsync(path.parent)
+
+
+def _fsync(path):
+    """Push a file (or a folder's entries) to the disk."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def json_ready(obj):
+    """``obj`` with NaN and ±inf as ``None`` and numpy values as Python ones.
+
+    ``None`` stands for "not measured / undefined" (the JSON standard has no
+    NaN); dict keys become strings, tuples and arrays lists.
+    """
+    if isinstance(obj, dict):
+        return {str(k): json_ready(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_ready(v) for v in obj]
+    if hasattr(obj, "tolist") and callable(obj.tolist):  # numpy arrays and scalars
+        return json_ready(obj.tolist())
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    return obj
+
+
+def _dumps(obj):
+    """JSON text under :func:`write_json`'s policy (for the solution's attributes)."""
+    return json.dumps(json_ready(obj), allow_nan=False)
 
 
 def _version():
@@ -72,7 +109,7 @@ def write_solution(path, result) -> Path:
     import h5netcdf
 
     path = Path(path)
-    with _atomic(path, ".h5.tmp") as tmp:
+    with _atomic(path) as tmp:
         with h5netcdf.File(tmp, "w") as f:
             f.dimensions = {"t": len(result.t), "x": len(result.x)}
             for name, data, unit, long in (("t", result.t, "s", "time"),
@@ -91,8 +128,8 @@ def write_solution(path, result) -> Path:
                 scheme=result.scheme, cfl=float(result.cfl), small_slope=int(result.small_slope),
                 n_cells=int(len(result.x)), steps=int(result.steps),
                 wall_time_s=float(result.wall_time),
-                parameters=json.dumps(result.params.as_dict()),
-                info=json.dumps(result.info, default=float), description=result.description,
+                parameters=_dumps(result.params.as_dict()),
+                info=_dumps(result.info), description=result.description,
                 code_version=_version(), Conventions="CF-1.8")
     return path
 
@@ -110,10 +147,17 @@ def read_solution(path) -> dict:
 
 
 def write_json(path, obj) -> Path:
-    """Write JSON atomically (temp file, then os.replace)."""
+    """Write ``obj`` as JSON to ``path``: all or nothing, synced to the disk; the path.
+
+    A temporary file beside ``path``, fsync, rename (``_atomic``). NaN and
+    ±inf are written as ``null``, meaning "not measured / undefined" (the JSON
+    standard has no NaN); numpy values as plain numbers and lists. The same
+    policy as ``dem.atomic.write_json_atomic`` and ``coarse_grain.io.write_json``.
+    """
     path = Path(path)
-    with _atomic(path, ".json.tmp") as tmp, open(tmp, "w") as fh:
-        json.dump(obj, fh, indent=2, default=float)
+    ready = json_ready(obj)
+    with _atomic(path) as tmp, open(tmp, "w") as fh:
+        json.dump(ready, fh, indent=2, allow_nan=False)
         fh.write("\n")
     return path
 

@@ -1,7 +1,18 @@
-"""Files of the DEM stage written whole or not at all: a temporary file, then a rename."""
+"""Files of the DEM stage written whole or not at all: a temporary file, then a rename.
+
+JSON policy (the same in every stage's writer: ``dem.atomic.write_json_atomic``,
+``coarse_grain.io.write_json``, ``continuum.io.write_json``, and
+``runs.stages.write_json_atomic``, which uses this one): the JSON standard has no
+NaN or Infinity, so a non-finite number is written as ``null``, meaning *not
+measured / undefined* (a fit that could not be made, an empty window, a ratio
+with nothing below it). Readers take ``null`` as "no value", never as zero.
+numpy scalars and arrays are written as plain numbers and lists.
+"""
 from __future__ import annotations
 
 import contextlib
+import json
+import math
 import os
 import tempfile
 from pathlib import Path
@@ -13,6 +24,7 @@ def write_atomic(path, write, *, binary=False, sync=False):
     The file gets the usual permissions (``0o666`` less the umask). With
     ``sync`` the data and the rename are also pushed to the disk (fsync of the
     file and of its directory), so a power cut leaves the old file or the new one.
+    On an error the temporary file is removed and ``path`` is left as it was.
     """
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -37,3 +49,46 @@ def write_atomic(path, write, *, binary=False, sync=False):
                 os.fsync(dfd)
             finally:
                 os.close(dfd)
+
+
+def json_ready(obj):
+    """``obj`` with non-finite numbers as ``None`` and numpy values as Python ones (module doc).
+
+    Dict keys become strings; tuples and arrays become lists. Other objects are
+    returned as they are (``json`` then refuses what it cannot write).
+    """
+    if isinstance(obj, dict):
+        return {str(k): json_ready(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_ready(v) for v in obj]
+    if hasattr(obj, "tolist") and callable(obj.tolist):  # numpy arrays and scalars
+        return json_ready(obj.tolist())
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    return obj
+
+
+def dumps_json(obj, **kwargs) -> str:
+    """JSON text of ``obj`` under the module's policy (NaN and ±inf as ``null``)."""
+    return json.dumps(json_ready(obj), allow_nan=False, **kwargs)
+
+
+def write_json_atomic(path, data):
+    """Write ``data`` as JSON to ``path``: all or nothing, synced to the disk.
+
+    A temporary file beside ``path`` (the folder is made if missing), fsync,
+    rename, fsync of the folder; on an error the temporary file is removed and
+    an existing ``path`` is untouched. NaN and ±inf are written as ``null``
+    ("not measured / undefined"); numpy values as plain numbers (module doc).
+    Returns the path.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    ready = json_ready(data)
+
+    def write(fh):
+        json.dump(ready, fh, indent=2, allow_nan=False)
+        fh.write("\n")
+
+    write_atomic(path, write, sync=True)
+    return path

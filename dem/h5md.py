@@ -59,13 +59,13 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import json
 import os
 from pathlib import Path
 
 import h5py
 import numpy as np
 
+from dem.atomic import dumps_json
 from dem.errors import TrajectoryError
 
 H5MD_VERSION = (1, 1)
@@ -382,7 +382,7 @@ def _write_attrs(group, params):
         elif val is None:
             continue
         elif isinstance(val, (list, tuple)):
-            group.attrs[key] = json.dumps(list(val))
+            group.attrs[key] = dumps_json(list(val))   # NaN and ±inf as null
         else:
             group.attrs[key] = val
 

@@ -16,7 +16,6 @@ frame is written: the slots are compacted then, and the builder's
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import platform
 import signal
@@ -29,7 +28,7 @@ import numpy as np
 import pymunk
 
 from dem import avalanche, checkpoint, drum, heap
-from dem.atomic import write_atomic
+from dem.atomic import dumps_json, write_json_atomic
 from dem.engine import (BEAD_MASS_FACTOR, BodyReader, ContactReader, GrainSlots, Watchdog,
                         kinetic_energy, max_overlap)
 from dem.errors import CheckpointError
@@ -91,15 +90,6 @@ def versions():
     return dict(suite_version=suite, pymunk_version=pymunk.version,
                 chipmunk_version=pymunk.chipmunk_version, numpy_version=np.__version__,
                 python_version=platform.python_version())
-
-
-def write_json_atomic(path, data):
-    """Write JSON to ``path`` through a temporary file and a rename."""
-    def write(fh):
-        json.dump(data, fh, indent=2, allow_nan=True)
-        fh.write("\n")
-
-    write_atomic(path, write)
 
 
 class _Loop:
@@ -249,7 +239,7 @@ class RunState:
         """The trajectory writer's arguments, fixed now (variable runs: the capacity too)."""
         scene, setup, slots, dt, tau = self.scene, self.setup, self.slots, self.dt, self.scene.tau
         eng = scene.engine
-        params = dict(scene_text=scene.text, scene_changes=json.dumps(scene.changes),
+        params = dict(scene_text=scene.text, scene_changes=dumps_json(scene.changes),
                       scene_file=str(scene.path), scene_name=scene.name,
                       seed=scene.scene.seed, kind=scene.scene.kind, threads=eng.threads,
                       solver=eng.solver, dt=dt * tau, dt_tau=dt, tau=tau,
@@ -481,7 +471,7 @@ class _Driver:
                        checkpoints=st.n_checkpoints)
         if st.variable:
             summary.update(inserted=st.slots.inserted, removed=st.slots.removed,
-                           phases=json.dumps(st.phase_log))
+                           phases=dumps_json(st.phase_log))
         self.writer.close(summary)
 
     def result(self):

@@ -23,7 +23,7 @@ import subprocess
 import tempfile
 from pathlib import Path
 
-from dem.atomic import write_atomic
+from dem.atomic import write_json_atomic
 
 ROOT = Path(__file__).resolve().parents[1]
 REFERENCE = ROOT / "tests" / "regression" / "reference.json"
@@ -149,8 +149,7 @@ def regenerate(scenes=tuple(FIGURES), workers=2, path=REFERENCE):
         entries[s] = entry
     old = json.loads(path.read_text()) if path.exists() else None
     ref = merged_reference(old, entries, _provenance())
-    path.parent.mkdir(parents=True, exist_ok=True)
-    write_atomic(path, lambda fh: fh.write(json.dumps(ref, indent=2) + "\n"))
+    write_json_atomic(path, ref)          # a figure no seed measured: null
     return ref
 
 

@@ -12,8 +12,12 @@ import dataclasses
 import hashlib
 import json
 import os
-import tempfile
 from pathlib import Path
+
+# the suite's JSON writer for the composition layer: the DEM stage's (all or nothing,
+# synced; NaN and ±inf written as null, "not measured / undefined")
+from dem.atomic import write_json_atomic  # noqa: F401  (re-exported)
+
 
 def stage_file(name):
     """The record a stage leaves beside its outputs (stages may share a directory)."""
@@ -38,36 +42,6 @@ def publish(tmp, path):
     os.umask(umask)
     os.chmod(tmp, 0o666 & ~umask)
     os.replace(tmp, path)
-
-
-def write_json_atomic(path, data):
-    """JSON through a temporary file and a rename (NaN written as null)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(_finite(data), fh, indent=2)
-            fh.write("\n")
-        publish(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def _finite(obj):
-    import math
-
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_finite(v) for v in obj]
-    if hasattr(obj, "item") and callable(obj.item):  # numpy scalars
-        return _finite(obj.item())
-    return obj
 
 
 @dataclasses.dataclass

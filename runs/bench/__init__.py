@@ -31,11 +31,6 @@ def run_module(module, argv=None):
 
 def write_result(out_dir, name, result):
     """Write a benchmark's ``result`` (JSON-able, numpy floats allowed) as ``out_dir/name``; its path."""
-    import json
+    from runs.stages import write_json_atomic   # NaN and ±inf written as null
 
-    from dem.atomic import write_atomic
-
-    path = Path(out_dir) / name
-    path.parent.mkdir(parents=True, exist_ok=True)
-    write_atomic(path, lambda fh: fh.write(json.dumps(result, indent=2, default=float) + "\n"))
-    return path
+    return write_json_atomic(Path(out_dir) / name, result)
