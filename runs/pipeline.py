@@ -12,7 +12,12 @@
 Each stage is cached (:mod:`runs.stages`): rerunning with the same scene,
 settings and suite version skips it. A ``calibration`` file from another run
 replaces this run's own calibration for the continuum stage (calibrate on one
-scene, predict another).
+scene, predict another). Without one, a heap or an avalanche is predicted with the
+calibration of a bundled drum chosen by :func:`calibration_scene` from the scene's
+contents (its size and its grains), run beside it (``out/../<drum name>``); the
+table, ``comparison.json`` (``calibration_scene``) and :class:`PipelineResult` name it.
+Every input (scene, calibration file, output directories, the drum's materials) is
+checked before the first stage runs and before any directory is made.
 """
 from __future__ import annotations
 
@@ -41,13 +46,20 @@ class PipelineResult:
     out: Path
     comparison: dict
     ran: dict           # stage -> bool (False: skipped, current)
-    wall_time: float
+    wall_time: float    # s, the whole call: the calibration drum's run included
     table: str
+    #: the run that calibrated this one: name, path (scene file), run (directory),
+    #: ran (whether any of its stages ran), wall_time (s); None with a calibration file
+    calibration_run: dict | None = None
 
 
 def build_stages(scene, out, *, calibration=None, cg_options=None, continuum_options=None,
-                 progress=False):
-    """The stages of ``scene`` under ``out`` (nothing runs yet)."""
+                 progress=False, calibration_scene=None):
+    """The stages of ``scene`` under ``out`` (nothing runs yet).
+
+    ``calibration_scene``: what ``comparison.json`` and the table say of where the
+    calibration comes from (:func:`calibration_record`); None: a calibration file.
+    """
     import coarse_grain
     import continuum
     import dem
@@ -100,14 +112,19 @@ def build_stages(scene, out, *, calibration=None, cg_options=None, continuum_opt
     cont = Stage("continuum", out / "continuum", cont_settings, ("solution.h5",), run_cont,
                  (cal, cg) if kind == "avalanche" else (cal,))
 
+    if calibration is None:   # a drum on its own run
+        calibration_scene = calibration_record(scene, out)
+
     def run_compare(d):
         from runs import compare
 
-        return compare.COMPARISONS[kind](cg.directory, cont.directory, cal_file, d,
-                                         scene=scene)
+        res = compare.COMPARISONS[kind](cg.directory, cont.directory, cal_file, d,
+                                        scene=scene)
+        _note_calibration_scene(d, calibration_scene)
+        return res
 
-    cmp_ = Stage("compare", out / "report", {}, ("comparison.json", "comparison.png"),
-                 run_compare, (cg, cal, cont))
+    cmp_ = Stage("compare", out / "report", dict(calibration_scene=calibration_scene),
+                 ("comparison.json", "comparison.png"), run_compare, (cg, cal, cont))
     return [sim, cg, cal, cont, cmp_]
 
 
@@ -148,11 +165,87 @@ def _continuum_geometry(scene):
     raise NotImplementedError(f"no continuum counterpart for scene kind {scene.scene.kind!r}")
 
 
+#: the bundled drums a heap or an avalanche is calibrated on, one per size class: the
+#: class of ``drum<suffix>`` is that of the bundled ``heap<suffix>``, ``avalanche<suffix>``
+CALIBRATION_DRUMS = ("drum-small", "drum")
+
+#: what the scene and its calibration drum must share: the grains, their contacts with
+#: the walls and gravity (Γ0 and θ_dyn are properties of these)
+MATERIAL_KEYS = (("grains", "diameter"), ("grains", "size_min"), ("grains", "size_max"),
+                 ("grains", "density"), ("grains", "friction"), ("grains", "restitution"),
+                 ("walls", "friction"), ("walls", "restitution"), ("run", "g"))
+
+
+def _bundled(name):
+    from dem.scene import load_scene
+    from runs import SCENES
+
+    return load_scene(SCENES / f"{name}.toml")
+
+
+def size_class_drum(scene):
+    """The bundled drum of the size class of ``scene`` (a heap or an avalanche).
+
+    The class is the bundled scene of the same kind (``heap-small``, ``heap``...)
+    whose ``length_d`` is nearest to the scene's in log size.
+    """
+    kind = scene.scene.kind
+    length = getattr(scene, kind).length_d
+
+    def distance(drum):
+        ref = _bundled(kind + drum[len("drum"):])
+        return abs(math.log(length / getattr(ref, kind).length_d))
+
+    return min(CALIBRATION_DRUMS, key=distance)
+
+
+def check_same_materials(scene, drum):
+    """Refuse (one :class:`~dem.errors.SceneError` line) a drum of other grains than ``scene``'s."""
+    from dem.errors import SceneError
+
+    for table, key in MATERIAL_KEYS:
+        mine, its = getattr(getattr(scene, table), key), getattr(getattr(drum, table), key)
+        if not math.isclose(mine, its, rel_tol=1e-12):
+            raise SceneError(
+                f"{scene.path or scene.name}: {table}.{key} = {mine:g} differs from the "
+                f"calibration drum {drum.path} ({its:g}); no bundled drum has this scene's "
+                "grains: calibrate on a drum scene of the same grains (avalanche run DRUM.toml) "
+                "and pass --calibration DRUM_OUT/cg/calibration.json")
+
+
 def calibration_scene(scene):
-    """The drum whose calibration predicts ``scene`` (heap, avalanche): same size class."""
+    """The path of the bundled drum whose calibration predicts ``scene`` (heap, avalanche).
+
+    Chosen from the scene's contents, never its file name: the drum of its size
+    class (:func:`size_class_drum`), whose materials must be the scene's
+    (:data:`MATERIAL_KEYS`, else a :class:`~dem.errors.SceneError`).
+    """
+    from dem.scene import load_scene
     from runs import scene_path
 
-    return scene_path("drum-small" if scene.name.endswith("-small") else "drum")
+    path = scene_path(size_class_drum(scene))
+    check_same_materials(scene, load_scene(path))
+    return path
+
+
+def calibration_record(drum, drum_out):
+    """What ``comparison.json`` says of the scene a calibration comes from."""
+    return dict(name=drum.name, path=str(drum.path), run=str(drum_out))
+
+
+def _note_calibration_scene(report, record):
+    """Add ``calibration_scene`` to the comparison and a line to the table."""
+    import json
+
+    from runs.stages import write_json_atomic
+
+    path = Path(report) / "comparison.json"
+    write_json_atomic(path, dict(json.loads(path.read_text()), calibration_scene=record))
+    table = Path(report) / "table.txt"
+    if table.exists():
+        line = (f"calibration: from the run of {record['name']} ({record['path']}) in "
+                f"{record['run']}" if record else "calibration: from a calibration file")
+        table.write_text(table.read_text().rstrip("\n") + "\n" + line + "\n")
 
 
 class _locked:
@@ -175,44 +268,91 @@ class _locked:
         self._fh.close()
 
 
+def check_inputs(scene, out, calibration=None, calibrate_on=None):
+    """Check every input of :func:`run_pipeline`; nothing is created.
+
+    The scene (a path is loaded), the calibration file (parsed and checked,
+    :func:`continuum.load_calibration`), the output directory and, for a heap or
+    an avalanche without a file, the calibration drum (its materials) and its
+    output directory. Returns (scene, out, drum scene or None, drum's directory or None).
+    """
+    from dem.errors import SceneError
+    from dem.scene import Scene, load_scene
+    from runs.argcheck import check_out_dir
+
+    if not isinstance(scene, Scene):
+        scene = load_scene(scene)
+    _continuum_geometry(scene)     # a kind without a continuum counterpart
+    out = Path(out) if out is not None else Path("out") / scene.name
+    if calibration is not None:
+        import continuum
+
+        if not Path(calibration).is_file():
+            raise FileNotFoundError(2, "no such calibration file", str(calibration))
+        continuum.load_calibration(calibration)
+    check_out_dir(out)
+    if calibration is not None or scene.scene.kind == "drum":
+        return scene, out, None, None
+    if calibrate_on is None:
+        drum = load_scene(calibration_scene(scene))
+    else:
+        drum = calibrate_on if isinstance(calibrate_on, Scene) else load_scene(calibrate_on)
+        if drum.scene.kind != "drum":
+            raise SceneError(f"{drum.path}: a {scene.scene.kind} is calibrated on a drum scene, "
+                             f"not a {drum.scene.kind}")
+        check_same_materials(scene, drum)
+    drum_out = out.parent / drum.name
+    if drum_out.resolve() == out.resolve():
+        raise FileExistsError(17, f"is where the calibration drum {drum.name} runs; choose "
+                                  "another output directory", str(out))
+    check_out_dir(drum_out)
+    return scene, out, drum, drum_out
+
+
 def run_pipeline(scene, out=None, *, calibration=None, force=False, progress=None,
-                 cg_options=None, continuum_options=None) -> PipelineResult:
-    """Run (or skip, when current) every stage of ``scene``; return the comparison."""
+                 cg_options=None, continuum_options=None, calibrate_on=None) -> PipelineResult:
+    """Run (or skip, when current) every stage of ``scene``; return the comparison.
+
+    ``calibrate_on``: the drum scene (path or Scene) that calibrates a heap or an
+    avalanche instead of :func:`calibration_scene`'s choice (a sweep keeps one for
+    all its tasks). Every input is checked first (:func:`check_inputs`).
+    """
+    import json
     import sys
 
     from tqdm import tqdm
 
-    from dem.scene import Scene, load_scene
-
-    if not isinstance(scene, Scene):
-        scene = load_scene(scene)
-    out = Path(out) if out is not None else Path("out") / scene.name
-    if calibration is not None and not Path(calibration).is_file():
-        raise FileNotFoundError(2, "no such calibration file", str(calibration))
+    scene, out, drum, drum_out = check_inputs(scene, out, calibration, calibrate_on)
     show = sys.stderr.isatty() if progress is None else progress
-    if calibration is None and scene.scene.kind != "drum":
+    t0 = time.perf_counter()
+    record = calibration_record(drum, drum_out) if drum is not None else None
+    calibration_run = None
+    if drum is not None:
         # calibrate on the drum, predict this scene (DESIGN.md): the drum's own run,
         # beside this one and cached like any run
-        drum = load_scene(calibration_scene(scene))
-        drum_out = out.parent / drum.name
         drum_out.parent.mkdir(parents=True, exist_ok=True)
         # tasks of a sweep share it: the first runs it, the others wait and skip it
         with _locked(drum_out.parent / f".{drum.name}.lock"):
             drum_run = run_pipeline(drum, drum_out, force=False, progress=progress)
         calibration = drum_run.out / "cg" / "calibration.json"
+        calibration_run = dict(record, ran=any(drum_run.ran.values()),
+                               wall_time=drum_run.wall_time)
     stages = build_stages(scene, out, calibration=calibration, cg_options=cg_options,
-                          continuum_options=continuum_options, progress=show)
+                          continuum_options=continuum_options, progress=show,
+                          calibration_scene=record)
     ran = {}
-    t0 = time.perf_counter()
     with tqdm(total=len(stages), unit="stage", disable=not show, desc=scene.name,
               position=0) as bar:
         for st in stages:
             bar.set_description(f"{scene.name}: {st.name}")
             ran[st.name], _ = st.execute(force=force)
             bar.update(1)
-    import json
-
     comparison = json.loads((out / "report" / "comparison.json").read_text())
-    table = (out / "report" / "table.txt").read_text()
+    table = (out / "report" / "table.txt").read_text().rstrip("\n")
+    if calibration_run:
+        state = "ran" if calibration_run["ran"] else "skipped (up to date)"
+        table += (f"\ncalibration drum run: {state}, {calibration_run['wall_time']:.1f} s "
+                  "(in the total)")
     return PipelineResult(out=out, comparison=comparison, ran=ran,
-                          wall_time=time.perf_counter() - t0, table=table)
+                          wall_time=time.perf_counter() - t0, table=table,
+                          calibration_run=calibration_run)
