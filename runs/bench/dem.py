@@ -32,13 +32,14 @@ from pathlib import Path
 
 import numpy as np
 
-DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "dem"
 
 
 def add_arguments(parser):
     parser.add_argument("--quick", action="store_true",
                         help="small drum and short runs (a couple of minutes)")
-    parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="results directory")
+    from runs.bench import add_out_arguments
+
+    add_out_arguments(parser, "dem", "bench_dem.json")
     parser.add_argument("--parts", default="size,knobs,averaging,checkpoint",
                         help="comma-separated parts to run (size, knobs, averaging, checkpoint)")
     parser.add_argument("--seeds", type=int, nargs="+", default=None,
@@ -119,6 +120,9 @@ def run(args):
 
     parts = set(args.parts.split(","))
     base = load_scene(SCENES / ("drum-small.toml" if args.quick else "drum.toml"))
+    from runs.bench import prepare_out
+
+    args.out = prepare_out(args, "dem", "bench_dem.json")
     args.out.mkdir(parents=True, exist_ok=True)
     tmp = tempfile.mkdtemp(prefix="bench-dem-")
     report = dict(scene=str(base.path), quick=bool(args.quick), size=[], knobs=[], averaging=[],
