@@ -33,7 +33,6 @@ from pathlib import Path
 import numpy as np
 
 
-
 def add_arguments(parser):
     parser.add_argument("--quick", action="store_true",
                         help="small drum and short runs (a couple of minutes)")
