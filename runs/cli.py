@@ -102,14 +102,20 @@ def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     created = missing_dirs(getattr(args, "out", None))
+    name = " ".join(str(v) for v in (args.command, getattr(args, "stage", None)) if v)
     try:
         return int(args.func(args) or 0)
     except (*_user_errors(), OSError) as exc:
         remove_if_empty(created)   # a failed command leaves no empty output directory
-        print(f"avalanche {args.command}: error: {_message(exc)}", file=sys.stderr)
+        print(f"avalanche {name}: error: {_message(exc)}", file=sys.stderr)
+        return EXIT_USAGE
+    except MemoryError as exc:      # a size asked for that this machine cannot hold
+        remove_if_empty(created)
+        print(f"avalanche {name}: error: out of memory ({_message(exc)})",
+              file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
-        print(f"avalanche {args.command}: interrupted", file=sys.stderr)
+        print(f"avalanche {name}: interrupted", file=sys.stderr)
         return 130
 
 

@@ -1,9 +1,59 @@
-"""Benchmarks of each stage (``avalanche bench STAGE``); results go under ``runs/bench/results/``."""
+"""Benchmarks of each stage (``avalanche bench STAGE``).
+
+A benchmark writes into the directory named by ``--out``, by default
+``out/bench/NAME/`` in the current directory (outside the package). The stored
+results under ``runs/bench/results/NAME/`` (quoted by the README) are updated only
+on purpose: ``--out runs/bench/results/NAME --force``. An existing result in the
+target directory is never overwritten without ``--force``
+(:func:`add_out_arguments`, :func:`prepare_out`).
+"""
 from __future__ import annotations
 
 import shlex
 import sys
 from pathlib import Path
+
+
+#: the stored results quoted by the README, one directory per benchmark
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def default_out(name):
+    """Where benchmark ``name`` writes unless told: ``out/bench/NAME`` in the current directory."""
+    return Path("out") / "bench" / name
+
+
+def add_out_arguments(parser, name, result):
+    """Add ``--out DIR`` and ``--force`` to a benchmark's parser (``result``: its main file)."""
+    parser.add_argument(
+        "--out", type=Path, default=None, metavar="DIR",
+        help=f"results directory (default: {default_out(name)}/ in the current directory); "
+             f"the stored results the README quotes are updated only with --out "
+             f"runs/bench/results/{name} --force")
+    parser.add_argument("--force", action="store_true",
+                        help=f"overwrite an existing result ({result}) in DIR")
+
+
+def prepare_out(args, name, result):
+    """The benchmark's output directory, checked before any work; nothing is created.
+
+    ``args.out`` (None: :func:`default_out`) must be a directory that can be
+    made and written; ``DIR/result`` must not exist unless ``args.force``.
+
+    Raises
+    ------
+    FileExistsError
+        a result is there and ``--force`` was not given.
+    NotADirectoryError, PermissionError
+        the directory cannot be made or written (:func:`runs.argcheck.check_out_dir`).
+    """
+    from runs.argcheck import check_out_dir
+
+    out = check_out_dir(Path(args.out) if args.out is not None else default_out(name))
+    if (out / result).exists() and not getattr(args, "force", False):
+        raise FileExistsError(f"{out / result} exists (a result of an earlier run); pass "
+                              f"--force to overwrite it, or choose another --out")
+    return out
 
 
 def command_line(module):
@@ -20,11 +70,10 @@ def command_line(module):
 
 def run_module(module, argv=None):
     """``python -m runs.bench.NAME``: the benchmark's own arguments and run, as ``avalanche bench`` has them."""
-    import argparse
-
     name = module.__spec__.name if module.__spec__ is not None else module.__name__
-    parser = argparse.ArgumentParser(prog=f"python -m {name}",
-                                     description=module.__doc__.splitlines()[0])
+    from runs.argcheck import Parser
+
+    parser = Parser(prog=f"python -m {name}", description=module.__doc__.splitlines()[0])
     module.add_arguments(parser)
     return module.run(parser.parse_args(argv))
 

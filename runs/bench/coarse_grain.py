@@ -15,7 +15,9 @@ Three parts:
    within its uncertainty.
 
 Writes ``bench_coarse_grain.json``, ``bench_coarse_grain.txt`` and
-``bench_coarse_grain.png`` under ``--out``. Without ``--trajectory`` it first
+``bench_coarse_grain.png`` under ``--out`` (default ``out/bench/coarse_grain/``; the
+stored results, ``runs/bench/results/coarse_grain/``, only with ``--out
+runs/bench/results/coarse_grain --force``). Without ``--trajectory`` it first
 simulates the bundled scene ``--scene`` (drum-small by default).
 """
 from __future__ import annotations
@@ -27,7 +29,10 @@ from pathlib import Path
 
 import numpy as np
 
-DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "coarse_grain"
+from runs.bench import add_out_arguments, prepare_out
+
+NAME = "coarse_grain"
+RESULT = "bench_coarse_grain.json"
 WIDTHS = {"gaussian": (0.25, 0.5, 0.75, 1.0), "lucy": (0.75, 1.5, 2.25, 3.0)}
 SPACINGS = (0.125, 0.25, 0.5)
 
@@ -37,7 +42,7 @@ def add_arguments(parser):
                         help="drum trajectory.h5 to coarse-grain (default: simulate --scene)")
     parser.add_argument("--scene", default="drum-small",
                         help="bundled scene simulated when no trajectory is given")
-    parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="results directory")
+    add_out_arguments(parser, NAME, RESULT)
     parser.add_argument("--quick", action="store_true",
                         help="fewer widths and grain counts (under a minute after the DEM run)")
 
@@ -204,13 +209,17 @@ def _plot(report, path):
 
 def run(args):
     from coarse_grain.io import write_json
+    from dem.atomic import write_atomic
 
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    from runs import scene_path
+
+    out = prepare_out(args, NAME, RESULT)
+    if args.trajectory is not None and not Path(args.trajectory).is_file():
+        raise FileNotFoundError(2, "no such trajectory", str(args.trajectory))
+    if args.trajectory is None and not scene_path(args.scene).is_file():
+        raise FileNotFoundError(2, "no such scene", str(args.scene))
     with tempfile.TemporaryDirectory() as tmp:
         traj = args.trajectory or _simulate(args.scene, tmp)
-        if not Path(traj).exists():
-            raise FileNotFoundError(2, "no such trajectory", str(traj))
         report = {"throughput": _throughput(args.quick), "cost": _cost(traj, tmp)}
         plateau = []
         widths = {k: (v[1], v[3]) for k, v in WIDTHS.items()} if args.quick else WIDTHS
@@ -223,9 +232,8 @@ def run(args):
         report["plateau"] = plateau
     text = _table(report)
     print(text, end="")
-    write_json(report, out / "bench_coarse_grain.json")
-    tmp_txt = out / ".bench_coarse_grain.txt.tmp"
-    tmp_txt.write_text(text)
-    tmp_txt.replace(out / "bench_coarse_grain.txt")
+    out.mkdir(parents=True, exist_ok=True)
     _plot(report, out / "bench_coarse_grain.png")
+    write_atomic(out / "bench_coarse_grain.txt", lambda fh: fh.write(text))
+    write_json(report, out / RESULT)       # last: the result that --force guards
     return 0

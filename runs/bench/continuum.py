@@ -5,29 +5,40 @@ For each exact case, each model it applies to and each scheme: the L1 error of R
 the wall time and the cell-updates per second, on grids from 50 to 6400 cells;
 the observed order (least-squares slope over the four finest grids); a table
 (``table.txt``, ``results.json``) and a log-log plot of error against run time with
-the Pareto front of each case (``pareto.png``), under
-``runs/bench/results/continuum/`` unless ``--out``. Then the throughput of
+the Pareto front of each case (``pareto.png``), under ``--out`` (default
+``out/bench/continuum/``; the stored results, ``runs/bench/results/continuum/``, only with
+``--out runs/bench/results/continuum --force``). Then the throughput of
 Saint-Venant at 6400 cells on one core.
 """
 from __future__ import annotations
 
 import math
 import time
-from pathlib import Path
 
 import numpy as np
 
-DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "continuum"
+from runs.bench import add_out_arguments, prepare_out
+
+NAME = "continuum"
+RESULT = "results.json"
 GRIDS = (50, 100, 200, 400, 800, 1600, 3200, 6400)
 QUICK_GRIDS = (50, 100, 200, 400, 800)
 
 
 def add_arguments(parser):
-    parser.add_argument("--out", type=Path, default=DEFAULT_OUT,
-                        help=f"output folder (default {DEFAULT_OUT})")
+    add_out_arguments(parser, NAME, RESULT)
     parser.add_argument("--quick", action="store_true",
                         help=f"smaller sweep: grids {QUICK_GRIDS[0]}-{QUICK_GRIDS[-1]} cells")
-    parser.add_argument("--cases", nargs="*", default=None, help="restrict to these cases")
+    cases = exact_cases()
+    parser.add_argument("--cases", nargs="+", default=None, choices=cases, metavar="CASE",
+                        help="restrict to these cases (of: " + ", ".join(cases) + ")")
+
+
+def exact_cases():
+    """The cases with an exact solution for at least one model (the benchmark's cases)."""
+    import continuum
+
+    return [case for case, (_b, _m, exact, _n) in continuum.CASES.items() if exact]
 
 
 def configurations(cases=None):
@@ -83,11 +94,18 @@ def throughput(n_cells=6400, repeat=3):
 def run(args) -> int:
     import continuum
     from continuum.io import save_figure, write_json
+    from dem.atomic import write_atomic
 
+    out = prepare_out(args, NAME, RESULT)
     grids = QUICK_GRIDS if args.quick else GRIDS
+    configs = configurations(args.cases)
+    if not configs:
+        from continuum.errors import ContinuumError
+
+        raise ContinuumError(f"no exact case among {args.cases}: nothing to benchmark")
     rows = []
     continuum.solve("avalanche", n_cells=8, n_out=2)  # warm the numba cache
-    for case, model, kw in configurations(args.cases):
+    for case, model, kw in configs:
         for scheme in continuum.SCHEMES:
             errs, errs_h, walls, rates = [], [], [], []
             for n in grids:
@@ -119,16 +137,14 @@ def run(args) -> int:
         lines.append(f"  {scheme:14s} {v:.3e}  {'OK' if v >= 1e7 else 'BELOW TARGET'}")
     text = "\n".join(lines)
     print(text)
-    out = Path(args.out)
+    fig = pareto_figure(rows)     # everything made before the first file is written
     out.mkdir(parents=True, exist_ok=True)
-    tmp = out / ".table.txt.tmp"
-    tmp.write_text(text + "\n")
-    tmp.replace(out / "table.txt")
-    write_json(out / "results.json", {"grids": list(grids), "rows": rows,
-                                      "throughput_6400_cell_updates_per_s": tp,
-                                      "units": {"error": "m^2", "wall_time": "s"}})
-    save_figure(pareto_figure(rows), out / "pareto.png")
-    print(f"wrote {out / 'table.txt'}, {out / 'results.json'}, {out / 'pareto.png'}")
+    save_figure(fig, out / "pareto.png")
+    write_atomic(out / "table.txt", lambda fh: fh.write(text + "\n"))
+    write_json(out / RESULT, {"grids": list(grids), "rows": rows,
+                              "throughput_6400_cell_updates_per_s": tp,
+                              "units": {"error": "m^2", "wall_time": "s"}})
+    print(f"wrote {out / 'table.txt'}, {out / RESULT}, {out / 'pareto.png'}")
     return 0
 
 

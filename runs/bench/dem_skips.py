@@ -27,7 +27,8 @@ different time with each setting, so raw wall times of whole runs differ for
 reasons that are not the skip); the wall time of each run is reported too.
 
 Results: a terminal table, ``dem_skips.json`` and ``dem_skips.png`` under
-``runs/bench/results/dem_skips/`` (``--out``). Run one benchmark at a time: the
+``--out`` (default ``out/bench/dem_skips/``; the stored results,
+``runs/bench/results/dem_skips/``, only with ``--out runs/bench/results/dem_skips --force``). Run one benchmark at a time: the
 timings assume an otherwise idle core.
 
     python -m runs.bench.dem_skips [--quick] [--repeat N] [--seeds 1 2 3] [--variants ...]
@@ -41,7 +42,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from runs.bench import command_line, run_module, write_result
+from runs.argcheck import nonnegative_int, positive_float, positive_int
+from runs.bench import add_out_arguments, command_line, prepare_out, run_module, write_result
 
 VARIANTS = {
     "all on": {"skips": {"freeze": True, "sleep": True}},
@@ -50,15 +52,16 @@ VARIANTS = {
     "all off": {"skips": {"freeze": False, "sleep": False}},
     "contacts": {"skips": {"freeze": False, "sleep": False}, "run": {"stresses": True}},
 }
-DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "dem_skips"
+NAME = "dem_skips"
+RESULT = "dem_skips.json"
 
 
 def add_arguments(parser):
     parser.add_argument("--quick", action="store_true",
                         help="the -small scenes (L = 30 d), one seed pair: a minute or two")
-    parser.add_argument("--repeat", type=int, default=1, metavar="N",
+    parser.add_argument("--repeat", type=positive_int, default=1, metavar="N",
                         help="timing runs per variant (median reported; default 1)")
-    parser.add_argument("--seeds", type=int, nargs="+", default=None, metavar="SEED",
+    parser.add_argument("--seeds", type=nonnegative_int, nargs="+", default=None, metavar="SEED",
                         help="seeds of the scatter runs (default 1 2 3; --quick 1 2)")
     parser.add_argument("--scenes", nargs="+", default=["heap", "avalanche"],
                         choices=["heap", "avalanche"], help="which scenes")
@@ -66,12 +69,12 @@ def add_arguments(parser):
                         metavar="VARIANT",
                         help="which variants to time (default all; 'all on' and 'all off' are "
                              "always run, with every seed)")
-    parser.add_argument("--heap-record-time", type=float, default=200.0, metavar="TAU",
+    parser.add_argument("--heap-record-time", type=positive_float, default=200.0, metavar="TAU",
                         help="record time of the heap runs (τ; default 200, the scene says 1000)")
-    parser.add_argument("--heap-build-time", type=float, default=600.0, metavar="TAU",
+    parser.add_argument("--heap-build-time", type=positive_float, default=600.0, metavar="TAU",
                         help="longest build of the heap runs (τ; default 600, the scene says "
                              "3000; the build ends earlier at steady state)")
-    parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="results directory")
+    add_out_arguments(parser, NAME, RESULT)
 
 
 def _scene(name, quick, heap_record_time, seed, changes, heap_build_time=None):
@@ -380,7 +383,7 @@ def _plot(table, rows, path):
 
 def run(args):
     seeds = args.seeds or ([1, 2] if args.quick else [1, 2, 3])
-    args.out.mkdir(parents=True, exist_ok=True)
+    out = prepare_out(args, NAME, RESULT)
     rows = []
     t0 = time.perf_counter()
     for name in args.scenes:
@@ -399,9 +402,10 @@ def run(args):
                   heap_record_time_tau=args.heap_record_time,
                   heap_build_time_tau=args.heap_build_time, runs=rows, table=table,
                   total_wall_time_s=time.perf_counter() - t0)
-    path = write_result(args.out, "dem_skips.json", result)
-    _plot(table, rows, args.out / "dem_skips.png")
-    print(f"\nwrote {path} and {args.out / 'dem_skips.png'}")
+    out.mkdir(parents=True, exist_ok=True)
+    _plot(table, rows, out / "dem_skips.png")
+    path = write_result(out, RESULT, result)       # last: the result that --force guards
+    print(f"\nwrote {path} and {out / 'dem_skips.png'}")
     return 0
 
 

@@ -17,7 +17,9 @@ checkpoint every ``--interval``, for the seeds of ``tests/regression/reference.j
 against the stored means, which were made without checkpoints.
 
 ``python -m runs.bench.restore_effect [--seeds 8] [--interval 100] [--iterations 10 30]``
-writes ``restore_effect.json`` and ``restore_effect.txt`` under ``--out``.
+writes ``restore_effect.json`` and ``restore_effect.txt`` under ``--out`` (default
+``out/bench/restore_effect/``; the stored results, ``runs/bench/results/restore_effect/``,
+only with ``--out runs/bench/results/restore_effect --force``).
 """
 from __future__ import annotations
 
@@ -29,9 +31,11 @@ from pathlib import Path
 
 import numpy as np
 
-from runs.bench import run_module
+from runs.argcheck import positive_float, positive_int
+from runs.bench import add_out_arguments, prepare_out, run_module
 
-DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "restore_effect"
+NAME = "restore_effect"
+RESULT = "restore_effect.json"
 
 
 def _simulate(scene, tmp):
@@ -128,15 +132,16 @@ def _drum_rows(args, tmp, pool):
 
 
 def add_arguments(parser):
-    parser.add_argument("--seeds", type=int, default=8, help="seeds 1..N (default 8)")
-    parser.add_argument("--interval", type=float, default=100.0,
+    parser.add_argument("--seeds", type=positive_int, default=8, help="seeds 1..N (default 8)")
+    parser.add_argument("--interval", type=positive_float, default=100.0,
                         help="checkpoint interval of the restored runs (τ, default 100)")
-    parser.add_argument("--iterations", type=int, nargs="+", default=[10],
+    parser.add_argument("--iterations", type=positive_int, nargs="+", default=[10],
                         help="solver iterations to compare at (default 10)")
     parser.add_argument("--drum", action="store_true",
                         help="also drum-small's regression figures with checkpoints (3 min)")
-    parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="results directory")
+    parser.add_argument("--workers", type=positive_int, default=2,
+                        help="worker processes (default 2)")
+    add_out_arguments(parser, NAME, RESULT)
 
 
 def run(args):
@@ -144,8 +149,10 @@ def run(args):
 
     from tqdm import tqdm
 
+    from dem.atomic import write_atomic
     from runs.stages import write_json_atomic
 
+    out = prepare_out(args, NAME, RESULT)
     tmp = tempfile.mkdtemp(prefix="bench-restore-")
     cases = [(kind, it, ci, seed) for kind in ("avalanche-small", "heap-small")
              for it in args.iterations for ci in (0.0, args.interval)
@@ -180,13 +187,13 @@ def run(args):
     lines += drum_lines
     text = "\n".join(lines)
     print(text)
-    args.out.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(args.out / "restore_effect.json",
+    out.mkdir(parents=True, exist_ok=True)
+    write_atomic(out / "restore_effect.txt", lambda fh: fh.write(text + "\n"))
+    write_json_atomic(out / RESULT,                  # last: the result that --force guards
                       dict(command="python -m runs.bench.restore_effect " + " ".join(
                           [f"--seeds {args.seeds}", f"--interval {args.interval:g}",
                            "--iterations " + " ".join(map(str, args.iterations))]
                           + (["--drum"] if args.drum else [])), rows=rows))
-    (args.out / "restore_effect.txt").write_text(text + "\n")
     shutil.rmtree(tmp, ignore_errors=True)
     return 0
 

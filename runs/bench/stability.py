@@ -39,7 +39,9 @@ thick R, a heap fed much faster than the default). Stable: it finishes, finite,
 R ≥ 0, mass h + R conserved to 1e-9; accurate: L1 error of R ≤ 5 % of ‖R_exact‖₁.
 
 Writes ``stability.json``, ``stability.txt``, ``stability.png`` and
-``README-section.md`` under ``--out`` (default ``runs/bench/results/stability/``).
+``README-section.md`` under ``--out`` (default ``out/bench/stability/``; the stored
+results, ``runs/bench/results/stability/``, only with ``--out runs/bench/results/stability
+--force``).
 The full map takes about 20 minutes on 2 cores, ``--quick`` about 4.
 """
 from __future__ import annotations
@@ -52,7 +54,10 @@ from pathlib import Path
 
 import numpy as np
 
-DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "stability"
+from runs.bench import add_out_arguments, prepare_out
+
+NAME = "stability"
+RESULT = "stability.json"
 #: relative departure from the converged value that leaves the accurate region
 TOL = 0.05
 #: a departure is "real" when it exceeds this many combined standard errors
@@ -821,22 +826,36 @@ def _summary(report):
 def add_arguments(parser):
     parser.add_argument("--quick", action="store_true",
                         help="fewer points and shorter records (about 4 minutes)")
-    parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="results directory")
+    add_out_arguments(parser, NAME, RESULT)
     parser.add_argument("--report-only", action="store_true",
                         help="rewrite the tables, figure and README section from --out's "
-                             "stability.json without running anything")
-    parser.add_argument("--parts", default="drum,avalanche,full-size,continuum",
+                             "stability.json without running anything (it rewrites DIR: "
+                             "needs --force)")
+    parser.add_argument("--parts", default=",".join(PARTS), type=_parts,
                         help="comma-separated parts to run (drum, avalanche, full-size: the "
                              "full drum and avalanche at the small scenes' limits, continuum)")
 
 
-def run(args):
+#: the parts of the map (--parts)
+PARTS = ("drum", "avalanche", "full-size", "continuum")
 
+
+def _parts(text):
+    """argparse type of --parts: comma-separated names of :data:`PARTS`."""
+    import argparse
+
+    unknown = sorted(set(text.split(",")) - set(PARTS))
+    if unknown:
+        raise argparse.ArgumentTypeError(f"no part {', '.join(unknown)} (of {', '.join(PARTS)})")
+    return text
+
+
+def run(args):
+    out = prepare_out(args, NAME, RESULT)
     if args.report_only:
         import json
-        report = json.loads((Path(args.out) / "stability.json").read_text(),
-                            parse_constant=lambda c: math.nan)
-        return _publish(report, Path(args.out))
+        report = json.loads((out / RESULT).read_text(), parse_constant=lambda c: math.nan)
+        return _publish(report, out)
     parts = set(args.parts.split(","))
     t0 = time.perf_counter()
     report = dict(quick=bool(args.quick), tolerance=TOL, n_sigma=N_SIGMA, dem=[])
@@ -862,7 +881,7 @@ def run(args):
         print("continuum:", flush=True)
         report["continuum"] = continuum_map(args.quick, log=lambda s: print(s, flush=True))
     report["total_wall_time"] = time.perf_counter() - t0
-    return _publish(report, Path(args.out))
+    return _publish(report, out)
 
 
 def _nan(v):
@@ -875,6 +894,7 @@ def _nan(v):
 
 
 def _publish(report, out):
+    from dem.atomic import write_atomic
     from runs.stages import write_json_atomic
 
     report = _nan(report)
@@ -892,11 +912,11 @@ def _publish(report, out):
     print()
     print(text)
     out.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(out / "stability.json", report)
-    (out / "stability.txt").write_text(text + "\n")
-    if report["dem"]:
-        (out / "README-section.md").write_text(readme_section(report))
     _plot(report, out / "stability.png")
+    write_atomic(out / "stability.txt", lambda fh: fh.write(text + "\n"))
+    if report["dem"]:
+        write_atomic(out / "README-section.md", lambda fh: fh.write(readme_section(report)))
+    write_json_atomic(out / RESULT, report)     # last: the result that --force guards
     print(f"\nwrote {out}/stability.{{json,txt,png}}, README-section.md in "
           f"{report['total_wall_time']:.0f} s")
     return 0

@@ -10,7 +10,8 @@ the baseline contact solver, so three settings are timed, interleaved, each
 
 It also reports whether the repeats of a setting end bit-identical (their last
 frames compared). Results: a terminal table and ``threads.json`` under
-``runs/bench/results/threads/`` (``--out``). Both cores must be free.
+``--out`` (default ``out/bench/threads/``; the stored results, ``runs/bench/results/threads/``,
+only with ``--out runs/bench/results/threads --force``). Both cores must be free.
 
     python -m runs.bench.threads [--scene drum] [--repeat 3]
 """
@@ -21,24 +22,24 @@ import statistics
 import sys
 import tempfile
 import time
-from pathlib import Path
-
-from runs.bench import command_line, run_module, write_result
+from runs.argcheck import positive_int
+from runs.bench import add_out_arguments, command_line, prepare_out, run_module, write_result
 
 SETTINGS = {
     "1 auto": dict(threads=1, solver="auto"),
     "1 baseline": dict(threads=1, solver="baseline"),
     "2 baseline": dict(threads=2, solver="baseline"),
 }
-DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "threads"
+NAME = "threads"
+RESULT = "threads.json"
 
 
 def add_arguments(parser):
     parser.add_argument("--scene", default="drum",
                         help="bundled scene name or TOML path (default drum, the main job's)")
-    parser.add_argument("--repeat", type=int, default=3, metavar="N",
+    parser.add_argument("--repeat", type=positive_int, default=3, metavar="N",
                         help="runs per setting (median reported; default 3)")
-    parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="results directory")
+    add_out_arguments(parser, NAME, RESULT)
 
 
 def _one(scene, engine):
@@ -65,8 +66,7 @@ def run(args):
     from dem.scene import load_scene
     from runs import scene_path
 
-    if args.repeat < 1:
-        raise SystemExit("bench threads: --repeat must be at least 1")
+    out = prepare_out(args, NAME, RESULT)
     scene = load_scene(scene_path(args.scene))
     rows, last = [], {k: [] for k in SETTINGS}
     for rep in range(args.repeat):
@@ -88,7 +88,7 @@ def run(args):
     for t in table:
         print(f"{t['setting']:10s} {t['grain_steps_per_s']:13.3g} {t['ratio']:8.2f}  "
               f"{t['repeats_bit_identical']}")
-    path = write_result(args.out, "threads.json",
+    path = write_result(out, RESULT,
                         dict(command=command_line("runs.bench.threads"), scene=scene.name,
                              repeat=args.repeat, runs=rows, table=table))
     print(f"\nwrote {path}")
