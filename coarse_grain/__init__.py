@@ -23,6 +23,7 @@ from coarse_grain.fields import FieldSet, KernelFields
 from coarse_grain.frame import FixedFrame
 from coarse_grain.io import read_fields, write_fields, write_json
 from coarse_grain.kernels import KERNELS, cutoff, spread_contacts, spread_grains
+from coarse_grain.model_fits import ModelFit, fit_directory, fit_gamma, fit_vd, rolling_flux
 from coarse_grain.surface import INTERFACES, FlowingLayer, bulk_phi, free_surface
 
 __all__ = [
@@ -32,6 +33,7 @@ __all__ = [
     "read_fields", "write_fields", "write_json",
     "coarse_grain_trajectory", "calibrate_directory", "layer_fields",
     "CoarseGrainError", "DEFAULT_WIDTH_D",
+    "ModelFit", "fit_vd", "fit_gamma", "fit_directory", "rolling_flux",
 ]
 
 #: default kernel width in d: the Gaussian's standard deviation, Lucy's cutoff
