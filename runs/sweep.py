@@ -24,7 +24,19 @@ A sweep file (TOML)::
 
 Files a ``collect`` path can start with: ``summary`` (``dem/summary.json``),
 ``calibration`` (``cg/calibration.json``), ``comparison``
-(``report/comparison.json``). Tasks run through one code path: a
+(``report/comparison.json``).
+
+A sweep is checked whole when it is loaded, before any task runs (one
+:class:`SweepError` line naming the file and the key): the ``set`` and ``grid``
+keys against the scene's schema (a table of the base scene's kind), every task's
+scene built with :meth:`~dem.scene.Scene.replace` so the scene's own range checks
+run, the seeds (integers >= 0), distinct task names, the ``collect`` paths
+against what the writers of those files put there for this scene kind
+(:func:`output_schema`) and the ``fit`` columns. A heap or avalanche sweep is
+calibrated on one drum for every task, the one chosen for the base scene with its
+``set`` (:func:`runs.pipeline.calibration_scene`), so that the grid does not switch
+calibrations half-way (an avalanche-length sweep would otherwise cross from the
+small drum to the full one); its materials must match every task's. Tasks run through one code path: a
 :class:`concurrent.futures.Executor`, a local process pool or the executor of a
 ``dask.distributed.Client``. Each finished task leaves ``task.json`` in its
 directory, so a rerun skips it; a failed task is reported by name with its error
@@ -33,6 +45,7 @@ and does not lose the others. The results are gathered into ``results.csv``,
 """
 from __future__ import annotations
 
+import ast
 import concurrent.futures as cf
 import csv
 import dataclasses
@@ -64,6 +77,7 @@ class Task:
     stages: str
     out: str
     collect: dict
+    calibrate_on: str | None = None   # the drum scene calibrating a heap or an avalanche
 
 
 @dataclasses.dataclass
@@ -77,6 +91,7 @@ class Sweep:
     grid: dict
     collect: dict
     fit: dict | None
+    calibrate_on: Path | None = None   # see the module doc
 
 
 def load_sweep(path) -> Sweep:
@@ -133,13 +148,323 @@ def load_sweep(path) -> Sweep:
         if stages == "simulate" and head != "summary":
             raise SweepError(f"{path}: collect.{k} reads {head}, which sweep.stages = "
                              "'simulate' does not produce")
-    return Sweep(name=s.get("name", path.stem), path=path, base=base, stages=stages,
-                 seeds=seeds, fixed=data.get("set", {}), grid=grid, collect=collect,
-                 fit=data.get("fit"))
+    name = s.get("name", path.stem)
+    if not isinstance(name, str) or not SAFE_NAME.fullmatch(name):
+        raise SweepError(f"{path}: sweep.name = {name!r} cannot name the sweep's directory; "
+                         "allowed: letters, digits and _ . + - (not starting with .)")
+    sweep = Sweep(name=name, path=path, base=base, stages=stages, seeds=seeds,
+                  fixed=data.get("set", {}), grid=grid, collect=collect, fit=data.get("fit"))
+    check_sweep(sweep)
+    return sweep
 
 
 #: what may name a file or directory the sweep writes (nothing outside its directory)
 SAFE_NAME = re.compile(r"[A-Za-z0-9_+\-][A-Za-z0-9_.+\-]*")
+
+
+def _scene_error(path, where, exc, scene):
+    """A scene's error as the sweep's: the sweep file and the key first."""
+    msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    for prefix in (f"{scene.path}: ", "<scene>: "):
+        if msg.startswith(prefix):
+            msg = msg[len(prefix):]
+    return SweepError(f"{path}: {where}: {msg}")
+
+
+def _check_key(path, where, key, scene):
+    """``table.key`` of the scene's schema, in a table the base scene's kind uses."""
+    from dem.scene import KINDS, TABLES
+
+    if not isinstance(key, str) or key.count(".") != 1:
+        raise SweepError(f"{path}: {where} key {key!r} must be 'table.key', e.g. 'drum.froude'")
+    table, _ = key.split(".")
+    kind = scene.scene.kind
+    if table not in TABLES or table == "changes":
+        raise SweepError(f"{path}: {where} key {key!r}: no table [{table}] in a scene; "
+                         f"known: {', '.join(t for t in TABLES if t != 'changes')}")
+    if (table in KINDS and table != kind) or (table == "skips" and kind == "drum"):
+        raise SweepError(f"{path}: {where} key {key!r}: [{table}] is not used by the base "
+                         f"scene's kind {kind!r}")
+    if key == "scene.kind":
+        raise SweepError(f"{path}: {where} key 'scene.kind': a sweep cannot change the kind "
+                         "of its base scene")
+
+
+def _replaced(path, where, scene, changes):
+    """``scene`` with ``changes`` ({"table.key": value}); its checks as a SweepError."""
+    from dem.errors import DEMError
+
+    try:
+        return scene.replace(**_changes_to_tables(changes)) if changes else scene
+    except DEMError as exc:
+        raise _scene_error(path, where, exc, scene) from None
+
+
+def _check_seeds(path, seeds, scene):
+    for seed in seeds:
+        if seed is None:
+            continue
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            raise SweepError(f"{path}: sweep.seeds holds {seed!r}; allowed: integers >= 0")
+        _replaced(path, "sweep.seeds", scene, {"scene.seed": seed})
+
+
+def check_sweep(sweep: Sweep):
+    """Every check of the module doc; sets ``sweep.calibrate_on``. Nothing runs."""
+    from dem.errors import DEMError
+    from dem.scene import load_scene
+
+    path = sweep.path
+    try:
+        base = load_scene(sweep.base)
+    except DEMError as exc:
+        raise SweepError(f"{path}: sweep.base: {str(exc).splitlines()[0]}") from None
+    if not isinstance(sweep.fixed, dict):
+        raise SweepError(f"{path}: [set] must be a table of 'table.key' = value")
+    for key in sweep.fixed:
+        _check_key(path, "set", key, base)
+    if "scene.seed" in sweep.fixed or "scene.seed" in sweep.grid:
+        raise SweepError(f"{path}: 'scene.seed' is set by sweep.seeds, not by [set] or [grid]")
+    fixed = _replaced(path, "set", base, sweep.fixed)
+    for key, values in sweep.grid.items():
+        _check_key(path, "grid", key, base)
+        for v in values:
+            _replaced(path, f"grid {key!r} = {v!r}", fixed, {key: v})
+    _check_seeds(path, sweep.seeds, fixed)
+    if sweep.stages == "run" and base.scene.kind != "drum":
+        from runs.pipeline import calibration_scene
+
+        try:
+            sweep.calibrate_on = calibration_scene(fixed)
+        except DEMError as exc:
+            raise _scene_error(path, "the calibration drum of the base scene", exc, fixed) \
+                from None
+    names = {}
+    for task in tasks_of(sweep, Path(".")):   # every combination, with its cross-key checks
+        where = f"grid point {task.name}"
+        if "/" in task.name or task.name.startswith(".") or "\0" in task.name:
+            raise SweepError(f"{path}: {where} cannot name a task directory")
+        if task.name in names:
+            raise SweepError(f"{path}: grid points {names[task.name]} and {task.changes} both "
+                             f"name the task {task.name!r}; make the [grid] values distinct")
+        names[task.name] = task.changes
+        scene = _replaced(path, where, base, task.changes)
+        if sweep.calibrate_on is not None:
+            _check_calibration_drum(path, where, scene, sweep.calibrate_on)
+    _check_collect(sweep, fixed)
+    _check_fit(sweep)
+
+
+def _check_calibration_drum(path, where, scene, drum_path):
+    from dem.errors import DEMError
+    from dem.scene import load_scene
+    from runs.pipeline import check_same_materials
+
+    try:
+        check_same_materials(scene, load_scene(drum_path))
+    except DEMError as exc:
+        raise _scene_error(path, where, exc, scene) from None
+
+
+def _check_collect(sweep, scene):
+    schema = output_schema(scene, sweep.stages)
+    for col, dotted in sweep.collect.items():
+        if not isinstance(dotted, str):
+            raise SweepError(f"{sweep.path}: collect.{col} = {dotted!r} must be a string "
+                             "'file.key.path'")
+        head, *keys = dotted.split(".")
+        if head not in schema:
+            why = ("the avalanche run writes no calibration.json (it is predicted with the "
+                   "drum's)" if head == "calibration" and head in COLLECT_FILES else
+                   f"the files of this sweep: {', '.join(schema)}")
+            raise SweepError(f"{sweep.path}: collect.{col} = {dotted!r} cannot be read: {why}")
+        node, at = schema[head], head
+        for k in keys:
+            if node is ANY:
+                break
+            if k not in node:
+                import difflib
+
+                close = difflib.get_close_matches(k, list(node), n=1, cutoff=0.6)
+                hint = f" (did you mean {close[0]!r}?)" if close else ""
+                known = ", ".join(node) if node else "none: it is a value"
+                raise SweepError(f"{sweep.path}: collect.{col} = {dotted!r}: no key {k!r} "
+                                 f"under {at}{hint}; known: {known}")
+            node, at = node[k], f"{at}.{k}"
+
+
+def _check_fit(sweep):
+    fit = sweep.fit
+    if fit is None:
+        return
+    if not isinstance(fit, dict):
+        raise SweepError(f"{sweep.path}: [fit] must be a table (x, y, expected_exponent)")
+    for k in fit:
+        if k not in ("x", "y", "expected_exponent"):
+            raise SweepError(f"{sweep.path}: unknown key fit.{k}; known: x, y, expected_exponent")
+    columns = [*sweep.fixed, *sweep.grid, *sweep.collect] + (
+        ["scene.seed"] if sweep.seeds != [None] else [])
+    for k in ("x", "y"):
+        if fit.get(k) not in columns:
+            raise SweepError(f"{sweep.path}: fit.{k} = {fit.get(k)!r} is not a column of the "
+                             f"results; columns: {', '.join(columns)}")
+    e = fit.get("expected_exponent")
+    if e is not None and (isinstance(e, bool) or not isinstance(e, (int, float))
+                          or not math.isfinite(e)):
+        raise SweepError(f"{sweep.path}: fit.expected_exponent = {e!r} must be a number")
+
+
+# -- what the output files hold -------------------------------------------------------------
+
+#: below this node of a schema any key may follow (lists, free-form tables)
+ANY = None
+
+
+def output_schema(scene, stages="run"):
+    """The keys a ``collect`` path may follow, per file: nested dicts, :data:`ANY`, ``{}`` (a value).
+
+    Taken from the code that writes each file, for ``scene``'s kind:
+    ``summary`` from the fields of :class:`dem.loop.SimulationResult`;
+    ``calibration`` from :data:`continuum.params.CALIBRATION_KEYS` (which the loader
+    refuses to go beyond), ``gamma0_flux`` for a heap and ``mu_stress`` with
+    stresses only, as :class:`coarse_grain.Calibration` writes them; ``comparison``
+    from the dictionary the kind's comparison builds (:func:`_written_dict`) and the
+    pipeline's ``calibration_scene``.
+    """
+    from dem.loop import SimulationResult
+
+    summary = {f.name: ({} if f.name != "phases" else ANY)
+               for f in dataclasses.fields(SimulationResult)}
+    out = {"summary": summary}
+    if stages == "simulate":
+        return out
+    kind = scene.scene.kind
+    if kind != "avalanche":
+        from continuum.params import CALIBRATION_KEYS, ENTRY_FIELDS
+
+        skip = {"gamma0_flux"} if kind != "heap" else set()
+        if not scene.run.stresses:
+            skip.add("mu_stress")
+        cal = {k: {f: {} for f in ENTRY_FIELDS} for k in CALIBRATION_KEYS if k not in skip}
+        out["calibration"] = dict(cal, method=ANY)
+    out["comparison"] = comparison_schema(kind)
+    return out
+
+
+def comparison_schema(kind):
+    """The keys of ``comparison.json`` for a scene ``kind`` (see :func:`output_schema`)."""
+    from types import SimpleNamespace
+
+    from runs import compare, compare_avalanche
+    from runs.pipeline import calibration_record
+
+    writer = {"drum": compare.compare_drum, "heap": compare.compare_heap,
+              "avalanche": compare_avalanche.compare}[kind]
+    schema = _written_dict(writer)
+    if schema is ANY:
+        return ANY
+    dry = calibration_record(SimpleNamespace(name="", path=""), "")
+    return dict(schema, calibration_scene={k: {} for k in dry})
+
+
+def _written_dict(func):
+    """The nested keys of the dictionary ``func`` passes to ``write_json_atomic``.
+
+    Read from its source (:mod:`ast`): ``dict(key=...)`` calls and ``{...}``
+    literals, followed through local names, nested and module-level helpers that
+    return them, and ``result["key"] = ...``; what cannot be followed is :data:`ANY`.
+    """
+    import inspect
+    import textwrap
+
+    try:
+        module = ast.parse(inspect.getsource(inspect.getmodule(func)))
+        body = ast.parse(textwrap.dedent(inspect.getsource(func))).body[0]
+    except (OSError, TypeError, SyntaxError, IndexError):
+        return ANY
+    return _AstDicts(module, body).written()
+
+
+class _AstDicts:
+    """Follows a function's source to the keys of the dict it writes (see :func:`_written_dict`)."""
+
+    LEAF_CALLS = {"float", "int", "str", "bool", "len", "round", "abs"}
+
+    def __init__(self, module, func):
+        self.funcs = {n.name: n for n in module.body if isinstance(n, ast.FunctionDef)}
+        self.funcs.update({n.name: n for n in ast.walk(func) if isinstance(n, ast.FunctionDef)
+                           and n is not func})
+        self.func = func
+        self.depth = 0
+
+    def written(self):
+        for node in ast.walk(self.func):
+            if (isinstance(node, ast.Call) and getattr(node.func, "id", "") == "write_json_atomic"
+                    and len(node.args) == 2 and isinstance(node.args[1], ast.Name)):
+                name = node.args[1].id
+                schema = self.name(name, self.func)
+                if not isinstance(schema, dict):
+                    return ANY
+                for sub in ast.walk(self.func):   # result["key"] = ...
+                    if (isinstance(sub, ast.Assign) and len(sub.targets) == 1
+                            and isinstance(sub.targets[0], ast.Subscript)
+                            and getattr(sub.targets[0].value, "id", "") == name
+                            and isinstance(sub.targets[0].slice, ast.Constant)):
+                        schema[sub.targets[0].slice.value] = self.expr(sub.value, self.func)
+                return schema
+        return ANY
+
+    def name(self, name, scope):
+        values = [n.value for n in ast.walk(scope) if isinstance(n, ast.Assign)
+                  and len(n.targets) == 1 and getattr(n.targets[0], "id", None) == name]
+        if not values:
+            return ANY
+        return self.union([self.expr(v, scope) for v in values])
+
+    def union(self, schemas):
+        if any(s is ANY for s in schemas):
+            return ANY
+        out = {}
+        for s in schemas:
+            for k, v in s.items():
+                out[k] = self.union([out[k], v]) if k in out else v
+        return out
+
+    def expr(self, node, scope):
+        self.depth += 1
+        try:
+            if self.depth > 30:
+                return ANY
+            if isinstance(node, ast.Dict):
+                if not all(isinstance(k, ast.Constant) for k in node.keys):
+                    return ANY
+                return {k.value: self.expr(v, scope) for k, v in zip(node.keys, node.values)}
+            if isinstance(node, ast.Call) and isinstance(node.func, ast.Name):
+                fname = node.func.id
+                if fname == "dict":
+                    parts = [self.expr(a, scope) for a in node.args]
+                    if any(kw.arg is None for kw in node.keywords):
+                        return ANY
+                    parts.append({kw.arg: self.expr(kw.value, scope) for kw in node.keywords})
+                    return self.union(parts)
+                if fname in self.LEAF_CALLS:
+                    return {}
+                if fname in self.funcs:
+                    f = self.funcs[fname]
+                    returns = [r.value for r in ast.walk(f) if isinstance(r, ast.Return)
+                               and r.value is not None]
+                    return self.union([self.expr(r, f) for r in returns]) if returns else ANY
+                return ANY
+            if isinstance(node, ast.Name):
+                return self.name(node.id, scope)
+            if isinstance(node, ast.IfExp):
+                return self.union([self.expr(node.body, scope), self.expr(node.orelse, scope)])
+            if isinstance(node, (ast.Constant, ast.JoinedStr, ast.BinOp, ast.UnaryOp,
+                                 ast.Compare, ast.BoolOp)):
+                return {}
+            return ANY
+        finally:
+            self.depth -= 1
 
 
 def _changes_to_tables(changes):
@@ -168,15 +493,21 @@ def tasks_of(sweep: Sweep, out: Path):
             name = label or "base"
             tasks.append(Task(name=name, scene_text=text, scene_path=str(sweep.base),
                               changes=changes, stages=sweep.stages, out=str(out / name),
-                              collect=dict(sweep.collect)))
+                              collect=dict(sweep.collect),
+                              calibrate_on=str(sweep.calibrate_on) if sweep.calibrate_on
+                              else None))
     return tasks
 
 
 def _lookup(out, path):
     head, *keys = path.split(".")
-    data = json.loads((Path(out) / COLLECT_FILES[head]).read_text())
+    file = Path(out) / COLLECT_FILES[head]
+    data = json.loads(file.read_text())
     for k in keys:
-        data = data[k]
+        try:
+            data = data[int(k)] if isinstance(data, list) else data[k]
+        except (KeyError, IndexError, ValueError, TypeError):
+            raise SweepError(f"{file}: collect path {path!r}: no {k!r} there") from None
     return data
 
 
@@ -200,7 +531,7 @@ def run_task(task: Task) -> dict:
     else:
         from runs.pipeline import run_pipeline
 
-        run_pipeline(scene, out, progress=False)
+        run_pipeline(scene, out, progress=False, calibrate_on=task.calibrate_on)
     row = dict(task=task.name, **task.changes)
     for col, path in task.collect.items():
         row[col] = _lookup(out, path)

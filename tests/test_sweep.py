@@ -21,7 +21,8 @@ stages = "simulate"
 "run.warmup_time" = 5.0
 "run.record_time" = 4.0
 [grid]
-"drum.froude" = [1e-3, 4e-3, 5.0]
+# 1e-6 d passes the sweep's checks and stops its run at the first overlap (a failure at run time)
+"watchdog.max_overlap" = [0.1, 0.2, 1e-6]
 [collect]
 grains = "summary.n_grains"
 overlap = "summary.max_overlap_d"
@@ -46,8 +47,8 @@ def test_pool_and_dask_give_the_same_table_and_name_the_failure(tiny, tmp_path):
         dask = run_sweep(tiny, tmp_path / "dask", scheduler=client, progress=False)
     for s in (pool, dask):
         assert s["tasks"] == 3 and s["finished"] == 2
-        assert list(s["failures"]) == ["froude=5"]
-        assert "drum.froude = 5.0 is out of range" in s["failures"]["froude=5"]
+        assert list(s["failures"]) == ["max_overlap=1e-06"]
+        assert "watchdog.max_overlap = 1e-06 d" in s["failures"]["max_overlap=1e-06"]
     # one thread per run: deterministic, so the tables are equal, not merely close
     assert pool["rows"] == dask["rows"]
     csv = (tmp_path / "pool" / "results.csv").read_text().splitlines()
@@ -57,7 +58,7 @@ def test_pool_and_dask_give_the_same_table_and_name_the_failure(tiny, tmp_path):
 @pytest.mark.slow
 def test_rerun_skips_finished_tasks(tiny, tmp_path):
     first = run_sweep(tiny, tmp_path / "s", workers=1, progress=False)
-    traj = tmp_path / "s" / "froude=0.001" / "dem" / "trajectory.h5"
+    traj = tmp_path / "s" / "max_overlap=0.1" / "dem" / "trajectory.h5"
     stamp = traj.stat().st_mtime_ns
     again = run_sweep(tiny, tmp_path / "s", workers=1, progress=False)
     assert traj.stat().st_mtime_ns == stamp
