@@ -85,6 +85,24 @@ def test_counts_add_up_in_every_frame(heap_small):
     assert result.inserted - result.removed == result.n_grains
 
 
+#: heap-small (freezing off, the scene's default) over seeds 1-6, as the test below
+#: measures them: mean and seed standard deviation (dem.simulate of
+#: runs/scenes/heap-small.toml with scene.seed = 1..6, on commit 3a2686e).
+#: Per seed: angle 18.8, 19.7, 18.5, 22.1, 19.4, 18.5°; outflow/inflow 0.958, 1.024,
+#: 0.889, 1.003, 0.984, 0.999; grains gained over the record 5, -12, 35, -6, -3, 14.
+HEAP_SEEDS = {"theta_deg": (19.51, 1.38), "outflow_over_inflow": (0.976, 0.048),
+              "grains_gained": (5.5, 17.0)}
+#: as in the regression of the pipeline's figures (runs/regression.py): 3 seed
+#: standard deviations, so a seed within the measured scatter passes
+K_SIGMA = 3.0
+
+
+def _within_seed_scatter(name, value):
+    mean, sd = HEAP_SEEDS[name]
+    assert abs(value - mean) <= K_SIGMA * sd, (
+        f"{name} = {value:.4g}, outside {mean:.4g} ± {K_SIGMA:g} x {sd:.3g} (seeds 1-6)")
+
+
 def test_heap_reaches_steady_state_angle_and_outflow(heap_small):
     result, path = heap_small
     with TrajectoryReader(path) as tr:
@@ -97,21 +115,17 @@ def test_heap_reaches_steady_state_angle_and_outflow(heap_small):
                   for f in tr.frames()]
         present = tr.observable("present")[1]
     outflow, inflow = count_rate(t, rem), count_rate(t, ins)
-    # the inserter keeps the scene's rate exactly (its debt is carried over)
+    # the inserter keeps the scene's rate exactly (its debt is carried over): seeds
+    # 1-6 fed 218.1-220.1 grains/s against 218.6, within 0.7 %; 3 % is four times that
     assert inflow == pytest.approx(geo["feed_rate"], rel=0.03)
-    # steady: outflow = inflow. Over the 100 τ record (about 310 grains fed) the ratio
-    # outflow/inflow of heap-small was 0.90-1.03 over seeds 1-3 with and without skips
-    # (measured; the foot sheds surges of a few tens of grains): 20 % is twice the
-    # worst of them.
-    assert outflow == pytest.approx(inflow, rel=0.20)
-    assert abs(present[-1] - present[0]) < 0.2 * present[0]
-    theta = math.degrees(np.nanmean(angles))
-    # 2D frictional disks without rolling resistance: repose and dynamic angles of
-    # about 20-30° (Lee & Herrmann, J. Phys. A 26, 373, 1993, 2D disks with Coulomb
-    # friction; Zhou et al., PRE 64, 021301, 2001: without rolling friction the angle
-    # is at the low end). heap-small measured 18.8-23.6° (mean over the record, seeds
-    # 1-3, skips on and off); frames of a 30 d heap scatter by ±3° from one to the next.
-    assert 15.0 < theta < 30.0
+    # steady: what leaves at the foot is what is fed, and the pile neither grows nor
+    # shrinks, within the scatter of the seeds (the foot sheds surges of tens of grains)
+    _within_seed_scatter("outflow_over_inflow", outflow / inflow)
+    _within_seed_scatter("grains_gained", present[-1] - present[0])
+    # the surface angle (2D frictional disks without rolling resistance: about 20°,
+    # Lee & Herrmann, J. Phys. A 26, 373, 1993; Zhou et al., PRE 64, 021301, 2001):
+    # a change of friction, gravity or the solver moves it by more than 3 x 1.4°
+    _within_seed_scatter("theta_deg", math.degrees(np.nanmean(angles)))
 
 
 def test_heap_scene_errors_are_one_line():
