@@ -32,7 +32,7 @@ import json
 import pickle
 from pathlib import Path
 
-from dem.atomic import write_atomic
+from dem.atomic import dumps_json, write_atomic
 from dem.errors import CheckpointError
 
 MAGIC = b"granular-surface-flows checkpoint\n"
@@ -95,7 +95,7 @@ def save(path, payload: bytes, **header):
 
     def write(fh):
         fh.write(MAGIC)
-        fh.write(json.dumps(head, sort_keys=True).encode() + b"\n")
+        fh.write(dumps_json(head, sort_keys=True).encode() + b"\n")
         fh.write(payload)
 
     write_atomic(path, write, binary=True, sync=True)
