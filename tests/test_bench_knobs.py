@@ -55,7 +55,8 @@ def test_aggregate_biases_and_verdicts():
     """Synthetic per-seed numbers: the bias, its error, Γ0 relative, and the cheapest verdict."""
     ref, fast = Setting("reference", {"dt": 0.005}), Setting("fast", {"dt": 0.04})
     seeds = [1, 2, 3, 4]
-    theta_ref, theta_fast = [24.0, 25.0, 24.5, 24.5], [25.0, 26.0, 25.5, 25.5]   # +1.0°
+    theta_ref = [24.0, 25.2, 24.5, 24.3]
+    theta_fast = [v + 1.0 for v in theta_ref]
     g_ref, g_fast = [0.14, 0.15, 0.145, 0.145], [0.142, 0.152, 0.147, 0.147]
     records = {}
     for k, s in enumerate(seeds):
@@ -73,6 +74,11 @@ def test_aggregate_biases_and_verdicts():
     assert r["reference"]["obs"]["theta_dyn"]["total"] == pytest.approx(np.std(theta_ref, ddof=1))
     assert not r["fast"]["verdict"]["theta_dyn"]["within"]              # 1° > 0.5°
     assert r["fast"]["verdict"]["gamma0"]["within"]                     # 1.4 % < 4 %
+    # ... but not by two errors (2.0 %), which resolve it (≤ 3 %); 1° is significant (0.5°)
+    assert r["fast"]["verdict"]["gamma0"]["resolution"] == "fine"
+    assert not r["fast"]["verdict"]["gamma0"]["shown_within"]
+    assert r["fast"]["verdict"]["theta_dyn"]["significant"]
+    assert r["fast"]["verdict"]["theta_dyn"]["resolution"] == "coarse"     # 0.36° error
     assert knobs.cheapest_within(rows)["setting"] == "reference"
     # a stopped run counts as a task, not as a value
     records[("fast", 4)] = dict(setting="fast", seed=4, status="stopped", message="watchdog",

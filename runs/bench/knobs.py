@@ -319,29 +319,42 @@ def aggregate(records, settings, seeds, reference=REFERENCE):
                 st["total"], st["total_err"] = total_error(b, be, std, st["n"])
                 st["std_used"] = std
             row["obs"][obs] = st
-        row["verdict"] = verdict(row) if s.name != reference else {}
+        row["verdict"] = verdict(row) if s.name != reference and row["n_ok"] else {}
         rows.append(row)
     return rows
 
 
 def verdict(row):
-    """Per target observable: is the bias within the target, and is it resolved?"""
+    """Per target observable (θ_dyn, Γ0), what the bias's estimate allows one to say.
+
+    within        |bias| < target (the point estimate)
+    shown_within  |bias| + 2 errors < target (within at about 95 %)
+    resolution    "fine" (error ≤ RESOLUTION), "coarse" (≤ target) or "no" (error above
+                  the target, or unknown: the bias is not resolved)
+    significant   |bias| > 2 errors
+    single_run_ok the total error of one run, |bias| ⊕ σ1, is below the target
+    """
     out = {}
     for obs, target in TARGETS.items():
         st = row["obs"][obs]
         b, be = st.get("bias", math.nan), st.get("bias_err", math.nan)
-        out[obs] = dict(within=bool(math.isfinite(b) and abs(b) < target),
-                        resolved=bool(math.isfinite(be) and be <= RESOLUTION[obs]),
-                        significant=bool(math.isfinite(be) and abs(b) > 2 * be),
+        ok_b, ok_e = math.isfinite(b), math.isfinite(be)
+        resolution = ("no" if not ok_e or be > target else
+                      "fine" if be <= RESOLUTION[obs] else "coarse")
+        out[obs] = dict(within=bool(ok_b and abs(b) < target),
+                        shown_within=bool(ok_b and ok_e and abs(b) + 2 * be < target),
+                        resolution=resolution,
+                        significant=bool(ok_e and abs(b) > 2 * be),
                         single_run_ok=bool(math.isfinite(st.get("total", math.nan))
                                            and st["total"] < target))
     return out
 
 
-def cheapest_within(rows):
-    """The cheapest setting (CPU per run) whose biases of θ_dyn and Γ0 are within the targets."""
+def cheapest_within(rows, key="within"):
+    """The cheapest setting (CPU per run) whose biases of θ_dyn and Γ0 are both ``key``
+    (``"within"`` or ``"shown_within"``, see :func:`verdict`); the reference counts as within."""
     ok = [r for r in rows if (r["setting"] == REFERENCE or r["verdict"] and all(
-          v["within"] for v in r["verdict"].values())) and math.isfinite(r["cpu_time"]["mean"])]
+          v[key] for v in r["verdict"].values())) and math.isfinite(r["cpu_time"]["mean"])]
     return min(ok, key=lambda r: r["cpu_time"]["mean"]) if ok else None
 
 
@@ -352,50 +365,83 @@ def _fmt_pm(m, e, spec):
     return f"{m:{spec}}±{e:{spec.lstrip('+')}}" if math.isfinite(e) else f"{m:{spec}}"
 
 
-def table_lines(rows, base, seeds):
-    """The text table: per setting, mean ± s.e., seed std and bias ± error of each observable."""
-    specs = {"theta_dyn": ".2f", "surface_angle": ".2f", "gamma0": ".4f", "R_mean": ".2f",
-             "R_max": ".2f", "phi_bulk": ".4f"}
-    lines = [f"Knobs ({base.name}, {base.run.settle_time + base.run.warmup_time + base.run.record_time:g} τ "
-             f"per run of which {base.run.record_time:g} τ recorded; seeds {seeds[0]}-{seeds[-1]}; "
-             "mean ± standard error over seeds; bias against the reference ± both standard errors "
-             "in quadrature (Γ0 in %); σ1 = seed-to-seed standard deviation of one run)"]
-    for obs, (label, unit, relative) in OBSERVABLES.items():
-        lines.append("")
-        lines.append(f"{label}{' (' + unit + ')' if unit else ''}")
-        lines.append(f"{'setting':>12} {'knobs':>18} {'n':>2} {'mean±se':>16} {'σ1':>8} "
-                     f"{'bias' + (' %' if relative else ''):>16} {'total 1 run':>14}")
-        for r in rows:
-            st = r["obs"][obs]
-            k = 100.0 if relative else 1.0
-            std = st.get("std_used", st["std"]) * k
-            tot = _fmt_pm(st.get("total", math.nan) * k, st.get("total_err", math.nan) * k, ".2f")
-            lines.append(f"{r['setting']:>12} {Setting(r['setting'], r['engine']).label(base.engine):>18} "
-                         f"{st['n']:>2} {_fmt_pm(st['mean'], st['se'], specs[obs]):>16} "
-                         f"{std:>8.3g} "
-                         f"{_fmt_pm(st.get('bias', math.nan) * k, st.get('bias_err', math.nan) * k, '+' + (specs[obs] if not relative else '.2f')):>16} "
-                         f"{tot:>14}")
-    lines.append("")
-    lines.append(f"{'setting':>12} {'CPU s/run':>10} {'wall s/run':>10} {'stopped/failed':>14}  "
-                 f"verdict (|bias| < {TARGETS['theta_dyn']}° and {100 * TARGETS['gamma0']:g} %; "
-                 f"resolved: error ≤ {RESOLUTION['theta_dyn']}° / {100 * RESOLUTION['gamma0']:g} %)")
+#: number format of each observable's mean in the table
+SPECS = {"theta_dyn": ".2f", "surface_angle": ".2f", "gamma0": ".4f", "R_mean": ".2f",
+         "R_max": ".2f", "phi_bulk": ".4f"}
+
+
+def _obs_lines(rows, base, obs):
+    """One observable's block of the table: n, mean ± s.e., σ1, bias ± error, total of one run."""
+    label, unit, relative = OBSERVABLES[obs]
+    k, spec = (100.0, ".2f") if relative else (1.0, SPECS[obs])
+    lines = ["", f"{label}{' (' + unit + ')' if unit else ''}"
+                 f"{'; bias, σ1 and total in % of the reference' if relative else ''}",
+             f"{'setting':>12} {'knobs':>18} {'n':>2} {'mean±se':>16} {'σ1':>8} {'bias':>16} "
+             f"{'total 1 run':>16}"]
     for r in rows:
-        v = r["verdict"]
-        text = "; ".join(f"{o}: {'within' if x['within'] else 'OUTSIDE'}"
-                         f"{'' if x['resolved'] else ' (not resolved)'}"
-                         f"{', significant' if x['significant'] else ''}"
-                         for o, x in v.items()) if v else "reference"
-        lines.append(f"{r['setting']:>12} {_fmt_pm(r['cpu_time']['mean'], r['cpu_time']['se'], '.0f'):>10} "
-                     f"{r['wall_time']['mean']:>10.0f} {len(r['not_ok']):>14}  {text}")
-    best = cheapest_within(rows)
-    lines.append("")
-    lines.append("cheapest setting with both biases within the targets: "
-                 + (f"{best['setting']} ({best['cpu_time']['mean']:.0f} CPU s/run; "
-                    + ("resolved" if all(x["resolved"] for x in best["verdict"].values())
-                       else "NOT resolved for " + ", ".join(
-                           o for o, x in best["verdict"].items() if not x["resolved"]))
-                    + ")" if best else "none"))
+        st = r["obs"][obs]
+        bias_text = ("reference" if r["setting"] == REFERENCE else
+                     _fmt_pm(st.get("bias", math.nan) * k, st.get("bias_err", math.nan) * k,
+                             "+" + spec))
+        lines.append(f"{r['setting']:>12} {Setting(r['setting'], r['engine']).label(base.engine):>18} "
+                     f"{st['n']:>2} {_fmt_pm(st['mean'], st['se'], SPECS[obs]):>16} "
+                     f"{st.get('std_used', st['std']) * k:>8.3g} {bias_text:>16} "
+                     f"{_fmt_pm(st.get('total', math.nan) * k, st.get('total_err', math.nan) * k, spec):>16}")
     return lines
+
+
+def _verdict_text(row):
+    v = row["verdict"]
+    if not v:
+        return "reference" if row["setting"] == REFERENCE else "no runs"
+    res = {"fine": "", "coarse": ", coarsely resolved", "no": ", NOT resolved"}
+    return "; ".join(f"{o}: {'shown within' if x['shown_within'] else 'within' if x['within'] else 'OUTSIDE'}"
+                     f"{res[x['resolution']]}{', significant' if x['significant'] else ''}"
+                     for o, x in v.items())
+
+
+def _cost_lines(rows):
+    """CPU and wall seconds per run, runs not ok, and each setting's verdict."""
+    lines = ["", f"Verdict: targets |bias| < {TARGETS['theta_dyn']}° (θ_dyn) and "
+                 f"{100 * TARGETS['gamma0']:g} % (Γ0); shown within: |bias| + 2 errors below; "
+                 f"resolved: error ≤ {RESOLUTION['theta_dyn']}° / {100 * RESOLUTION['gamma0']:g} %, "
+                 "coarsely: error ≤ target, NOT: error above the target; significant: "
+                 "|bias| > 2 errors",
+             f"{'setting':>12} {'CPU s/run':>10} {'wall s/run':>10} {'stopped/failed':>14}  verdict"]
+    for r in rows:
+        lines.append(f"{r['setting']:>12} "
+                     f"{_fmt_pm(r['cpu_time']['mean'], r['cpu_time']['se'], '.0f'):>10} "
+                     f"{r['wall_time']['mean']:>10.0f} {len(r['not_ok']):>14}  "
+                     f"{_verdict_text(r)}")
+    return lines
+
+
+def _best_line(rows, key, what):
+    best = cheapest_within(rows, key)
+    head = f"cheapest setting with both biases {what}: "
+    if best is None:
+        return head + "none"
+    if best["setting"] == REFERENCE:
+        return head + f"only the reference ({best['cpu_time']['mean']:.0f} CPU s/run)"
+    v = best["verdict"]
+    unresolved = [o for o, x in v.items() if x["resolution"] == "no"]
+    return head + (f"{best['setting']} ({best['cpu_time']['mean']:.0f} CPU s/run"
+                   + (f"; NOT resolved for {', '.join(unresolved)})" if unresolved else ")"))
+
+
+def table_lines(rows, base, seeds):
+    """The text table: per observable and setting, mean ± s.e., seed std, bias ± error, total."""
+    run = base.run
+    lines = [f"Knobs ({base.name}, {run.settle_time + run.warmup_time + run.record_time:g} τ per "
+             f"run of which {run.record_time:g} τ recorded; seeds {', '.join(map(str, seeds))}; "
+             "mean ± standard error over seeds; bias against the reference ± both standard "
+             "errors in quadrature; σ1 = seed-to-seed standard deviation of one run; total = "
+             "|bias| ⊕ σ1, the error of one run)"]
+    for obs in OBSERVABLES:
+        lines += _obs_lines(rows, base, obs)
+    lines += _cost_lines(rows)
+    return lines + ["", _best_line(rows, "within", "within the targets"),
+                    _best_line(rows, "shown_within", "within the targets by 2 errors")]
 
 
 def plot(rows, path):
@@ -468,11 +514,12 @@ def run_knobs(args, base):
     records = run_tasks(base, settings, seeds, out, workers=args.workers)
     rows = aggregate(records, settings, seeds)
     lines = table_lines(rows, base, seeds)
-    best = cheapest_within(rows)
+    best, shown = cheapest_within(rows), cheapest_within(rows, "shown_within")
     report = dict(command=command_line("runs.bench.dem"), scene=str(base.path),
                   quick=bool(args.quick), seeds=seeds, reference=REFERENCE,
                   targets=TARGETS, resolution=RESOLUTION, rows=rows,
                   cheapest_within=best["setting"] if best else None,
+                  cheapest_shown_within=shown["setting"] if shown else None,
                   tasks=[records[k] for k in sorted(records)])
     write_json_atomic(out / "bench_knobs.json", report)
     (out / "bench_knobs.txt").write_text("\n".join(lines) + "\n")
