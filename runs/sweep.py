@@ -584,6 +584,7 @@ def run_sweep(sweep, out=None, *, workers=2, scheduler=None, progress=None):
             client.close()
     ordered = [rows[t.name] for t in tasks if t.name in rows]
     summary = dict(sweep=sweep.name, file=str(sweep.path), base=str(sweep.base),
+                   calibration_scene=str(sweep.calibrate_on) if sweep.calibrate_on else None,
                    tasks=len(tasks), finished=len(ordered), failures=failures, rows=ordered)
     if sweep.fit and ordered:
         summary["fit"] = fit_power_law(ordered, sweep.fit)
