@@ -444,8 +444,44 @@ def table_lines(rows, base, seeds):
                     _best_line(rows, "shown_within", "within the targets by 2 errors")]
 
 
+def _panel(ax, rows, obs, k, unit):
+    """One observable: each setting's total error (filled) and |bias| (open) against CPU time."""
+    pts = []
+    for r in rows:
+        st, cpu = r["obs"][obs], r["cpu_time"]
+        x = cpu["mean"]
+        xerr = cpu["se"] if math.isfinite(cpu["se"]) else None
+        color = "C3" if r["setting"] == REFERENCE else "C0"
+        y = st.get("total", math.nan) * k
+        if math.isfinite(x) and math.isfinite(y):
+            ax.errorbar(x, y, xerr=xerr, yerr=st["total_err"] * k, fmt="o", color=color, ms=4,
+                        capsize=2)
+            ax.annotate(r["setting"], (x, y), fontsize=7, xytext=(3, 3),
+                        textcoords="offset points")
+            pts.append((x, y))
+        b = abs(st.get("bias", math.nan)) * k
+        if r["setting"] != REFERENCE and math.isfinite(x) and math.isfinite(b):
+            ax.errorbar(x, b, yerr=st["bias_err"] * k if math.isfinite(st["bias_err"]) else None,
+                        fmt="o", mfc="none", color="C1", ms=4, capsize=2, alpha=0.7)
+    front = lower_front(pts)
+    if front:
+        ax.step(*zip(*front), where="post", color="k", lw=1, label="lower front (total)")
+    ax.errorbar([], [], fmt="o", color="C0", ms=4, label="total error of one run, |bias| ⊕ σ1")
+    ax.errorbar([], [], fmt="o", mfc="none", color="C1", ms=4, label="|bias| ± its error")
+    ax.axhline(TARGETS[obs] * k, color="C2", ls="-", lw=1,
+               label=f"target, one run: {TARGETS[obs] * k:g} {unit}")
+    ax.axhline(RESOLUTION[obs] * k, color="C2", ls="--", lw=1,
+               label=f"bias resolution wanted: {RESOLUTION[obs] * k:g} {unit}")
+    ax.set_xscale("log")
+    ax.set_xlabel("CPU time per run (s)")
+    ax.set_ylabel(f"error ({unit})")
+    ax.set_title(OBSERVABLES[obs][0] + (" (relative)" if OBSERVABLES[obs][2] else ""))
+    ax.set_ylim(bottom=0)
+    ax.legend(fontsize=7)
+
+
 def plot(rows, path):
-    """Total error of one run (θ_dyn, Γ0) against CPU seconds per run, with the lower front."""
+    """Total error of one run (θ_dyn, Γ0) and |bias| against CPU seconds per run, the lower front."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -453,33 +489,10 @@ def plot(rows, path):
 
     from runs.figures import save_figure_atomic
 
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.4))
-    for ax, obs, k, unit in ((axes[0], "theta_dyn", 1.0, "°"), (axes[1], "gamma0", 100.0, "%")):
-        pts = []
-        for r in rows:
-            st = r["obs"][obs]
-            x, y = r["cpu_time"]["mean"], st.get("total", math.nan) * k
-            if not (math.isfinite(x) and math.isfinite(y)):
-                continue
-            ax.errorbar(x, y, xerr=r["cpu_time"]["se"] if math.isfinite(r["cpu_time"]["se"])
-                        else None, yerr=st["total_err"] * k, fmt="o",
-                        color="C3" if r["setting"] == REFERENCE else "C0", ms=4, capsize=2)
-            ax.annotate(r["setting"], (x, y), fontsize=7, xytext=(3, 3),
-                        textcoords="offset points")
-            pts.append((x, y))
-        front = lower_front(pts)
-        if front:
-            ax.step(*zip(*front), where="post", color="k", lw=1, label="lower front")
-        ax.axhline(TARGETS[obs] * k, color="C2", ls="-", lw=1,
-                   label=f"target, one run: {TARGETS[obs] * k:g} {unit}")
-        ax.axhline(RESOLUTION[obs] * k, color="C2", ls="--", lw=1,
-                   label=f"bias resolution: {RESOLUTION[obs] * k:g} {unit}")
-        ax.set_xscale("log")
-        ax.set_xlabel("CPU time per run (s)")
-        ax.set_ylabel(f"total error of one run, |bias| ⊕ σ1 ({unit})")
-        ax.set_title(OBSERVABLES[obs][0])
-        ax.legend(fontsize=7)
-    fig.suptitle("DEM drum: the engine knobs' error against cost (mean over seeds)")
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.6))
+    _panel(axes[0], rows, "theta_dyn", 1.0, "°")
+    _panel(axes[1], rows, "gamma0", 100.0, "%")
+    fig.suptitle("DEM drum: the engine knobs' error against cost (over seeds; reference in red)")
     fig.tight_layout()
     save_figure_atomic(fig, path)
     plt.close(fig)
