@@ -167,5 +167,6 @@ def test_quick_run_end_to_end(tmp_path):
     assert ov["reference"] < ov["default"]
 
     stamp = {p: p.stat().st_mtime_ns for p in (tmp_path / knobs.TASK_DIR).iterdir()}
+    args.force = True          # the tables are rewritten; the finished tasks are kept
     assert bench_dem.run(args) == 0
     assert {p: p.stat().st_mtime_ns for p in (tmp_path / knobs.TASK_DIR).iterdir()} == stamp

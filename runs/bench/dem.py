@@ -42,7 +42,9 @@ def add_arguments(parser):
     parser.add_argument("--parts", default="size,knobs,averaging,checkpoint",
                         help="comma-separated parts to run (size, knobs, averaging, checkpoint)")
     parser.add_argument("--seeds", type=int, nargs="+", default=None,
-                        help="knobs: N (seeds 1..N) or a list of seeds (default 4; 2 with --quick)")
+                        help="knobs: N (seeds 1..N) or a list of seeds (default 4; 2 with --quick); "
+                             "finished tasks in DIR/knobs_tasks are kept, so more seeds extend "
+                             "an earlier run (with --force)")
     parser.add_argument("--workers", type=int, default=2,
                         help="knobs: parallel runs (default 2)")
     parser.add_argument("--knob-settings", nargs="+", default=None, metavar="NAME",

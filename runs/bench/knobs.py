@@ -19,8 +19,10 @@ run is |bias| ⊕ that standard deviation. Cost: CPU seconds per run (the worker
 ``time.process_time`` around the task; wall time recorded too).
 
 Each finished (setting, seed) is kept as its own JSON under
-``OUT/knobs_tasks/``: a rerun skips it, so a long bench can be stopped and
-extended with more seeds. Results: ``bench_knobs.json``, ``bench_knobs.txt``
+``OUT/knobs_tasks/`` (with the hash of its scene): a rerun into the same
+``--out`` skips it, so a bench killed half-way goes on where it stopped, and a
+finished one is extended with more seeds (``--seeds 6 --force``: ``--force``
+rewrites the tables, the finished tasks are kept). Results: ``bench_knobs.json``, ``bench_knobs.txt``
 and ``bench_knobs.png`` (total error of θ_dyn and Γ0 against CPU time per
 run, with the lower front and the targets) under ``OUT``.
 """
