@@ -23,6 +23,8 @@ waves       periodic saturated BCRE with sinusoidal h and R (small slope) satura
 from __future__ import annotations
 
 import math
+import numbers
+import os
 from dataclasses import dataclass, field
 from typing import Callable, Optional
 
@@ -54,6 +56,33 @@ class Case:
     description: str = ""
 
 
+#: float64 arrays of n cells a run holds besides what it records (the kernel's work arrays,
+#: ghost cells, the source, the initial state)
+WORK_ARRAYS = 20
+
+
+def available_memory() -> int:
+    """Bytes of memory free on this machine now (physical pages available)."""
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):  # not POSIX: no check
+        return 2 ** 62
+
+
+def check_memory(n_cells, stored_arrays) -> int:
+    """Bytes of ``stored_arrays`` + :data:`WORK_ARRAYS` float64 arrays of ``n_cells``.
+
+    ContinuumError when that is above half the memory free on this machine, before
+    anything is allocated.
+    """
+    need, free = 8 * int(n_cells) * (int(stored_arrays) + WORK_ARRAYS), available_memory()
+    if need > free / 2:
+        raise ContinuumError(
+            f"{n_cells} cells need about {need / 2**30:.3g} GiB, more than half the "
+            f"{free / 2**30:.3g} GiB free on this machine: use fewer cells")
+    return need
+
+
 def _times(t_end, n_out):
     if not (math.isfinite(t_end) and t_end > 0):
         raise ContinuumError(f"t_end must be a positive time in s, got {t_end!r}")
@@ -80,15 +109,29 @@ def _check_positive(**kw):
 
 
 # --------------------------------------------------------------------------- builders
-def drum(params, model, n_cells, small_slope, *, L=None, omega=None, froude=5e-3, start="rest",
+def drum(params, model, n_cells, small_slope, *, L=None, omega=None, froude=5e-3, start=None,
          t_end=None, n_out=6):
     """Half-filled drum: chord −L < x < L (m, default 50·d), walls at both ends, the
     rotating bed feeds the static phase S = ω·x (m/s); ω (rad/s) from the Froude number
     ω²·L/g (default 5e-3). ``start``: "rest" (h = s_n·x, R = 0) or "steady" (the exact
-    steady state). Exact steady state of :func:`continuum.analytic.drum_steady`."""
-    L = 50 * params.d if L is None else float(L)
-    omega = math.sqrt(froude * params.g / L) if omega is None else float(omega)
-    _check_positive(L=L, omega=omega)
+    steady state; for BCRE, which has no closed form for h, its steady R = ω·(L² − x²)/(2·v_d)
+    on the neutral slope); default "steady" when the run goes to its steady state
+    (no ``t_end``), else "rest". Exact steady state of :func:`continuum.analytic.drum_steady`.
+
+    ``info["steady_window"]`` = 50/ω (s) is the window of the steady-state criterion
+    (:func:`continuum.runner.solve_steady`): it spans the slowest oscillation measured,
+    the sloshing mode of period about 36/ω of the calibrated ``drum-small``.
+    """
+    L = 50 * params.d if L is None else L
+    _check_positive(L=L)
+    L = float(L)
+    if omega is None:
+        _check_positive(froude=froude)
+        omega = math.sqrt(froude * params.g / L)
+    _check_positive(omega=omega)
+    omega = float(omega)
+    if start is None:
+        start = "steady" if t_end is None else "rest"
     m, k = _model_constants(model, params)
     grid = Grid(-L, 2 * L, n_cells)
     x = grid.x
@@ -100,10 +143,11 @@ def drum(params, model, n_cells, small_slope, *, L=None, omega=None, froude=5e-3
 
     if start == "rest":
         h0, R0 = _slope(k["theta_n"], small_slope) * x, np.zeros_like(x)
-    elif start == "steady":
-        if not exact_ok:
-            raise ContinuumError("the drum has no exact steady state for model 'bcre'")
+    elif start == "steady" and exact_ok:
         h0, R0 = exact(x)
+    elif start == "steady":  # BCRE: the steady flux −ω(L² − x²)/2 carried at v_d
+        h0 = _slope(k["theta_n"], small_slope) * x
+        R0 = omega * np.maximum(L * L - x * x, 0.0) / (2.0 * k["a"])
     else:
         raise ContinuumError(f"drum start must be 'rest' or 'steady', got {start!r}")
     mass = float(np.sum(h0 + R0) * grid.dx)
@@ -113,7 +157,8 @@ def drum(params, model, n_cells, small_slope, *, L=None, omega=None, froude=5e-3
     return dict(grid=grid, boundary=Boundary("wall", "wall"), h0=h0, R0=R0, source=omega * x,
                 t_end=t_end, n_out=n_out,
                 exact=(lambda xx, t: exact(xx, t, mass)) if exact_ok else None,
-                info=dict(L=L, omega=omega, froude=omega ** 2 * L / params.g, start=start),
+                info=dict(L=L, omega=omega, froude=omega ** 2 * L / params.g, start=start,
+                          steady_window=50.0 / omega),
                 description=f"half-filled drum, chord 2L = {2 * L:g} m, omega = {omega:.3g} rad/s")
 
 
@@ -298,6 +343,12 @@ def build_case(name, calibration=None, *, model=None, n_cells=None, small_slope=
     n = default_n if n_cells is None else n_cells
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 4:
         raise ContinuumError(f"the number of cells must be an integer >= 4, got {n!r}")
+    if isinstance(n_out, (int, np.integer)) and not isinstance(n_out, bool):
+        check_memory(n, 5 * n_out)   # before the grid and the initial state are allocated
+    for k, v in geometry.items():
+        if k != "start" and (isinstance(v, bool) or not isinstance(v, numbers.Real)
+                             or not math.isfinite(v)):
+            raise ContinuumError(f"case {key!r}: {k} must be a finite number, got {v!r}")
     try:
         spec = builder(params, m.name, int(n), bool(small_slope), t_end=t_end, n_out=n_out,
                        **geometry)

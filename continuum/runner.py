@@ -16,6 +16,7 @@ from typing import Optional
 import numpy as np
 
 from continuum.cases import Case, build_case
+from continuum.cases import check_memory as cases_check_memory
 from continuum.errors import ContinuumError
 from continuum.params import Parameters
 from continuum.solver import DEFAULT_SCHEME, Solver
@@ -66,6 +67,54 @@ class Result:
         return len(self.x) * self.steps / self.wall_time if self.wall_time > 0 else math.inf
 
 
+def check_can_flow(case: Case) -> None:
+    """ContinuumError when the model cannot start a flow from the case's initial state.
+
+    BCRE's exchange γ·R·(θ − θ_n) vanishes with R: from R = 0 everywhere and nothing
+    fed at a boundary, nothing ever rolls, whatever the slope (the saturated laws erode
+    a static pile above θ_max).
+    """
+    from continuum.models import BCRE, get_model
+
+    fed = case.boundary.right == "inflow" and case.boundary.right_value > 0
+    if get_model(case.model).kind == BCRE and not fed and not np.any(case.initial.R > 0):
+        raise ContinuumError(
+            f"{case.name}: BCRE cannot start a flow from R = 0 everywhere (its exchange "
+            "gamma*R*(theta - theta_n) vanishes with R): seed a rolling layer, or use a "
+            "saturated model (bcre_saturated, saint_venant, bcre_modified)")
+
+
+def check_memory(case: Case, steady: bool) -> int:
+    """Bytes a run of ``case`` holds (:func:`continuum.cases.check_memory`; ContinuumError
+    when above half the free memory): its recorded output and exact solution, or a steady
+    run's snapshots and window ends."""
+    stored = (2 * STEADY_SNAPSHOTS + 5 * (STEADY_MAX_WINDOWS + 1)) if steady else 5 * len(case.times)
+    return cases_check_memory(case.grid.n, stored)
+
+
+def estimate_time(case: Case, *, scheme=DEFAULT_SCHEME, cfl=None, steady=False, windows=3,
+                  probe_steps=20) -> float:
+    """Seconds of wall time the run of ``case`` would take, from ``probe_steps`` timed steps.
+
+    Their time step is extrapolated to the run's end; a steady run is counted for
+    ``windows`` windows of its criterion (the bundled drums settle in 1-3). The time
+    step may shrink as the flow grows, so this is a lower estimate. Checks the memory
+    first (ContinuumError).
+    """
+    check_memory(case, steady)
+    solver = Solver(case.model, case.params, case.boundary, scheme=scheme, cfl=cfl,
+                    small_slope=case.small_slope, source=case.source)
+    state = case.initial.copy()
+    t_end = windows * case.info["steady_window"] if steady else case.t_end
+    solver.advance(state, t_end, max_steps=2)  # compile
+    start = _time.perf_counter()
+    probe = solver.advance(state, t_end, max_steps=probe_steps)
+    wall = _time.perf_counter() - start
+    if probe.steps == 0 or probe.t <= state.t:
+        return 0.0
+    return wall / probe.steps * (t_end - state.t) / ((probe.t - state.t) / probe.steps)
+
+
 def _progress(total, enabled, desc):
     if not enabled:
         return None
@@ -77,6 +126,8 @@ def _progress(total, enabled, desc):
 def solve_case(case: Case, *, scheme=DEFAULT_SCHEME, cfl=None, progress=False,
                max_steps=10**9) -> Result:
     """Run a built :class:`~continuum.cases.Case` through its output times."""
+    check_memory(case, steady=False)
+    check_can_flow(case)
     solver = Solver(case.model, case.params, case.boundary, scheme=scheme, cfl=cfl,
                     small_slope=case.small_slope, source=case.source)
     state = case.initial.copy()
@@ -117,20 +168,137 @@ def solve_case(case: Case, *, scheme=DEFAULT_SCHEME, cfl=None, progress=False,
                   description=case.description)
 
 
+#: relative L1 movement of the profile allowed over the last window of a steady run
+STEADY_TOL = 0.005
+#: snapshots per window of a steady run
+STEADY_SNAPSHOTS = 50
+#: windows a steady run may take before it is declared not steady
+STEADY_MAX_WINDOWS = 30
+
+STEADY_DEFINITION = ("max over the snapshots u_k of the last window W of "
+                     "(||R_k - R_end||_1 + ||h_k - h_end||_1) / ||R_end||_1")
+
+
+def steady_residual(h, R):
+    """The steady-state residual of snapshots ``h``, ``R`` (k, n) of one window (m).
+
+    The largest relative L1 distance of any snapshot from the last one:
+    max_k (Σ|R_k − R_end| + Σ|h_k − h_end|) / Σ|R_end| (:data:`STEADY_DEFINITION`);
+    ``inf`` when nothing rolls at the end (R_end ≡ 0: no steady flow to measure).
+    """
+    h, R = np.asarray(h, dtype=float), np.asarray(R, dtype=float)
+    scale = float(np.sum(np.abs(R[-1])))
+    if not scale > 0.0:
+        return math.inf
+    dist = np.sum(np.abs(R - R[-1]), axis=1) + np.sum(np.abs(h - h[-1]), axis=1)
+    return float(dist.max() / scale)
+
+
+def solve_steady(case: Case, *, tol=STEADY_TOL, window=None, max_windows=STEADY_MAX_WINDOWS,
+                 scheme=DEFAULT_SCHEME, cfl=None, progress=False) -> Result:
+    """Run a steady case (the drum) until its profile stops moving; the steady state is ``[-1]``.
+
+    The run goes window by window (``window`` in s, default the case's
+    ``info["steady_window"]``, which spans its slowest oscillation) with
+    :data:`STEADY_SNAPSHOTS` snapshots each, and stops at the end of the first
+    window whose :func:`steady_residual` is below ``tol``: every snapshot of that
+    window lies within ``tol`` (relative L1) of the final profile. The Result holds
+    the state at t = 0 and at the end of each window; ``info["steady"]`` the
+    criterion, the residual of each window and the time it was reached.
+    ContinuumError when it is not reached within ``max_windows`` windows, or when
+    nothing rolls (a model that cannot start a flow from the initial state).
+    """
+    if not (isinstance(tol, (int, float)) and math.isfinite(tol) and 0 < tol < 1):
+        raise ContinuumError(f"the steady tolerance must be in (0, 1), got {tol!r}")
+    window = case.info.get("steady_window") if window is None else window
+    if not (isinstance(window, (int, float)) and math.isfinite(window) and window > 0):
+        raise ContinuumError(f"case {case.name!r} has no steady window; give one in s")
+    if isinstance(max_windows, bool) or not isinstance(max_windows, int) or max_windows < 1:
+        raise ContinuumError(f"max_windows must be an integer >= 1, got {max_windows!r}")
+    check_memory(case, steady=True)
+    check_can_flow(case)
+    solver = Solver(case.model, case.params, case.boundary, scheme=scheme, cfl=cfl,
+                    small_slope=case.small_slope, source=case.source)
+    state = case.initial.copy()
+    n = case.grid.n
+    hs, Rs, ths, ts, residuals = [state.h], [state.R], [solver.theta(state)], [0.0], []
+    bar = _progress(max_windows * window, progress, f"{case.name} ({case.model}) to steady")
+    start = _time.perf_counter()
+    reached = False
+    try:
+        for _ in range(max_windows):
+            snap_h, snap_R = np.empty((STEADY_SNAPSHOTS, n)), np.empty((STEADY_SNAPSHOTS, n))
+            t0 = state.t
+            for k in range(STEADY_SNAPSHOTS):
+                state = solver.advance(state, t0 + window * (k + 1) / STEADY_SNAPSHOTS)
+                snap_h[k], snap_R[k] = state.h, state.R
+            if bar:
+                bar.update(window)
+            residuals.append(steady_residual(snap_h, snap_R))
+            hs.append(state.h)
+            Rs.append(state.R)
+            ths.append(solver.theta(state))
+            ts.append(state.t)
+            if not np.any(state.R > 0.0):
+                raise ContinuumError(
+                    f"{case.name} ({case.model}): nothing rolls at t = {state.t:.4g} s (R = 0 "
+                    "everywhere): this model cannot start or keep a flow from this state")
+            if residuals[-1] < tol:
+                reached = True
+                break
+    finally:
+        if bar:
+            bar.close()
+    if not reached:
+        raise ContinuumError(
+            f"{case.name} ({case.model}): not steady after {state.t:.4g} s ({max_windows} "
+            f"windows of {window:.4g} s): the profile still moves by {residuals[-1]:.3g} "
+            f"(relative L1) within a window, above the tolerance {tol:g}")
+    wall = _time.perf_counter() - start
+    t = np.array(ts)
+    h, R, theta = np.array(hs), np.array(Rs), np.array(ths)
+    h_ex = R_ex = None
+    if case.exact is not None:
+        pairs = [case.exact(case.grid.x, float(tk)) for tk in t]
+        h_ex, R_ex = np.array([p[0] for p in pairs]), np.array([p[1] for p in pairs])
+    info = dict(case.info, steady=dict(
+        reached=True, t=float(t[-1]), tol=float(tol), window=float(window),
+        residual=float(residuals[-1]), residuals=[float(r) for r in residuals],
+        snapshots_per_window=STEADY_SNAPSHOTS, definition=STEADY_DEFINITION, unit="s"))
+    return Result(case=case.name, model=case.model, scheme=solver.scheme.name, cfl=solver.cfl,
+                  small_slope=case.small_slope, params=case.params, t=t, x=case.grid.x, h=h,
+                  R=R, theta=theta, h_exact=h_ex, R_exact=R_ex, steps=state.steps,
+                  wall_time=wall, mass_error=solver.mass_budget(case.initial, state),
+                  info=info, description=case.description + ", run to its steady state")
+
+
 def solve(case, calibration=None, *, model=None, scheme=DEFAULT_SCHEME, n_cells=None, cfl=None,
-          small_slope=False, t_end=None, n_out=6, progress=False, **geometry) -> Result:
+          small_slope=False, t_end=None, n_out=6, progress=False, steady=None,
+          steady_tol=STEADY_TOL, **geometry) -> Result:
     """Build the case ``case`` (a name of :data:`continuum.cases.CASES`) and run it.
 
     calibration: path of calibration.json, a dict, Parameters or None (defaults);
     model: a name of :data:`continuum.models.MODELS` (default per case); scheme: a
     name of :data:`continuum.solver.SCHEMES`; n_cells; cfl in (0, 1] and not above
     the scheme's limit; small_slope: θ = ∂h/∂x; t_end (s) and n_out output times.
-    Returns a :class:`Result`.
+    steady: run to the measured steady state (:func:`solve_steady`, tolerance
+    ``steady_tol``) instead of to t_end; default: for a steady case (the drum) when
+    no t_end is given. Returns a :class:`Result`.
     """
     built = case if isinstance(case, Case) else build_case(
         case, calibration, model=model, n_cells=n_cells, small_slope=small_slope, t_end=t_end,
         n_out=n_out, **geometry)
-    return solve_case(built, scheme=scheme, cfl=cfl, progress=progress)
+    return _solve_built(built, steady, steady_tol, t_end, scheme=scheme, cfl=cfl,
+                        progress=progress)
+
+
+def _solve_built(built, steady, steady_tol, t_end, **solve_kw):
+    """A built case to its steady state or through its times (see :func:`solve`)."""
+    if steady is None:
+        steady = "steady_window" in built.info and t_end is None
+    if steady:
+        return solve_steady(built, tol=steady_tol, **solve_kw)
+    return solve_case(built, **solve_kw)
 
 
 def run_case(case, out_dir, calibration=None, *, force=False, **kwargs) -> Result:
@@ -143,6 +311,7 @@ def run_case(case, out_dir, calibration=None, *, force=False, **kwargs) -> Resul
     out_dir = Path(out_dir)
     targets = [out_dir / SOLUTION, out_dir / FIGURE]
     solve_kw = {k: kwargs.pop(k) for k in ("scheme", "cfl", "progress") if k in kwargs}
+    steady, steady_tol = kwargs.pop("steady", None), kwargs.pop("steady_tol", STEADY_TOL)
     built = case if isinstance(case, Case) else build_case(case, calibration, **kwargs)
     from continuum.solver import check_cfl, get_scheme
     scheme = get_scheme(solve_kw.get("scheme", DEFAULT_SCHEME))
@@ -152,7 +321,7 @@ def run_case(case, out_dir, calibration=None, *, force=False, **kwargs) -> Resul
         for p in targets:
             if p.exists():
                 raise FileExistsError(f"{p} exists; pass --force to overwrite it")
-    result = solve_case(built, **solve_kw)
+    result = _solve_built(built, steady, steady_tol, kwargs.get("t_end"), **solve_kw)
     out_dir.mkdir(parents=True, exist_ok=True)
     io.write_solution(targets[0], result)
     plot.plot_result(result, targets[1])

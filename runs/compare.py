@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from continuum.errors import ContinuumError
 from runs.stages import write_json_atomic
 
 #: fraction of the chord compared in the drum (the ends, against the wall, are left out:
@@ -39,6 +40,26 @@ def _errors(f_dem, f_model, X):
 def _cal_value(cal, key):
     entry = cal.get(key) or {}
     return entry.get("value"), entry.get("uncertainty")
+
+
+class NotSteadyError(ContinuumError):
+    """A steady comparison was handed a model profile that is not a measured steady state."""
+
+
+def model_steady_state(attrs, path):
+    """The steady-state record of a continuum solution (its ``info["steady"]``).
+
+    Raises :class:`NotSteadyError` when the solution was not run to a measured steady
+    state (``continuum.runner.solve_steady``): a drum is compared only at its steady state.
+    """
+    try:
+        steady = json.loads(attrs.get("info", "{}")).get("steady")
+    except (TypeError, ValueError):
+        steady = None
+    if not steady or not steady.get("reached"):
+        raise NotSteadyError(f"{path}: the model's profile is not a measured steady state; "
+                             "solve the drum with steady=True (the default without t_end)")
+    return {k: steady[k] for k in ("t", "tol", "window", "residual", "definition", "unit")}
 
 
 def compare_drum(cg_dir, cont_dir, cal_file, out_dir, *, scene=None):
@@ -81,6 +102,7 @@ def compare_drum(cg_dir, cont_dir, cal_file, out_dir, *, scene=None):
         R_c = f.variables["R"][...][-1]
         th_c = f.variables["theta"][...][-1]
         t_c = f.variables["t"][...][-1]
+        steady = model_steady_state(f.attrs, Path(cont_dir) / "solution.h5")
     L = float(x_c[-1] - x_c[0] + (x_c[1] - x_c[0])) / 2
     Rp_c = R_c * math.cos(theta_dyn)
 
@@ -116,6 +138,7 @@ def compare_drum(cg_dir, cont_dir, cal_file, out_dir, *, scene=None):
         times=dict(dem="time average over the coarse-grained window",
                    dem_window=[float(fields.t[0]), float(fields.t[-1])],
                    model=float(t_c), unit="s"),
+        model_steady=steady,
         calibration=str(cal_file),
         R_perp=dict(err_R, unit="1"),
         theta=dict(err_theta, unit="deg"),
@@ -158,6 +181,11 @@ def drum_table(result, cal, geo):
         ("θ mean |Δ| (°)", _fmt(result["theta"]["mean_abs_deg"]), ""),
         ("θ max |Δ| (°)", _fmt(result["theta"]["max_abs_deg"]), ""),
     ]
+    st = result.get("model_steady")
+    if st:
+        rows.append(("model steady at t (s)", "", f"{st['t']:.4g}"))
+        rows.append((f"  moved in its last {st['window']:.3g} s by", "",
+                     f"{st['residual']:.1e} < {st['tol']:g}"))
     return text_table(f"Drum: DEM against Saint-Venant ({result['region']['description']})",
                       rows, 16)
 

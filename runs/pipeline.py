@@ -53,6 +53,11 @@ class PipelineResult:
     calibration_run: dict | None = None
 
 
+#: cells of the drum's continuum solution: the steady profile is within 0.3 % (L1) of the
+#: exact one on drum-small's calibration (0.13 % at 200 cells, for 7x the time)
+DRUM_CELLS = 100
+
+
 def build_stages(scene, out, *, calibration=None, cg_options=None, continuum_options=None,
                  progress=False, calibration_scene=None):
     """The stages of ``scene`` under ``out`` (nothing runs yet).
@@ -69,6 +74,8 @@ def build_stages(scene, out, *, calibration=None, cg_options=None, continuum_opt
     # the avalanche is a transient compared frame by frame: keep every frame's fields
     cg_options = dict(CG_DEFAULTS.get(kind, {}), **(cg_options or {}))
     continuum_options = dict(continuum_options or {})
+    if kind == "drum":  # run to its measured steady state (continuum.runner.solve_steady)
+        continuum_options.setdefault("n_cells", DRUM_CELLS)
 
     sim = Stage("simulate", out / "dem", _scene_settings(scene), ("trajectory.h5",),
                 lambda d: dem.simulate(scene, d, force=True, resume=True,

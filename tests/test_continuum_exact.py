@@ -37,14 +37,15 @@ SMOOTH = [
      {"upwind": 0.95, "muscl-minmod": 1.8, "muscl-vanleer": 1.8}),
     ("homogeneous", ("bcre",), {}, (25, 50, 100, 200),
      {"upwind": 0.95, "muscl-minmod": 1.9, "muscl-vanleer": 1.9}),
-    ("drum", ("bcre_saturated",), {"start": "steady"}, (100, 200, 400, 800),
+    ("drum", ("bcre_saturated",), {"start": "steady", "steady": False}, (100, 200, 400, 800),
      {"upwind": 0.95, "muscl-minmod": 1.8, "muscl-vanleer": 1.8}),
     ("closed-heap", ("bcre_saturated",), {}, (100, 200, 400, 800),
      {"upwind": 0.95, "muscl-minmod": 1.8, "muscl-vanleer": 1.8}),
     # R = sqrt(omega (L^2 - x^2)/Gamma) and sqrt(2 u x/Gamma) have infinite slope at the
     # walls, and the drum has a slowly damped sloshing mode: first order is what is
     # measured for the second-order schemes too (reported in the benchmark).
-    ("drum", ("saint_venant", "bcre_modified"), {"start": "steady"}, (100, 200, 400, 800),
+    ("drum", ("saint_venant", "bcre_modified"), {"start": "steady", "steady": False},
+     (100, 200, 400, 800),
      {"upwind": 0.9, "muscl-minmod": 0.9, "muscl-vanleer": 0.9}),
     ("closed-heap", ("saint_venant", "bcre_modified"), {}, (100, 200, 400, 800),
      {"upwind": 0.9, "muscl-minmod": 0.95, "muscl-vanleer": 0.95}),

@@ -194,3 +194,27 @@ def test_missing_calibration_file_is_one_line(tmp_path, capsys):
                  "--calibration", str(tmp_path / "nope.json")])
     assert code == 2
     assert len(capsys.readouterr().err.strip().splitlines()) == 1
+
+
+def test_the_compared_model_profile_is_steady(drum_small_run):
+    """The drum is compared at the model's steady state: continuing the stored solution
+    for one more window of the criterion moves it by less than the stated tolerance."""
+    import continuum
+    from continuum.solver import Solver
+
+    out, _ = drum_small_run
+    cmp_ = json.loads((out / "report" / "comparison.json").read_text())
+    st = cmp_["model_steady"]
+    assert st["residual"] < st["tol"] and st["t"] == cmp_["times"]["model"]
+    sol = read_solution(out / "continuum" / "solution.h5")
+    info = json.loads(sol["attrs"]["info"])
+    case = continuum.build_case("drum", out / "cg" / "calibration.json",
+                                n_cells=len(sol["x"]), L=info["L"], omega=info["omega"])
+    solver = Solver(case.model, case.params, case.boundary, source=case.source)
+    end = continuum.State(case.grid, sol["h"][-1], sol["R"][-1], float(sol["t"][-1]))
+    state, worst = end, 0.0
+    for k in range(1, 26):
+        state = solver.advance(state, end.t + st["window"] * k / 25)
+        move = np.sum(np.abs(state.R - end.R)) + np.sum(np.abs(state.h - end.h))
+        worst = max(worst, move / np.sum(end.R))
+    assert worst < st["tol"]

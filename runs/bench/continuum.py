@@ -54,7 +54,7 @@ def configurations(cases=None):
                 continue  # exact to round-off for the saturated laws (a test, not a benchmark)
             kw = {}
             if case == "drum":
-                kw["start"] = "steady"
+                kw.update(start="steady", steady=False)  # the transient from the exact state
             if case == "heap":  # the front half-way down: a shock (SV) or a contact (BCRE)
                 c = continuum.build_case("heap", model=model, n_cells=8, small_slope=True)
                 kw["t_end"] = 0.5 * c.info["L"] / c.info["front_speed"]
