@@ -252,6 +252,9 @@ class Calibration:
             "gamma0_definition": "mean over the positions of the slope of the linear fit of -v_X(Z)",
             "theta_dyn_definition": "arctan of the slope of the line fitted to the interface "
                                     "z_i(x) over the central flowing region",
+            # the DEM scene's geometry (SI), so a continuum case can be solved for it
+            "scene_geometry": {k: v for k, v in geo.items()
+                               if isinstance(v, (str, bool, int, float, np.number))},
         })
         self._res = {"values": values, "layer": layer, "method": method,
                      "blocks": per_block,

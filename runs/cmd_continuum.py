@@ -9,6 +9,7 @@ from __future__ import annotations
 
 
 def register(subparsers):
+    from runs.argcheck import float_range
     from continuum.cases import CASES
     from continuum.models import MODELS
     from continuum.solver import DEFAULT_SCHEME, SCHEMES
@@ -34,7 +35,25 @@ def register(subparsers):
     p.add_argument("--small-slope", action="store_true",
                    help="use theta = dh/dx instead of arctan(dh/dx) (the exact solutions' form)")
     p.add_argument("--start", choices=["rest", "steady"], default=None,
-                   help="drum only: start from rest (default) or from the exact steady state")
+                   help="drum only: start from rest or from the exact steady state (default: "
+                   "steady when run to its steady state, rest with --t-end)")
+    p.add_argument("--steady-tol", type=float_range(0, 1, lo_open=True), default=None,
+                   help="drum only: run until the profile moves by less than this (relative "
+                   "L1) within a window of 50/omega (default 0.005); the drum runs to its "
+                   "steady state unless --t-end is given")
+    g = p.add_argument_group(
+        "geometry", "SI; default: for the drum, the DEM drum the calibration file was made "
+        "on; else the case's defaults")
+    g.add_argument("--length", type=float_range(0, lo_open=True), default=None, metavar="M",
+                   help="the drum's chord half-length L, or the slope length of the other cases")
+    g.add_argument("--omega", type=float_range(0, lo_open=True), default=None, metavar="RAD_S",
+                   help="drum: rotation rate")
+    g.add_argument("--froude", type=float_range(0, lo_open=True), default=None,
+                   help="drum: Froude number omega^2 L/g (instead of --omega)")
+    g.add_argument("--flux", type=float_range(0, lo_open=True), default=None, metavar="M2_S",
+                   help="heap, closed-heap: bulk feed flux Q")
+    g.add_argument("--dtheta-deg", type=float_range(0, lo_open=True), default=None,
+                   help="avalanche, homogeneous: slope above the neutral angle (degrees)")
     p.add_argument("--force", action="store_true", help="overwrite an existing result in DIR")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -42,31 +61,132 @@ def register(subparsers):
 
 
 def run(args) -> int:
+    import sys
+
+    import numpy as np
+
     from continuum.errors import ContinuumError
-    from continuum.runner import run_case
+    from continuum.cases import build_case
+    from continuum.runner import estimate_time, run_case
     from runs.argcheck import check_out_dir
 
     check_out_dir(args.out)  # a file in the way or an unwritable DIR: refused before solving
-    geometry = {}
-    if args.start is not None:
-        if args.case != "drum":
-            raise ContinuumError("--start applies to the drum case only")
-        geometry["start"] = args.start
+    geometry, source = case_geometry(args)
     if args.cells is not None and args.cells < 4:
         raise ContinuumError(f"--cells must be >= 4, got {args.cells}")
-    res = run_case(args.case, args.out, args.calibration, force=args.force, model=args.model,
-                   scheme=args.scheme, n_cells=args.cells, cfl=args.cfl,
-                   small_slope=args.small_slope, t_end=args.t_end, n_out=args.times,
-                   progress=not args.quiet, **geometry)
+    if source:
+        print(f"geometry from {source}: "
+              + ", ".join(f"{k} = {v:.4g}" for k, v in geometry.items() if k != "start"))
+    case = build_case(args.case, args.calibration, model=args.model, n_cells=args.cells,
+                      small_slope=args.small_slope, t_end=args.t_end, n_out=args.times,
+                      **geometry)  # refuses a grid that does not fit in memory
+    steady = "steady_window" in case.info and args.t_end is None
+    seconds = estimate_time(case, scheme=args.scheme, cfl=args.cfl, steady=steady)
+    if seconds > LONG_RUN_S:
+        print(f"avalanche continuum: warning: this run may take {_duration(seconds)}"
+              f"{' or more (3 windows of the steady criterion)' if steady else ''}, "
+              "extrapolated from its first steps; Ctrl-C stops it", file=sys.stderr)
+    tol = {} if args.steady_tol is None else dict(steady_tol=args.steady_tol)
+    res = run_case(case, args.out, force=args.force, scheme=args.scheme, cfl=args.cfl,
+                   progress=not args.quiet, steady=steady, **tol)
     d = res.params.d
     print(f"{res.case}: {res.model}, {res.scheme}, {len(res.x)} cells, CFL {res.cfl:.3g}, "
           f"{res.steps} steps in {res.wall_time:.2f} s; t_end = {res.t[-1]:.4g} s")
     print(f"  R_max = {res.R[-1].max():.4g} m = {res.R[-1].max() / d:.3g} d; "
           f"mass budget error {res.mass_error:.2e} m^2")
+    st = res.info.get("steady")
+    when = "at t_end"
+    if st:
+        when = "at the steady state"
+        print(f"  steady at t = {st['t']:.4g} s: the profile moved by {st['residual']:.2g} "
+              f"(relative L1, < {st['tol']:g}) within its last {st['window']:.4g} s")
     if res.R_exact is not None:
-        print(f"  L1 error at t_end: R {res.l1_error('R'):.3e} m^2, h {res.l1_error('h'):.3e} m^2"
-              + ("" if res.small_slope or res.case != "waves" else ""))
+        rel = res.l1_error("R") / float(np.sum(np.abs(res.R_exact[-1])) * res.dx)
+        print(f"  L1 error {when}: R {res.l1_error('R'):.3e} m^2 ({rel:.2%} of the exact R), "
+              f"h {res.l1_error('h'):.3e} m^2")
     else:
         print("  no exact solution for this case, model and slope form")
     print(f"  wrote {res.files['solution']} and {res.files['figure']}")
     return 0
+
+
+#: a run estimated to take longer than this (s) is announced with its estimate
+LONG_RUN_S = 60.0
+
+
+def _duration(seconds):
+    for unit, size in (("days", 86400.0), ("h", 3600.0), ("min", 60.0)):
+        if seconds >= size:
+            return f"{seconds / size:.3g} {unit}"
+    return f"{seconds:.3g} s"
+
+
+#: geometry flag -> (builder keyword, cases it applies to)
+GEOMETRY_FLAGS = {
+    "length": ("L", ("drum", "heap", "closed-heap", "avalanche", "homogeneous", "waves")),
+    "omega": ("omega", ("drum",)),
+    "froude": ("froude", ("drum",)),
+    "flux": ("Q", ("heap", "closed-heap")),
+    "dtheta_deg": ("dtheta_deg", ("avalanche", "homogeneous")),
+}
+
+
+def case_geometry(args):
+    """The case's geometry keywords from the flags, else from the calibration's scene.
+
+    Returns (keywords, where they came from: a sentence, or None for the flags and the
+    case's defaults). ContinuumError for a flag the case does not take.
+    """
+    from continuum.errors import ContinuumError
+
+    case = str(args.case).lower().replace("_", "-")
+    given = {}
+    for flag, (key, cases) in GEOMETRY_FLAGS.items():
+        value = getattr(args, flag)
+        if value is None:
+            continue
+        if case not in cases:
+            raise ContinuumError(f"--{flag.replace('_', '-')} applies to "
+                                 f"{', '.join(cases)}, not to {case!r}")
+        given[key] = value
+    if "omega" in given and "froude" in given:
+        raise ContinuumError("give --omega or --froude, not both")
+    if args.start is not None:
+        if case != "drum":
+            raise ContinuumError("--start applies to the drum case only")
+        given["start"] = args.start
+    if args.steady_tol is not None and case != "drum":
+        raise ContinuumError("--steady-tol applies to the drum case only")
+    source = None
+    if args.calibration is not None and not (set(given) - {"start"}):
+        scene = calibration_geometry(args.calibration, case)
+        if scene:
+            given.update(scene)
+            source = f"the calibration's scene ({args.calibration})"
+    return given, source
+
+
+def calibration_geometry(path, case):
+    """The drum case's geometry for the DEM drum a calibration file was made on (SI), or {}.
+
+    ``method.scene_geometry`` of calibration.json (the coarse-grained fields' geometry)
+    gives the drum's radius, fill fraction and ω, so the chord half-length L and ω. {}
+    when the file does not say, or for another case or scene kind.
+    """
+    import json
+    from pathlib import Path
+
+    try:
+        geo = json.loads(Path(path).read_text()).get("method", {}).get("scene_geometry") or {}
+    except (OSError, ValueError, AttributeError):
+        return {}  # the calibration's own loader gives the error
+    if case != "drum" or geo.get("kind") != "drum":
+        return {}
+    from runs.pipeline import drum_chord_half_length
+
+    try:
+        return dict(L=drum_chord_half_length(float(geo["drum_radius"]),
+                                             float(geo["fill_fraction"])),
+                    omega=float(geo["omega"]))
+    except (KeyError, TypeError, ValueError):
+        return {}
