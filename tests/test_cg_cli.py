@@ -121,9 +121,12 @@ def test_bad_inputs_are_one_line_errors(shear, tmp_path, capsys):
     # a window outside the recorded times
     one_line_error(["coarse-grain", traj, "-o", out, "--window", "10", "20"], capsys,
                    "window", "recorded times")
-    # a bad grid
-    one_line_error(["coarse-grain", traj, "-o", out, "--spacing", "0"], capsys, "spacing")
-    one_line_error(["coarse-grain", traj, "-o", out, "--width", "-1"], capsys, "width")
+    # a bad grid: refused by argparse (usage, then one error line), before any work
+    for opt, value in (("--spacing", "0"), ("--width", "-1")):
+        with pytest.raises(SystemExit) as exc:
+            run(["coarse-grain", traj, "-o", out, opt, value], capsys)
+        assert exc.value.code == 2
+        assert f"argument {opt}: must be a finite number > 0" in capsys.readouterr().err
     # calibrate: not a directory, a directory without fields.h5
     one_line_error(["calibrate", str(tmp_path / "none")], capsys, "not a directory")
     empty = tmp_path / "empty"
