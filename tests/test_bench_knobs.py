@@ -170,3 +170,19 @@ def test_quick_run_end_to_end(tmp_path):
     args.force = True          # the tables are rewritten; the finished tasks are kept
     assert bench_dem.run(args) == 0
     assert {p: p.stat().st_mtime_ns for p in (tmp_path / knobs.TASK_DIR).iterdir()} == stamp
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--knob-settings", "dt0.01", "nope"], "unknown knob setting 'nope'"),
+    (["--seeds", "0"], "--seeds 0: give N >= 1"),
+    (["--seeds", "3", "-1"], "--seeds 3 -1"),
+])
+def test_bad_knobs_arguments_give_one_line(tmp_path, capsys, argv, message):
+    from runs.cli import main
+
+    out = tmp_path / "out"
+    assert main(["bench", "dem", "--parts", "knobs", "--out", str(out), *argv]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("avalanche bench dem: error: ") and message in err[0]
+    assert not (out / knobs.TASK_DIR).exists()
+

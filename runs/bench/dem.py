@@ -121,6 +121,10 @@ def run(args):
 
     parts = set(args.parts.split(","))
     base = load_scene(SCENES / ("drum-small.toml" if args.quick else "drum.toml"))
+    if "knobs" in parts:
+        from runs.bench import knobs
+
+        knobs.plan(args)   # a bad setting name or seed: the error before any work
     from runs.bench import prepare_out
 
     args.out = prepare_out(args, "dem", "bench_dem.json")
@@ -151,8 +155,6 @@ def run(args):
 
     record = base.run.record_time
     if "knobs" in parts:
-        from runs.bench import knobs
-
         rows, knob_lines = knobs.run_knobs(args, base)
         report["knobs"] = rows
         lines.append("")

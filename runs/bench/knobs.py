@@ -507,24 +507,39 @@ def seeds_of(spec):
     return list(range(1, spec[0] + 1)) if len(spec) == 1 else sorted(set(spec))
 
 
-def run_knobs(args, base):
-    """The knobs part of ``bench dem``: run the missing tasks, aggregate, write the results."""
-    from runs.bench import command_line
-    from runs.stages import write_json_atomic
+def plan(args):
+    """(settings, seeds) asked for by ``--quick``, ``--knob-settings`` and ``--seeds``.
 
+    Raises
+    ------
+    DEMError
+        an unknown setting name, or no seed / a negative one.
+    """
     from dem.errors import DEMError
 
-    if args.quick:
-        base = base.replace(run=QUICK_RUN)
     settings = quick_settings() if args.quick else default_settings()
     if getattr(args, "knob_settings", None):
         known = {s.name: s for s in settings}
         unknown = [n for n in args.knob_settings if n not in known]
         if unknown:
-            raise DEMError(f"unknown knob settings {', '.join(unknown)}; known: "
+            raise DEMError(f"unknown knob setting {', '.join(map(repr, unknown))}; known: "
                            f"{', '.join(known)}")
         settings = [known[REFERENCE]] + [known[n] for n in args.knob_settings if n != REFERENCE]
-    seeds = seeds_of(args.seeds) if args.seeds else ([1, 2] if args.quick else [1, 2, 3, 4])
+    spec = getattr(args, "seeds", None)
+    if spec and (min(spec) < 0 or (len(spec) == 1 and spec[0] < 1)):
+        raise DEMError(f"--seeds {' '.join(map(str, spec))}: give N >= 1 (seeds 1..N) or seeds >= 0")
+    seeds = seeds_of(spec) if spec else ([1, 2] if args.quick else [1, 2, 3, 4])
+    return settings, seeds
+
+
+def run_knobs(args, base):
+    """The knobs part of ``bench dem``: run the missing tasks, aggregate, write the results."""
+    from runs.bench import command_line
+    from runs.stages import write_json_atomic
+
+    if args.quick:
+        base = base.replace(run=QUICK_RUN)
+    settings, seeds = plan(args)
     out = Path(args.out)
     records = run_tasks(base, settings, seeds, out, workers=args.workers)
     rows = aggregate(records, settings, seeds)
