@@ -82,6 +82,10 @@ def run(args) -> int:
                       **geometry)  # refuses a grid that does not fit in memory
     steady = "steady_window" in case.info and args.t_end is None
     seconds = estimate_time(case, scheme=args.scheme, cfl=args.cfl, steady=steady)
+    if seconds > MAX_RUN_S:
+        raise ContinuumError(
+            f"this run would take about {_duration(seconds)} (extrapolated from its first "
+            "steps), more than a day: use fewer --cells or a shorter --t-end")
     if seconds > LONG_RUN_S:
         print(f"avalanche continuum: warning: this run may take {_duration(seconds)}"
               f"{' or more (3 windows of the steady criterion)' if steady else ''}, "
@@ -112,6 +116,8 @@ def run(args) -> int:
 
 #: a run estimated to take longer than this (s) is announced with its estimate
 LONG_RUN_S = 60.0
+#: and one estimated to take longer than this (s) is refused
+MAX_RUN_S = 86400.0
 
 
 def _duration(seconds):

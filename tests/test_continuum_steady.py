@@ -157,3 +157,10 @@ def test_cli_geometry_and_size_errors_are_one_line(tmp_path, capsys, argv, needl
     err = capsys.readouterr().err.strip()
     assert needle in err and len(err.splitlines()) == 1
     assert not (tmp_path / "x").exists()
+
+
+def test_cli_refuses_a_run_longer_than_a_day(tmp_path, capsys):
+    assert main(["continuum", "avalanche", "--t-end", "1e300", "-o", str(tmp_path / "x"),
+                 "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "more than a day" in err and len(err.splitlines()) == 1
