@@ -53,29 +53,25 @@ class PipelineResult:
     calibration_run: dict | None = None
 
 
-#: cells of the drum's continuum solution: the steady profile is within 0.3 % (L1) of the
-#: exact one on drum-small's calibration (0.13 % at 200 cells, for 7x the time)
+#: cells of the drum's continuum solution: its steady profile is within 0.3 % (L1) of the
+#: exact one on drum-small's calibration (0.13 % at 200 cells)
 DRUM_CELLS = 100
 
 
-def build_stages(scene, out, *, calibration=None, cg_options=None, continuum_options=None,
-                 progress=False, calibration_scene=None):
-    """The stages of ``scene`` under ``out`` (nothing runs yet).
+def grain_stages(scene, out, *, cg_options=None, progress=False, external=None):
+    """The stages on the grains' side of ``scene`` under ``out``: simulate, coarse-grain,
+    calibrate (its own calibration; none for an avalanche), as :class:`Stage` objects.
 
-    ``calibration_scene``: what ``comparison.json`` and the table say of where the
-    calibration comes from (:func:`calibration_record`); None: a calibration file.
+    ``external``: the calibration file the later stages will use instead (recorded in
+    the calibrate stage's settings). Nothing runs yet.
     """
     import coarse_grain
-    import continuum
     import dem
 
     out = Path(out)
     kind = scene.scene.kind
     # the avalanche is a transient compared frame by frame: keep every frame's fields
     cg_options = dict(CG_DEFAULTS.get(kind, {}), **(cg_options or {}))
-    continuum_options = dict(continuum_options or {})
-    if kind == "drum":  # run to its measured steady state (continuum.runner.solve_steady)
-        continuum_options.setdefault("n_cells", DRUM_CELLS)
 
     sim = Stage("simulate", out / "dem", _scene_settings(scene), ("trajectory.h5",),
                 lambda d: dem.simulate(scene, d, force=True, resume=True,
@@ -94,9 +90,28 @@ def build_stages(scene, out, *, calibration=None, cg_options=None, continuum_opt
         cal = coarse_grain.calibrate_directory(d, force=True)
         return {k: v for k, v in cal.to_dict().items() if k != "method"}
 
-    cal_settings = {"external": str(calibration) if calibration else None}
+    cal_settings = {"external": str(external) if external else None}
     cal_outputs = () if kind == "avalanche" else ("calibration.json",)
     cal = Stage("calibrate", out / "cg", cal_settings, cal_outputs, run_cal, (cg,))
+    return sim, cg, cal
+
+
+def build_stages(scene, out, *, calibration=None, cg_options=None, continuum_options=None,
+                 progress=False, calibration_scene=None):
+    """The stages of ``scene`` under ``out`` (nothing runs yet).
+
+    ``calibration_scene``: what ``comparison.json`` and the table say of where the
+    calibration comes from (:func:`calibration_record`); None: a calibration file.
+    """
+    import continuum
+
+    out = Path(out)
+    kind = scene.scene.kind
+    continuum_options = dict(continuum_options or {})
+    if kind == "drum":  # run to its measured steady state (continuum.runner.solve_steady)
+        continuum_options.setdefault("n_cells", DRUM_CELLS)
+    sim, cg, cal = grain_stages(scene, out, cg_options=cg_options, progress=progress,
+                                external=calibration)
     if calibration is None and kind != "drum":
         raise ValueError(f"a {kind} scene is predicted with a drum's calibration: pass one")
     cal_file = Path(calibration) if calibration else cal.directory / "calibration.json"
@@ -105,10 +120,9 @@ def build_stages(scene, out, *, calibration=None, cg_options=None, continuum_opt
 
     def run_cont(d):
         if kind == "avalanche":  # started from the DEM's own pile, at the DEM's times
-            from runs import compare_avalanche
+            from runs.compare import continuum_stage
 
-            return compare_avalanche.continuum_stage(cg.directory, cal_file, d, scene=scene,
-                                                     **continuum_options)
+            return continuum_stage(cg.directory, cal_file, d, scene=scene, **continuum_options)
         res = continuum.run_case(kind, d, calibration=cal_file, force=True,
                                  **geometry, **continuum_options)
         return dict(steps=res.steps, wall_time=res.wall_time, mass_error=res.mass_error,
