@@ -228,6 +228,10 @@ class Run:
         "goes on from its restored checkpoint, so this value is part of the trajectory")
 
 
+    replicas: int = _f(
+        1, lo=1, hi=1000, doc="independent runs of the scene as one run (seeds seed, seed+1, "
+        "..., seed+replicas-1), simulated in parallel and combined by the calibration "
+        "(runs.pipeline; `avalanche run --replicas`)")
 @dataclasses.dataclass(frozen=True)
 class Watchdog:
     """``[watchdog]``: stop a run that blew up, with the knob to change."""
