@@ -9,10 +9,13 @@ is missing: Γ = Γ0·cos²θ_dyn, v_up = g/(Γ0·cos²θ_dyn), θ_n = θ_dyn = 
 
 Without a file: d = 2 mm, g = 9.81 m/s², Γ0 = 0.5·√(g/d), θ_dyn = 25°.
 
-Two parameters are not calibrated by the DEM stage and get documented defaults:
-the constant downhill velocity of (saturated) BCRE, v_d = Γ·R_ref/2 (the mean
-velocity of a linear profile of thickness R_ref = 10·d), and the BCRE collision
-frequency γ = v_up/d (so that v_up = γ·λ with a screening length of one grain).
+Two parameters of the BCRE models come from their own fits to the grains
+(:mod:`coarse_grain.model_fits`, written by ``avalanche validate``): the constant
+downhill velocity of (saturated) BCRE, ``v_d`` (m/s), and the BCRE collision
+frequency ``gamma`` = γ (1/s). A file without them gets documented defaults,
+v_d = Γ·R_ref/2 (the mean velocity of a linear profile of thickness R_ref = 10·d)
+and γ = v_up/d (so that v_up = γ·λ with a screening length of one grain), and
+:attr:`Parameters.invented` names them: they are not measurements.
 """
 from __future__ import annotations
 
@@ -49,8 +52,14 @@ class Parameters:
     lam: float = 0.0
     theta_max: float = float("nan")
     source: str = "defaults"
+    #: the parameters filled with an invented default (v_d, gamma), not given or fitted
+    invented: tuple = ()
 
     def __post_init__(self):
+        object.__setattr__(self, "invented", tuple(
+            name for name in ("v_d", "gamma")
+            if name in self.invented or math.isnan(getattr(self, name))))
+
         def fill(name, value):
             if math.isnan(getattr(self, name)):
                 object.__setattr__(self, name, float(value))
@@ -75,8 +84,10 @@ class Parameters:
             raise ContinuumError("theta_max must not be below theta_n")
 
     def with_(self, **changes) -> "Parameters":
-        """A copy with some fields changed (derived fields are not recomputed)."""
-        return replace(self, **changes)
+        """A copy with some fields changed (derived fields are not recomputed; a changed
+        invented parameter is no longer invented)."""
+        invented = tuple(n for n in self.invented if n not in changes)
+        return replace(self, **dict(dict(invented=invented), **changes))
 
     def as_dict(self) -> dict:
         """Plain dict with units, for file attributes."""
@@ -92,7 +103,7 @@ class Parameters:
 #: the entries of ``calibration.json`` (``coarse_grain.calibrate`` writes them all; the
 #: heap adds ``gamma0_flux``, a run with stresses ``mu_stress``); ``method`` is free-form
 CALIBRATION_KEYS = ("d", "g", "gamma0", "gamma0_dimensionless", "theta_dyn", "mu_dyn", "Gamma",
-                    "v_up", "theta_n", "gamma0_flux", "mu_stress")
+                    "v_up", "theta_n", "v_d", "gamma", "gamma0_flux", "mu_stress")
 #: the fields of one entry, ``{"value": ..., "uncertainty": ..., "unit": ...}``
 ENTRY_FIELDS = ("value", "uncertainty", "unit")
 #: entries the continuum does not use: a number or null (not measured), any sign
@@ -247,6 +258,9 @@ def from_calibration(cal: dict, path="calibration") -> Parameters:
         kw["v_up"] = get["v_up"]
     if "theta_n" in get:
         kw["theta_n"] = math.radians(get["theta_n"])
+    for key in ("v_d", "gamma"):   # fitted by coarse_grain.model_fits (avalanche validate)
+        if key in get:
+            kw[key] = get[key]
     return Parameters(d=get["d"], g=get["g"], gamma0=_gamma0(get), theta_dyn=_theta(get),
                       source=str(path), **kw)
 

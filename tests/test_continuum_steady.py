@@ -164,3 +164,17 @@ def test_cli_refuses_a_run_longer_than_a_day(tmp_path, capsys):
                  "--quiet"]) == 2
     err = capsys.readouterr().err.strip()
     assert "more than a day" in err and len(err.splitlines()) == 1
+
+
+def test_calibration_carries_the_fitted_bcre_parameters():
+    """v_d and γ from calibration.json reach the models; without them they are defaults
+    and Parameters.invented says so."""
+    cal = {"gamma0": {"value": 30.0}, "theta_dyn": {"value": 24.0},
+           "v_d": {"value": 0.06, "uncertainty": 0.003, "unit": "m s-1"},
+           "gamma": {"value": 45.0, "uncertainty": 17.0, "unit": "s-1"}}
+    p = continuum.get_parameters(cal)
+    assert (p.v_d, p.gamma, p.invented) == (0.06, 45.0, ())
+    assert continuum.Parameters().invented == ("v_d", "gamma")
+    assert continuum.Parameters().with_(v_d=0.1).invented == ("gamma",)
+    with pytest.raises(continuum.ContinuumError, match="v_d"):
+        continuum.get_parameters(dict(cal, v_d={"value": -1.0}))
