@@ -49,7 +49,7 @@ N_BOOT = 200
 BOOT_SEED = 0
 #: heap: the part of the slope fitted, from the foot, in units of the base length
 #: (the feed zone by the wall and the last grains before the foot are left out;
-#: the same region as the heap comparison, runs.compare.HEAP_REGION)
+#: the same region as the heap comparison, runs.compare.heap.HEAP_REGION)
 HEAP_REGION = (0.2, 0.8)
 #: avalanche: the central fraction of the pile's columns fitted, running-median
 #: window (τ in time, d in x) against failed interface fits, and the span (d) of the

@@ -355,11 +355,10 @@ def comparison_schema(kind):
     """The keys of ``comparison.json`` for a scene ``kind`` (see :func:`output_schema`)."""
     from types import SimpleNamespace
 
-    from runs import compare, compare_avalanche
+    from runs.compare import COMPARISONS
     from runs.pipeline import calibration_record
 
-    writer = {"drum": compare.compare_drum, "heap": compare.compare_heap,
-              "avalanche": compare_avalanche.compare}[kind]
+    writer = COMPARISONS[kind]
     schema = _written_dict(writer)
     if schema is ANY:
         return ANY
@@ -385,13 +384,44 @@ def _written_dict(func):
     return _AstDicts(module, body).written()
 
 
+def _imported_functions(module):
+    """The functions a module imports by name at its top (``from pkg.mod import f``), as AST.
+
+    A writer's helpers may live in a shared module (the comparisons' error figures in
+    :mod:`runs.compare.common`): :class:`_AstDicts` follows them like its own.
+    """
+    import importlib
+    import inspect
+    import textwrap
+
+    funcs = {}
+    for node in module.body:
+        if not (isinstance(node, ast.ImportFrom) and node.module and node.level == 0):
+            continue
+        try:
+            mod = importlib.import_module(node.module)
+        except ImportError:
+            continue
+        for alias in node.names:
+            obj = getattr(mod, alias.name, None)
+            if not inspect.isfunction(obj):
+                continue
+            try:
+                tree = ast.parse(textwrap.dedent(inspect.getsource(obj))).body[0]
+            except (OSError, TypeError, SyntaxError, IndexError):
+                continue
+            funcs[alias.asname or alias.name] = tree
+    return funcs
+
+
 class _AstDicts:
     """Follows a function's source to the keys of the dict it writes (see :func:`_written_dict`)."""
 
     LEAF_CALLS = {"float", "int", "str", "bool", "len", "round", "abs"}
 
     def __init__(self, module, func):
-        self.funcs = {n.name: n for n in module.body if isinstance(n, ast.FunctionDef)}
+        self.funcs = _imported_functions(module)
+        self.funcs.update({n.name: n for n in module.body if isinstance(n, ast.FunctionDef)})
         self.funcs.update({n.name: n for n in ast.walk(func) if isinstance(n, ast.FunctionDef)
                            and n is not func})
         self.func = func

@@ -1,4 +1,4 @@
-"""The avalanche comparison (runs/compare_avalanche.py): exact solutions and the chain.
+"""The avalanche comparison (runs/compare/avalanche.py): exact solutions and the chain.
 
 Physics: the continuum stage's solver, started from a straight static slope given
 as a DEM-like pile, must give back the exact Saint-Venant avalanche (DESIGN.md):
@@ -16,7 +16,7 @@ import pytest
 
 import continuum
 from continuum import analytic
-from runs import compare_avalanche as ca
+from runs.compare import avalanche as ca
 
 D = 0.002
 G = 9.81

@@ -130,7 +130,7 @@ def test_fields_file_is_compressed_per_frame_and_opens_in_xarray(drum_small_run)
         assert ds["u_rel_x"].attrs["units"] == "m s-1"
 
 
-#: figure -> (width, height) in pixels, figsize x 120 dpi (runs/compare.py,
+#: figure -> (width, height) in pixels, figsize x 120 dpi (runs/compare/,
 #: continuum/plot.py, coarse_grain/figures.py), and whether it is cut to a tight
 #: bounding box (coarse_grain/figures.py), which trims its margins only: on drum-small
 #: to 86-98 % of the nominal size (measured), so 75-100 % bounds it

@@ -42,7 +42,7 @@ Definitions (stated in ``comparison.json`` too):
   Σ_t ∫|f_DEM − f_model| dx / Σ_t ∫|f_model| dx and maximum relative
   max|f_DEM − f_model| / max|f_model| (f = R, h, and the erosion depth
   h(x, 0) − h(x, t)); per-frame values at a few stated times too
-  (:func:`runs.compare._errors`);
+  (:func:`runs.compare.common._errors`);
 * R_max: the largest smoothed R over the region and times;
 * front: the static front x_f(t) that relaxes the slope to θ_n runs uphill; its
   position is the length of the relaxed zone, x_f = x_lo + Δx·#{columns of the
@@ -67,7 +67,8 @@ from pathlib import Path
 
 import numpy as np
 
-from runs.compare import _cal_value, _errors, _fmt, _trajectory_geometry, text_table
+from runs.compare.common import (_cal_value, _errors, _fmt, _pyplot, _save,
+                                 _trajectory_geometry, text_table)
 from runs.stages import write_json_atomic
 
 #: the compared part of the slope, from the foot, in units of L_eff
@@ -481,13 +482,7 @@ def avalanche_table(r):
 
 
 def _figure(x, t, tau, d, R_dem, R_mod, h_dem, h_mod, xf_dem, xf_mod, snaps, lo, hi, path):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from runs.figures import save_figure_atomic
-
+    plt = _pyplot()
     fig, ax = plt.subplots(2, 2, figsize=(10, 7))
     colors = plt.cm.viridis(np.linspace(0, 0.9, len(snaps)))
     slope = (h_dem[0, -1] - h_dem[0, 0]) / (x[-1] - x[0]) if np.isfinite(h_dem[0]).all() else 0.0
@@ -515,5 +510,4 @@ def _figure(x, t, tau, d, R_dem, R_mod, h_dem, h_mod, xf_dem, xf_mod, snaps, lo,
     ax[1, 1].legend(fontsize=8)
     fig.suptitle("Avalanche: DEM against the continuum model from the same pile", fontsize=10)
     fig.tight_layout()
-    save_figure_atomic(fig, path)
-    plt.close(fig)
+    _save(fig, path)
