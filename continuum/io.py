@@ -97,11 +97,17 @@ def _dumps(obj):
 
 
 def _version():
+    """The suite's version, from the installed package's metadata (never from ``runs``).
+
+    A source tree that is not installed gives "0.0.0+unknown", as in
+    :func:`dem.loop.versions` and ``runs.__version__``.
+    """
+    from importlib.metadata import PackageNotFoundError, version
+
     try:
-        from runs import __version__
-        return __version__
-    except Exception:  # continuum must not need runs/
-        return "unknown"
+        return version("granular-surface-flows")
+    except PackageNotFoundError:
+        return "0.0.0+unknown"
 
 
 def write_solution(path, result) -> Path:

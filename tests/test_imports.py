@@ -1,0 +1,158 @@
+"""Imports run one way (STYLE.md principle 16, docs/design.md "What each folder owns").
+
+Read from the source with :mod:`ast`, never by importing: the stages (``dem``,
+``coarse_grain``, ``continuum``) never import the composition (``runs``) nor what
+their folder must not know about, and the modules of the repository import no
+module that imports them back, directly or through others.
+
+Imports inside functions count. They are how the suite keeps heavy modules (numba
+kernels, matplotlib, h5netcdf) out of the CLI's start, not a licence to import in a
+circle: a cycle through a function-level import still ties two modules together
+(each needs the other to work, and neither can move or be tested alone), so it is
+reported like any other. ``importlib.import_module`` by a computed name (the CLI's
+and the benches' registries) is not an import statement and is not followed.
+"""
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("dem", "coarse_grain", "continuum", "runs")
+#: what each stage must not import (top-level names; docs/design.md)
+FORBIDDEN = {
+    "dem": {"runs", "coarse_grain", "continuum"},
+    "coarse_grain": {"runs", "continuum", "pymunk"},
+    "continuum": {"runs", "dem", "coarse_grain", "pymunk", "h5py"},
+}
+
+
+def repo_modules(root=ROOT):
+    """Dotted name -> path of every module of the repository's packages."""
+    mods = {}
+    for pkg in PACKAGES:
+        for path in sorted((root / pkg).rglob("*.py")):
+            parts = list(path.relative_to(root).with_suffix("").parts)
+            if parts[-1] == "__init__":
+                parts.pop()
+            mods[".".join(parts)] = path
+    return mods
+
+
+def import_statements(name, path, known):
+    """(imported name, line, inside a function) of every import statement of a module.
+
+    ``from a import b`` names ``a.b`` when that is a module of ``known``, else ``a``;
+    relative imports are made absolute.
+    """
+    is_pkg = path.name == "__init__.py"
+    found = []
+
+    def visit(node, lazy):
+        for child in ast.iter_child_nodes(node):
+            inner = lazy or isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda))
+            if isinstance(child, ast.Import):
+                found.extend((a.name, child.lineno, inner) for a in child.names)
+            elif isinstance(child, ast.ImportFrom):
+                base = child.module or ""
+                if child.level:
+                    parts = name.split(".") if is_pkg else name.split(".")[:-1]
+                    parts = parts[:len(parts) - child.level + 1]
+                    base = ".".join(parts + ([child.module] if child.module else []))
+                for a in child.names:
+                    full = f"{base}.{a.name}"
+                    found.append((full if full in known else base, child.lineno, inner))
+            visit(child, inner)
+
+    visit(ast.parse(path.read_text(), filename=str(path)), False)
+    return found
+
+
+def _owner(target, known):
+    """The repository module an imported name loads (its longest known prefix), or None."""
+    while target and target not in known:
+        target = target.rpartition(".")[0]
+    return target or None
+
+
+def import_graph(root=ROOT):
+    """Module -> {imported repository module: (line, inside a function)}, all imports."""
+    mods = repo_modules(root)
+    graph = {}
+    for name, path in mods.items():
+        edges = graph.setdefault(name, {})
+        for target, line, lazy in import_statements(name, path, mods):
+            owner = _owner(target, mods)
+            if owner and owner != name:
+                edges.setdefault(owner, (line, lazy))
+    return graph
+
+
+def cycles(graph):
+    """The strongly connected components with more than one module (Tarjan), sorted."""
+    index, low, stack, on, out = {}, {}, [], set(), []
+
+    def connect(v):
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in graph.get(v, ()):
+            if w not in index:
+                connect(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while not comp or comp[-1] != v:
+                comp.append(stack.pop())
+                on.discard(comp[-1])
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    for v in sorted(graph):
+        if v not in index:
+            connect(v)
+    return sorted(out)
+
+
+def test_cycle_finder_finds_a_cycle_through_others():
+    graph = {"a": {"b": 0}, "b": {"c": 0}, "c": {"a": 0}, "d": {"a": 0}}
+    assert cycles(graph) == [["a", "b", "c"]]
+    assert cycles({"a": {"b": 0}, "b": {}}) == []
+
+
+def test_graph_sees_function_level_and_relative_imports(tmp_path):
+    pkg = tmp_path / "runs"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "x.py").write_text("def f():\n    from . import y\n")
+    (pkg / "y.py").write_text("from runs.x import f\n")
+    for other in PACKAGES[:-1]:
+        (tmp_path / other).mkdir()
+    graph = import_graph(tmp_path)
+    assert graph["runs.x"] == {"runs.y": (2, True)}
+    assert cycles(graph) == [["runs.x", "runs.y"]]
+
+
+@pytest.mark.parametrize("stage", sorted(FORBIDDEN))
+def test_stage_imports_nothing_it_must_not_know(stage):
+    mods = repo_modules()
+    bad = [f"{path.relative_to(ROOT)}:{line} imports {target}"
+           + (" (inside a function)" if lazy else "")
+           for name, path in mods.items() if name.split(".")[0] == stage
+           for target, line, lazy in import_statements(name, path, mods)
+           if target.split(".")[0] in FORBIDDEN[stage]]
+    assert not bad, "\n".join(bad)
+
+
+def test_no_two_modules_import_each_other():
+    graph = import_graph()
+    lines = []
+    for comp in cycles(graph):
+        lines.append("cycle: " + ", ".join(comp))
+        lines += [f"  {m} -> {t} (line {line}{', inside a function' if lazy else ''})"
+                  for m in comp for t, (line, lazy) in sorted(graph[m].items()) if t in comp]
+    assert not lines, "\n".join(lines)
