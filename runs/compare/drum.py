@@ -23,6 +23,49 @@ from runs.stages import write_json_atomic
 DRUM_REGION = 0.8
 
 
+def linear_slope(X, y):
+    """Slope of the least-squares line through the finite points of y(X), or None (< 4)."""
+    ok = np.isfinite(y)
+    return float(np.polyfit(X[ok], y[ok], 1)[0]) if ok.sum() > 3 else None
+
+
+def dem_profile(fields, theta, L):
+    """The DEM drum's time-averaged layer along its chord, in the frame tilted by ``theta``.
+
+    ``fields``: the drum's :class:`coarse_grain.FieldSet`; theta (rad): the angle of the
+    chord frame; L (m): the chord half-length. Returns a dict: ``X`` (m, along the chord
+    from the centre, uphill), ``R_perp`` (m, 𝓡 = R·cos θ, time average), ``R_perp_band``
+    (16-84 % of frames), ``theta_raw`` (local interface slope) and ``theta`` (rad, from a
+    quadratic fit of the interface height z_i(x) over the region: the local slope of a
+    measured interface is the derivative of a noisy curve, the bend a smooth function of
+    X), ``sel`` (|X| <= DRUM_REGION·L), ``bend`` (dθ/dX, rad/m) and ``R_perp_max`` (m) there.
+    """
+    import warnings
+
+    geo = fields.geometry
+    layer = fields.layer or {}
+    x0 = geo.get("center_x", 0.0)
+    X = (fields.x - x0) / math.cos(theta)
+    Rp = np.asarray(layer["R_perp_mean"], dtype=float)
+    z_i = np.asarray(layer["z_i_mean"], dtype=float)
+    frames = layer.get("R_perp")
+    band = np.full((2,) + Rp.shape, np.nan)
+    if frames is not None and len(frames) > 1:
+        with warnings.catch_warnings():  # all-NaN columns beyond the pile
+            warnings.simplefilter("ignore", RuntimeWarning)
+            band = np.nanpercentile(frames, [16, 84], axis=0)
+    sel = np.abs(X) <= DRUM_REGION * L
+    fit = sel & np.isfinite(z_i)
+    th = np.full_like(z_i, np.nan)
+    if fit.sum() > 5:
+        c2, c1, _ = np.polyfit(fields.x[fit] - x0, z_i[fit], 2)
+        th[sel] = np.arctan(c1 + 2 * c2 * (fields.x[sel] - x0))
+    finite = np.isfinite(Rp[sel])
+    return dict(X=X, R_perp=Rp, R_perp_band=band, theta_raw=np.asarray(layer["theta_mean"], float),
+                theta=th, sel=sel, bend=linear_slope(X[sel], th[sel]),
+                R_perp_max=float(np.nanmax(Rp[sel])) if finite.any() else None)
+
+
 def compare_drum(cg_dir, cont_dir, cal_file, out_dir, *, scene=None):
     """Drum: 𝓡(X) along the chord and θ(X) from DEM against the Saint-Venant steady state.
 
@@ -40,40 +83,18 @@ def compare_drum(cg_dir, cont_dir, cal_file, out_dir, *, scene=None):
     theta_dyn_deg, _ = _cal_value(cal, "theta_dyn")
     theta_dyn = math.radians(theta_dyn_deg)
     geo = fields.geometry
-    layer = fields.layer or {}
-    x0 = geo.get("center_x", 0.0)
-    X_dem = (fields.x - x0) / math.cos(theta_dyn)
-    Rp_dem = np.asarray(layer["R_perp_mean"], dtype=float)
-    th_raw = np.asarray(layer["theta_mean"], dtype=float)
-    # The local slope of a measured interface is the derivative of a noisy curve;
-    # the bend is a smooth function of X (linear in the model), so θ_DEM(X) is
-    # taken from a quadratic fit of the interface height z_i(x) over the region.
-    z_i = np.asarray(layer["z_i_mean"], dtype=float)
-    Rp_frames = layer.get("R_perp")
-    Rp_band = np.full((2,) + Rp_dem.shape, np.nan)
-    if Rp_frames is not None and len(Rp_frames) > 1:
-        import warnings
-
-        with warnings.catch_warnings():  # all-NaN columns beyond the pile
-            warnings.simplefilter("ignore", RuntimeWarning)
-            Rp_band = np.nanpercentile(Rp_frames, [16, 84], axis=0)
-
     with h5netcdf.File(Path(cont_dir) / "solution.h5", "r") as f:
         x_c = f.variables["x"][...]
         R_c = f.variables["R"][...][-1]
         th_c = f.variables["theta"][...][-1]
         t_c = f.variables["t"][...][-1]
         steady = model_steady_state(f.attrs, Path(cont_dir) / "solution.h5")
+        model = f.attrs.get("model", "saint_venant")
     L = float(x_c[-1] - x_c[0] + (x_c[1] - x_c[0])) / 2
     Rp_c = R_c * math.cos(theta_dyn)
-
+    dem = dem_profile(fields, theta_dyn, L)
+    X_dem, Rp_dem, th_dem, sel = dem["X"], dem["R_perp"], dem["theta"], dem["sel"]
     region = DRUM_REGION * L
-    sel = np.abs(X_dem) <= region
-    fit = sel & np.isfinite(z_i)
-    th_dem = np.full_like(z_i, np.nan)
-    if fit.sum() > 5:
-        c2, c1, _ = np.polyfit(fields.x[fit] - x0, z_i[fit], 2)
-        th_dem[sel] = np.arctan(c1 + 2 * c2 * (fields.x[sel] - x0))
     Rp_model = np.interp(X_dem[sel], x_c, Rp_c)
     th_model = np.interp(X_dem[sel], x_c, th_c)
     err_R = _errors(Rp_dem[sel], Rp_model, X_dem[sel])
@@ -82,18 +103,14 @@ def compare_drum(cg_dir, cont_dir, cal_file, out_dir, *, scene=None):
     err_theta = dict(mean_abs_deg=float(np.mean(np.abs(dth[okt]))) if okt.any() else None,
                      max_abs_deg=float(np.max(np.abs(dth[okt]))) if okt.any() else None)
 
-    def bend(X, th):
-        ok = np.isfinite(th)
-        return float(np.polyfit(X[ok], th[ok], 1)[0]) if ok.sum() > 3 else None
-
     v_up, _ = _cal_value(cal, "v_up")
     omega = geo.get("omega")
     gamma0, gamma0_err = _cal_value(cal, "gamma0")
-    Rmax_dem = float(np.nanmax(Rp_dem[sel])) if np.isfinite(Rp_dem[sel]).any() else None
+    Rmax_dem = dem["R_perp_max"]
     Rmax_model = float(np.nanmax(Rp_c))
     result = dict(
         case="drum",
-        model="saint_venant",
+        model=model,
         region=dict(X_min=-region, X_max=region, unit="m",
                     description=f"|X| <= {DRUM_REGION:g} L along the chord, L = {L:.4g} m"),
         times=dict(dem="time average over the coarse-grained window",
@@ -106,7 +123,7 @@ def compare_drum(cg_dir, cont_dir, cal_file, out_dir, *, scene=None):
         R_perp_max=dict(dem=Rmax_dem, model=Rmax_model, unit="m",
                         dem_d=Rmax_dem / geo["d"] if Rmax_dem else None,
                         model_d=Rmax_model / geo["d"]),
-        bend=dict(dem=bend(X_dem[sel], th_dem[sel]), model=bend(x_c, th_c),
+        bend=dict(dem=dem["bend"], model=linear_slope(x_c, th_c),
                   expected=(omega / v_up) if (omega and v_up) else None, unit="rad m-1",
                   description="dθ/dX; the model's bend is ω/v_up"),
         gamma0=dict(value=gamma0, uncertainty=gamma0_err, unit="1/s"),
@@ -114,7 +131,8 @@ def compare_drum(cg_dir, cont_dir, cal_file, out_dir, *, scene=None):
     )
     out_dir = Path(out_dir)
     write_json_atomic(out_dir / "comparison.json", result)
-    _drum_figure(X_dem, Rp_dem, Rp_band, th_dem, th_raw, x_c, Rp_c, th_c, region, geo["d"],
+    _drum_figure(X_dem, Rp_dem, dem["R_perp_band"], th_dem, dem["theta_raw"], x_c, Rp_c, th_c,
+                 region, geo["d"],
                  out_dir / "comparison.png")
     table = drum_table(result, cal, geo)
     (out_dir / "table.txt").write_text(table + "\n")
