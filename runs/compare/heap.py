@@ -22,6 +22,26 @@ from runs.stages import write_json_atomic
 HEAP_REGION = (0.2, 0.8)
 
 
+def dem_layer(fields, geo):
+    """The heap's time-averaged layer (the recorded steady window) on HEAP_REGION.
+
+    ``fields``: a :class:`coarse_grain.FieldSet`; ``geo``: the trajectory's geometry
+    (``base_length``, ``foot_x``). Returns a dict: ``x`` (m from the foot), ``R_perp``,
+    ``z_i`` (m, per column), ``sel`` (the region), ``R_perp_mean`` (m, its mean over the
+    region) and ``theta_deg`` (the slope of the line fitted to z_i over the region).
+    """
+    L = float(geo["base_length"])
+    layer = fields.layer or {}
+    x = fields.x - float(geo.get("foot_x", 0.0))
+    Rp = np.asarray(layer["R_perp_mean"], dtype=float)
+    z_i = np.asarray(layer["z_i_mean"], dtype=float)
+    sel = (x >= HEAP_REGION[0] * L) & (x <= HEAP_REGION[1] * L)
+    fit = sel & np.isfinite(z_i)
+    slope = np.polyfit(x[fit], z_i[fit], 1)[0] if fit.sum() > 3 else np.nan
+    return dict(x=x, R_perp=Rp, z_i=z_i, sel=sel, R_perp_mean=float(np.nanmean(Rp[sel])),
+                theta_deg=math.degrees(math.atan(slope)))
+
+
 def compare_heap(cg_dir, cont_dir, cal_file, out_dir, *, scene=None):
     """Heap: 𝓡 and θ along the slope against √(2Q/Γ0) and θ_dyn, the drum's calibration.
 
@@ -41,26 +61,19 @@ def compare_heap(cg_dir, cont_dir, cal_file, out_dir, *, scene=None):
     theta_dyn_deg, theta_err = _cal_value(cal, "theta_dyn")
     Q = float(geo["feed_flux"])
     L = float(geo["base_length"])
-    foot = float(geo.get("foot_x", 0.0))
     d = float(geo["d"])
     Rp_model = math.sqrt(2 * Q / gamma0)
-    # the DEM: time averages over the recorded steady window
-    layer = fields.layer or {}
-    x = fields.x - foot
-    Rp_dem = np.asarray(layer["R_perp_mean"], dtype=float)
-    z_i = np.asarray(layer["z_i_mean"], dtype=float)
+    dem = dem_layer(fields, geo)
+    x, Rp_dem, z_i, sel = dem["x"], dem["R_perp"], dem["z_i"], dem["sel"]
     lo, hi = HEAP_REGION[0] * L, HEAP_REGION[1] * L
-    sel = (x >= lo) & (x <= hi)
-    fit = sel & np.isfinite(z_i)
-    slope = np.polyfit(x[fit], z_i[fit], 1)[0] if fit.sum() > 3 else np.nan
-    theta_dem_deg = math.degrees(math.atan(slope))
+    theta_dem_deg = dem["theta_deg"]
     err_R = _errors(Rp_dem[sel], np.full(sel.sum(), Rp_model), x[sel])
     with h5netcdf.File(Path(cont_dir) / "solution.h5", "r") as f:
         x_c = f.variables["x"][...]
         R_c = f.variables["R"][...][-1]
     Rp_c = R_c * math.cos(math.radians(theta_dyn_deg))
     err_c = _errors(Rp_dem[sel], np.interp(x[sel], x_c, Rp_c), x[sel])
-    mean_Rp = float(np.nanmean(Rp_dem[sel]))
+    mean_Rp = dem["R_perp_mean"]
     # outflow against inflow over the record (the steady state the comparison assumes)
     result = dict(
         case="heap", model="saint_venant",
