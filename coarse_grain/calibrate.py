@@ -33,6 +33,30 @@ from coarse_grain.errors import CoarseGrainError
 from coarse_grain.surface import FlowingLayer, _line_fit, fit_band
 
 
+#: units of the calibrated quantities in ``calibration.json``
+UNITS = {"gamma0": "s-1", "gamma0_dimensionless": "1", "theta_dyn": "deg", "mu_dyn": "1",
+         "Gamma": "s-1", "v_up": "m s-1", "theta_n": "deg", "gamma0_flux": "s-1",
+         "mu_stress": "1"}
+#: measured on their own, beside Γ0 and θ_dyn: cross-checks, not derived from them
+MEASURED_CROSS_CHECKS = ("gamma0_flux", "mu_stress")
+
+
+def derived_values(gamma0, theta, d, g, **cross_checks):
+    """Every calibrated quantity of section 4.1 from Γ0 (1/s) and θ_dyn (rad).
+
+    Returns {name: value} in the units of :data:`UNITS`: Γ0, Γ0·√(d/g), θ_dyn (deg),
+    μ_dyn = tan θ_dyn, Γ = Γ0·cos²θ_dyn, v_up = g/Γ, θ_n = θ_dyn (deg), and the
+    ``cross_checks`` given (``gamma0_flux``, ``mu_stress``) as they are.
+    ``d`` (m) and ``g`` (m/s²) are the grain diameter and gravity.
+    """
+    G = gamma0 * math.cos(theta) ** 2
+    out = {"gamma0": gamma0, "gamma0_dimensionless": gamma0 * math.sqrt(d / g),
+           "theta_dyn": math.degrees(theta), "mu_dyn": math.tan(theta), "Gamma": G,
+           "v_up": g / G if G else np.nan, "theta_n": math.degrees(theta)}
+    out.update(cross_checks)
+    return out
+
+
 def sample_normal(x, z, field, x_p, theta, line, Z):
     """Values of ``field`` (z, x) along the normals through the line z = a·x + b.
 
@@ -195,20 +219,9 @@ class Calibration:
                   for b in range(fields.n_blocks)]
 
         def derived(m):
-            th, g0 = m["theta"], m["gamma0"]
-            G = g0 * math.cos(th) ** 2
-            out = {"gamma0": g0, "gamma0_dimensionless": g0 * math.sqrt(d / g),
-                   "theta_dyn": math.degrees(th), "mu_dyn": math.tan(th), "Gamma": G,
-                   "v_up": g / G if G else np.nan, "theta_n": math.degrees(th)}
-            if "gamma0_flux" in m:
-                out["gamma0_flux"] = m["gamma0_flux"]
-            if "mu_stress" in m:
-                out["mu_stress"] = m["mu_stress"]
-            return out
+            return derived_values(m["gamma0"], m["theta"], d, g,
+                                  **{k: m[k] for k in MEASURED_CROSS_CHECKS if k in m})
 
-        units = {"gamma0": "s-1", "gamma0_dimensionless": "1", "theta_dyn": "deg", "mu_dyn": "1",
-                 "Gamma": "s-1", "v_up": "m s-1", "theta_n": "deg", "gamma0_flux": "s-1",
-                 "mu_stress": "1"}
         val = derived(main)
         per_block = [derived(m) if np.isfinite(m["theta"]) and np.isfinite(m["gamma0"]) else None
                      for m in blocks]
@@ -217,7 +230,7 @@ class Calibration:
         for k, v in val.items():
             arr = np.array([p[k] for p in good if np.isfinite(p.get(k, np.nan))])
             unc = float(arr.std(ddof=1) / math.sqrt(arr.size)) if arr.size >= 2 else np.nan
-            values[k] = (float(v), unc, units[k])
+            values[k] = (float(v), unc, UNITS[k])
         values["d"] = (float(d), 0.0, "m")
         values["g"] = (float(g), 0.0, "m s-2")
 
@@ -249,6 +262,7 @@ class Calibration:
             "fit_Z0_m": [float(f["Z0"]) for f in fits],
             "uncertainty": f"standard error over {fields.n_blocks} contiguous time blocks "
                            f"({len(good)} usable)",
+            "n_blocks_usable": len(good),
             "gamma0_definition": "mean over the positions of the slope of the linear fit of -v_X(Z)",
             "theta_dyn_definition": "arctan of the slope of the line fitted to the interface "
                                     "z_i(x) over the central flowing region",

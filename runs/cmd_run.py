@@ -4,7 +4,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from runs import scene_path
-from runs.argcheck import check_out_dir
+from runs.argcheck import check_out_dir, positive_int
 
 
 def register(subparsers):
@@ -18,19 +18,35 @@ def register(subparsers):
     p.add_argument("-o", "--out", type=Path, help="output directory (default: out/<scene name>)")
     p.add_argument("--calibration", type=Path,
                    help="calibration.json from another run, used instead of this run's own")
+    p.add_argument("--replicas", type=positive_int, metavar="N",
+                   help="run N independent replicas (seeds SEED..SEED+N-1) in parallel and "
+                        "combine them (default: the scene's run.replicas, 1 unless set)")
+    p.add_argument("--workers", type=positive_int,
+                   help="local worker processes for the replicas (default: min(N, CPUs))")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run the replicas on a dask.distributed scheduler, e.g. tcp://host:8786")
     p.add_argument("--force", action="store_true", help="rerun every stage")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
 
 
 def run(args):
+    from dem.scene import load_scene
     from runs.pipeline import run_pipeline
 
     check_out_dir(args.out)
-    res = run_pipeline(scene_path(args.scene), args.out, calibration=args.calibration,
-                       force=args.force, progress=False if args.no_progress else None)
+    scene = scene_path(args.scene)
+    if args.replicas is not None:
+        scene = load_scene(scene).replace(run={"replicas": args.replicas})
+    res = run_pipeline(scene, args.out, calibration=args.calibration, force=args.force,
+                       progress=False if args.no_progress else None, workers=args.workers,
+                       scheduler=args.scheduler)
     for name, ran in res.ran.items():
         print(f"{name:>13}: {'ran' if ran else 'skipped (up to date)'}")
+    for r in res.replicas or ():
+        done = [n for n, ran in r["ran"].items() if ran]
+        print(f"  replica {r['replica']} (seed {r['seed']}): "
+              + (f"ran {', '.join(done)}" if done else "skipped (up to date)"))
     print()
     print(res.table)
     print(f"\nresults in {res.out} ({res.wall_time:.1f} s)")

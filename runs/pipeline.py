@@ -18,6 +18,25 @@ contents (its size and its grains), run beside it (``out/../<drum name>``); the
 table, ``comparison.json`` (``calibration_scene``) and :class:`PipelineResult` name it.
 Every input (scene, calibration file, output directories, the drum's materials) is
 checked before the first stage runs and before any directory is made.
+
+Replicas. A drum scene with ``run.replicas`` = R > 1 is run as R independent replicas,
+the same scene with the seeds seed, seed+1, ..., seed+R−1 (replica K has seed + K − 1)::
+
+    out/
+     \-- dem/replica-K/  trajectory.h5, summary.json               (replica K's simulation)
+     \-- cg/replica-K/   fields.h5, calibration.json, figures       (its coarse-graining, calibration)
+     \-- cg/             calibration.json: the replicas combined   (coarse_grain.combine)
+     |                   fields.h5: their mean fields and profile (the comparison's DEM side)
+     \-- continuum/, report/  as above
+
+Each replica (simulate, coarse-grain, calibrate) is one task, its stages cached like a
+single run's: the unfinished replicas run in parallel on a process pool of ``workers``
+(default min(R, os.cpu_count()), at most the replicas left) or on a Dask cluster
+(``scheduler``), through :mod:`runs.executors` like a sweep's tasks; a rerun after a kill
+redoes only the replicas not finished (a simulation goes on from its checkpoint). A
+replica's numbers are those of a single run with its seed, bit for bit.
+``comparison.json`` says which DEM profile was compared (``dem_replicas``). R = 1 is
+the layout above, unchanged.
 """
 from __future__ import annotations
 
@@ -29,15 +48,28 @@ from pathlib import Path
 from runs.stages import Stage
 
 STAGE_NAMES = ("simulate", "coarse-grain", "calibrate", "continuum", "compare")
+#: the stages of one replica, run as one task
+REPLICA_STAGES = STAGE_NAMES[:3]
 
 #: coarse-graining options per scene kind, under the caller's ``cg_options``
 CG_DEFAULTS = {"avalanche": {"max_snapshots": 100000}}
 
 
 def _scene_settings(scene):
+    """The scene's settings that make its simulation (the stage's cache key).
+
+    ``run.replicas`` is not one of them: a replica is one run with its own seed, the
+    same as a single run of that seed (and a run of R = 1 keeps the key it had).
+    """
     d = dataclasses.asdict(scene)
     d.pop("text", None)
     d.pop("path", None)
+    d["run"].pop("replicas", None)
+    if "replicas" in d.get("changes", {}).get("run", {}):
+        d["changes"] = dict(d["changes"], run={k: v for k, v in d["changes"]["run"].items()
+                                                if k != "replicas"})
+        if not d["changes"]["run"]:
+            del d["changes"]["run"]
     return d
 
 
@@ -51,6 +83,8 @@ class PipelineResult:
     #: the run that calibrated this one: name, path (scene file), run (directory),
     #: ran (whether any of its stages ran), wall_time (s); None with a calibration file
     calibration_run: dict | None = None
+    #: per replica (R > 1): replica (K), seed, ran ({stage: bool}); None for one run
+    replicas: list | None = None
 
 
 #: cells of the drum's continuum solution: its steady profile is within 0.3 % (L1) of the
@@ -58,12 +92,13 @@ class PipelineResult:
 DRUM_CELLS = 100
 
 
-def grain_stages(scene, out, *, cg_options=None, progress=False, external=None):
+def grain_stages(scene, out, *, cg_options=None, progress=False, external=None, replica=None):
     """The stages on the grains' side of ``scene`` under ``out``: simulate, coarse-grain,
     calibrate (its own calibration; none for an avalanche), as :class:`Stage` objects.
 
     ``external``: the calibration file the later stages will use instead (recorded in
-    the calibrate stage's settings). Nothing runs yet.
+    the calibrate stage's settings). ``replica`` K: in ``out/dem/replica-K`` and
+    ``out/cg/replica-K`` (see the module doc). Nothing runs yet.
     """
     import coarse_grain
     import dem
@@ -72,8 +107,9 @@ def grain_stages(scene, out, *, cg_options=None, progress=False, external=None):
     kind = scene.scene.kind
     # the avalanche is a transient compared frame by frame: keep every frame's fields
     cg_options = dict(CG_DEFAULTS.get(kind, {}), **(cg_options or {}))
+    sub = f"replica-{replica}" if replica is not None else ""
 
-    sim = Stage("simulate", out / "dem", _scene_settings(scene), ("trajectory.h5",),
+    sim = Stage("simulate", out / "dem" / sub, _scene_settings(scene), ("trajectory.h5",),
                 lambda d: dem.simulate(scene, d, force=True, resume=True,
                                              progress=progress).as_dict())
 
@@ -82,7 +118,7 @@ def grain_stages(scene, out, *, cg_options=None, progress=False, external=None):
                                                   progress=progress, **cg_options)
         return dict(kernel_evaluations=cg.n_kernel_evaluations, seconds=cg.cg_seconds)
 
-    cg = Stage("coarse-grain", out / "cg", dict(cg_options), ("fields.h5",), run_cg, (sim,))
+    cg = Stage("coarse-grain", out / "cg" / sub, dict(cg_options), ("fields.h5",), run_cg, (sim,))
 
     def run_cal(d):
         if kind == "avalanche":  # a transient: no steady layer to calibrate on
@@ -92,8 +128,102 @@ def grain_stages(scene, out, *, cg_options=None, progress=False, external=None):
 
     cal_settings = {"external": str(external) if external else None}
     cal_outputs = () if kind == "avalanche" else ("calibration.json",)
-    cal = Stage("calibrate", out / "cg", cal_settings, cal_outputs, run_cal, (cg,))
+    cal = Stage("calibrate", out / "cg" / sub, cal_settings, cal_outputs, run_cal, (cg,))
     return sim, cg, cal
+
+
+def replica_scenes(scene):
+    """The replicas of ``scene``: its ``run.replicas`` = R copies with the seeds seed,
+    seed+1, ..., seed+R−1 (replica K: seed + K − 1), each one run (``replicas`` = 1).
+
+    A seed beyond the scene's range is a :class:`~dem.errors.SceneError`.
+    """
+    seed = scene.scene.seed
+    return [scene.replace(scene={"seed": seed + k}, run={"replicas": 1})
+            for k in range(scene.run.replicas)]
+
+
+def replica_stages(scene, out, *, cg_options=None, external=None):
+    """[(K, replica scene, (simulate, coarse-grain, calibrate))] of ``scene``'s replicas."""
+    return [(k, sc, grain_stages(sc, out, cg_options=cg_options, external=external, replica=k))
+            for k, sc in enumerate(replica_scenes(scene), start=1)]
+
+
+def run_replica(scene, out, replica, cg_options=None, external=None, force=False):
+    """Simulate, coarse-grain and calibrate one replica (a task, run in a worker).
+
+    Its stages are those of :func:`grain_stages` (``replica`` K), cached as in one run.
+    Returns {stage name: whether it ran}.
+    """
+    stages = grain_stages(scene, out, cg_options=cg_options, external=external, replica=replica)
+    return {st.name: st.execute(force=force)[0] for st in stages}
+
+
+def run_replicas(scene, out, *, cg_options=None, external=None, force=False, workers=None,
+                 scheduler=None):
+    """Run the unfinished replicas of ``scene`` in parallel (see the module doc).
+
+    Returns [{replica, seed, ran: {stage: bool}}] in replica order; a replica's error
+    propagates once the others have finished (they are kept for the rerun).
+    """
+    import concurrent.futures as cf
+    import os
+
+    from runs.executors import open_executor
+
+    reps = replica_stages(scene, out, cg_options=cg_options, external=external)
+    ran = {k: dict.fromkeys(REPLICA_STAGES, False) for k, _, _ in reps}
+    todo = [(k, sc) for k, sc, stages in reps
+            if force or not all(st.is_current() for st in stages)]
+    if todo:
+        workers = workers or min(len(todo), os.cpu_count() or 1)
+        with open_executor(workers, scheduler) as executor:
+            futures = {executor.submit(run_replica, sc, out, k, cg_options, external, force): k
+                       for k, sc in todo}
+            for fut in cf.as_completed(futures):
+                ran[futures[fut]] = fut.result()
+    return [dict(replica=k, seed=sc.scene.seed, ran=ran[k]) for k, sc, _ in reps]
+
+
+def combined_stage(scene, out, replicas, external=None):
+    """The stage combining the replicas (``out/cg``): calibration.json and fields.h5.
+
+    ``replicas``: :func:`replica_stages`. The calibration is
+    :func:`coarse_grain.combine.combine_calibrations` of the replicas' (see that
+    module for the rule); ``fields.h5`` is :func:`coarse_grain.combine.mean_fields` of
+    theirs, the DEM side of the comparison.
+    """
+    import json
+
+    from coarse_grain import read_fields, write_fields, write_json
+    from coarse_grain.combine import combine_calibrations, mean_fields
+
+    seeds = [sc.scene.seed for _, sc, _ in replicas]
+
+    def run(d):
+        cals = [json.loads((cal.directory / "calibration.json").read_text())
+                for _, _, (_, _, cal) in replicas]
+        combined = combine_calibrations(cals, seeds)
+        write_json(combined, d / "calibration.json")
+        fields = mean_fields([read_fields(cg.directory) for _, _, (_, cg, _) in replicas],
+                             labels=[str(sim.directory / "trajectory.h5")
+                                     for _, _, (sim, _, _) in replicas])
+        write_fields(fields, d / "fields.h5")
+        return {k: v for k, v in combined.items() if k != "method"}
+
+    settings = dict(external=str(external) if external else None, replicas=len(seeds),
+                    seeds=seeds)
+    return Stage("calibrate", Path(out) / "cg", settings, ("calibration.json", "fields.h5"),
+                 run, tuple(cal for _, _, (_, _, cal) in replicas))
+
+
+def replicas_record(scene):
+    """What ``comparison.json`` says of the DEM side of a run of replicas (``dem_replicas``)."""
+    seeds = [sc.scene.seed for sc in replica_scenes(scene)]
+    return dict(replicas=len(seeds), seeds=seeds,
+                profile="the mean over the replicas of their time-averaged fields and layer "
+                        "(R_perp, theta, z_i): coarse_grain.combine.mean_fields, in cg/fields.h5",
+                calibration="the replicas combined: coarse_grain.combine.combine_calibrations")
 
 
 def build_stages(scene, out, *, calibration=None, cg_options=None, continuum_options=None,
@@ -110,8 +240,14 @@ def build_stages(scene, out, *, calibration=None, cg_options=None, continuum_opt
     continuum_options = dict(continuum_options or {})
     if kind == "drum":  # run to its measured steady state (continuum.runner.solve_steady)
         continuum_options.setdefault("n_cells", DRUM_CELLS)
-    sim, cg, cal = grain_stages(scene, out, cg_options=cg_options, progress=progress,
-                                external=calibration)
+    replicated = scene.run.replicas > 1
+    if replicated:   # the replicas run before (run_replicas); these stages read their results
+        cg = cal = combined_stage(scene, out, replica_stages(scene, out, cg_options=cg_options,
+                                                             external=calibration),
+                                  external=calibration)
+    else:
+        sim, cg, cal = grain_stages(scene, out, cg_options=cg_options, progress=progress,
+                                    external=calibration)
     if calibration is None and kind != "drum":
         raise ValueError(f"a {kind} scene is predicted with a drum's calibration: pass one")
     cal_file = Path(calibration) if calibration else cal.directory / "calibration.json"
@@ -142,11 +278,16 @@ def build_stages(scene, out, *, calibration=None, cg_options=None, continuum_opt
         res = compare.COMPARISONS[kind](cg.directory, cont.directory, cal_file, d,
                                         scene=scene)
         _note_calibration_scene(d, calibration_scene)
+        if replicated:
+            _note_replicas(d, replicas_record(scene))
         return res
 
-    cmp_ = Stage("compare", out / "report", dict(calibration_scene=calibration_scene),
+    cmp_settings = dict(calibration_scene=calibration_scene)
+    if replicated:
+        cmp_settings["dem_replicas"] = replicas_record(scene)
+    cmp_ = Stage("compare", out / "report", cmp_settings,
                  ("comparison.json", "comparison.png"), run_compare, (cg, cal, cont))
-    return [sim, cg, cal, cont, cmp_]
+    return [cal, cont, cmp_] if replicated else [sim, cg, cal, cont, cmp_]
 
 
 def _file_digest(path):
@@ -269,6 +410,22 @@ def _note_calibration_scene(report, record):
         table.write_text(table.read_text().rstrip("\n") + "\n" + line + "\n")
 
 
+def _note_replicas(report, record):
+    """Add ``dem_replicas`` to the comparison and a line to the table (a run of replicas)."""
+    import json
+
+    from runs.stages import write_json_atomic
+
+    path = Path(report) / "comparison.json"
+    write_json_atomic(path, dict(json.loads(path.read_text()), dem_replicas=record))
+    table = Path(report) / "table.txt"
+    if table.exists():
+        seeds = record["seeds"]
+        line = (f"DEM: {record['replicas']} replicas (seeds {seeds[0]}..{seeds[-1]}), "
+                "calibration combined, profile their mean")
+        table.write_text(table.read_text().rstrip("\n") + "\n" + line + "\n")
+
+
 class _locked:
     """An exclusive advisory lock on ``path`` (POSIX ``flock``) for a ``with`` block."""
 
@@ -304,6 +461,12 @@ def check_inputs(scene, out, calibration=None, calibrate_on=None):
     if not isinstance(scene, Scene):
         scene = load_scene(scene)
     _continuum_geometry(scene)     # a kind without a continuum counterpart
+    if scene.run.replicas > 1:
+        if scene.scene.kind != "drum":
+            raise SceneError(f"{scene.path or scene.name}: run.replicas = {scene.run.replicas}: "
+                             f"only a drum runs as replicas (a {scene.scene.kind}'s comparison "
+                             "reads one trajectory); set run.replicas = 1")
+        replica_scenes(scene)      # every replica's seed in range
     out = Path(out) if out is not None else Path("out") / scene.name
     if calibration is not None:
         import continuum
@@ -331,12 +494,16 @@ def check_inputs(scene, out, calibration=None, calibrate_on=None):
 
 
 def run_pipeline(scene, out=None, *, calibration=None, force=False, progress=None,
-                 cg_options=None, continuum_options=None, calibrate_on=None) -> PipelineResult:
+                 cg_options=None, continuum_options=None, calibrate_on=None, workers=None,
+                 scheduler=None) -> PipelineResult:
     """Run (or skip, when current) every stage of ``scene``; return the comparison.
 
     ``calibrate_on``: the drum scene (path or Scene) that calibrates a heap or an
     avalanche instead of :func:`calibration_scene`'s choice (a sweep keeps one for
     all its tasks). Every input is checked first (:func:`check_inputs`).
+    ``scene.run.replicas`` = R > 1 (a drum): R replicas, seeds seed, seed+1, ...,
+    seed+R−1, run in parallel on ``workers`` local processes (default min(R, CPUs)) or
+    the Dask ``scheduler`` (an address or a Client), then combined (module doc).
     """
     import json
     import sys
@@ -354,19 +521,25 @@ def run_pipeline(scene, out=None, *, calibration=None, force=False, progress=Non
         drum_out.parent.mkdir(parents=True, exist_ok=True)
         # tasks of a sweep share it: the first runs it, the others wait and skip it
         with _locked(drum_out.parent / f".{drum.name}.lock"):
-            drum_run = run_pipeline(drum, drum_out, force=False, progress=progress)
+            drum_run = run_pipeline(drum, drum_out, force=False, progress=progress,
+                                    workers=workers, scheduler=scheduler)
         calibration = drum_run.out / "cg" / "calibration.json"
         calibration_run = dict(record, ran=any(drum_run.ran.values()),
                                wall_time=drum_run.wall_time)
     stages = build_stages(scene, out, calibration=calibration, cg_options=cg_options,
                           continuum_options=continuum_options, progress=show,
                           calibration_scene=record)
-    ran = {}
+    ran, replicas = {}, None
+    if scene.run.replicas > 1:
+        replicas = run_replicas(scene, out, cg_options=cg_options, external=calibration,
+                                force=force, workers=workers, scheduler=scheduler)
+        ran = {name: any(r["ran"][name] for r in replicas) for name in REPLICA_STAGES}
     with tqdm(total=len(stages), unit="stage", disable=not show, desc=scene.name,
               position=0) as bar:
         for st in stages:
             bar.set_description(f"{scene.name}: {st.name}")
-            ran[st.name], _ = st.execute(force=force)
+            ran_now, _ = st.execute(force=force)
+            ran[st.name] = ran.get(st.name, False) or ran_now
             bar.update(1)
     comparison = json.loads((out / "report" / "comparison.json").read_text())
     table = (out / "report" / "table.txt").read_text().rstrip("\n")
@@ -376,4 +549,4 @@ def run_pipeline(scene, out=None, *, calibration=None, force=False, progress=Non
                   "(in the total)")
     return PipelineResult(out=out, comparison=comparison, ran=ran,
                           wall_time=time.perf_counter() - t0, table=table,
-                          calibration_run=calibration_run)
+                          calibration_run=calibration_run, replicas=replicas)

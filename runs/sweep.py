@@ -58,6 +58,7 @@ import tomllib
 import traceback
 from pathlib import Path
 
+from runs.executors import make_executor, open_executor  # noqa: F401  (make_executor: re-exported)
 from runs.stages import digest, publish, write_json_atomic
 
 COLLECT_FILES = {"summary": "dem/summary.json", "calibration": "cg/calibration.json",
@@ -569,18 +570,6 @@ def run_task(task: Task) -> dict:
     return row
 
 
-def make_executor(workers=2, scheduler=None):
-    """A process pool, or the executor of a Dask client connected to ``scheduler``."""
-    if scheduler is None:
-        import multiprocessing as mp
-
-        return cf.ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")), None
-    from dask.distributed import Client
-
-    client = Client(scheduler) if isinstance(scheduler, str) else scheduler
-    return client.get_executor(pure=False), client
-
-
 def run_sweep(sweep, out=None, *, workers=2, scheduler=None, progress=None):
     """Run every task of ``sweep``; write the table and figures; return (rows, failures)."""
     import sys
@@ -592,10 +581,9 @@ def run_sweep(sweep, out=None, *, workers=2, scheduler=None, progress=None):
     out = Path(out) if out is not None else Path("out") / "sweeps" / sweep.name
     out.mkdir(parents=True, exist_ok=True)
     tasks = tasks_of(sweep, out)
-    executor, client = make_executor(workers, scheduler)
     rows, failures = {}, {}
     show = sys.stderr.isatty() if progress is None else progress
-    try:
+    with open_executor(workers, scheduler) as executor:
         futures = {executor.submit(run_task, t): t for t in tasks}
         with tqdm(total=len(tasks), unit="task", desc=sweep.name, disable=not show) as bar:
             for fut in cf.as_completed(futures):
@@ -608,10 +596,6 @@ def run_sweep(sweep, out=None, *, workers=2, scheduler=None, progress=None):
                     (Path(t.out) / "error.txt").write_text(
                         "".join(traceback.format_exception(exc)))
                 bar.update(1)
-    finally:
-        executor.shutdown(wait=True)
-        if client is not None and isinstance(scheduler, str):
-            client.close()
     ordered = [rows[t.name] for t in tasks if t.name in rows]
     summary = dict(sweep=sweep.name, file=str(sweep.path), base=str(sweep.base),
                    calibration_scene=str(sweep.calibrate_on) if sweep.calibrate_on else None,
