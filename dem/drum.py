@@ -19,8 +19,7 @@ import pymunk
 
 from dem.engine import (BEAD_MASS_FACTOR, POUR_DAMPING, Phase, Setup, ShapeCoefficients, add_grains,
                         check_no_overlap, draw_radii, make_space)
-from dem.errors import SceneError
-from dem.scene import estimate_grain_count
+from dem.scene import check_drum_holds, drum_lattice, estimate_grain_count
 
 
 def omega(scene):
@@ -35,16 +34,8 @@ def fill_positions(rng, R, n, size_max):
     0.05·size_max between any two grains, so the jitter (a quarter of the gap)
     cannot create an overlap.
     """
-    s = 1.05 * size_max
-    gap = s - size_max
-    rows = np.arange(-R, R + s, s * math.sqrt(3) / 2)
-    pts = []
-    for k, y in enumerate(rows):
-        xs = np.arange(-R, R + s, s) + (s / 2 if k % 2 else 0.0)
-        pts.append(np.column_stack([xs, np.full_like(xs, y)]))
-    pts = np.concatenate(pts)
-    keep = np.hypot(pts[:, 0], pts[:, 1]) < R - 0.5 * size_max - gap
-    pts = pts[keep]
+    gap = 1.05 * size_max - size_max  # as the lattice computes it (the jitter's bits)
+    pts = drum_lattice(R, size_max)
     if len(pts) < n:
         return None
     pts = pts[np.lexsort((pts[:, 0], pts[:, 1]))][:n]
@@ -92,15 +83,9 @@ def build(scene, rng) -> Setup:
         c.elasticity = coeffs.wall_elasticity
         space.add(c)
 
+    check_drum_holds(scene, scene.path)  # done when the scene is read; a Scene made in code too
     n = estimate_grain_count(scene)
-    if n < 1:
-        raise SceneError(f"{scene.path}: the drum holds no grain; raise drum.fill_fraction "
-                         "or drum.diameter_d")
     pos = fill_positions(rng, R, n, g.size_max)
-    if pos is None:
-        raise SceneError(f"{scene.path}: drum.fill_fraction = {dr.fill_fraction:g} needs {n} "
-                         "grains, more than a loose lattice in the drum holds; allowed: a lower "
-                         "drum.fill_fraction")
     radius = draw_radii(rng, n, g.size_min, g.size_max)
     check_no_overlap(pos, radius)
     bodies = add_grains(space, pos, radius, coeffs)

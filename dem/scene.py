@@ -38,6 +38,8 @@ import tomllib
 import typing
 from pathlib import Path
 
+import numpy as np
+
 from dem.errors import SceneError
 
 KINDS = ("drum", "heap", "avalanche")
@@ -226,12 +228,12 @@ class Run:
     checkpoint_interval: float = _f(
         500.0, lo=0.0, hi=1e8, doc="simulated time between checkpoints (τ; 0 = none); a run "
         "goes on from its restored checkpoint, so this value is part of the trajectory")
-
-
     replicas: int = _f(
         1, lo=1, hi=1000, doc="independent runs of the scene as one run (seeds seed, seed+1, "
         "..., seed+replicas-1), simulated in parallel and combined by the calibration "
         "(runs.pipeline; `avalanche run --replicas`)")
+
+
 @dataclasses.dataclass(frozen=True)
 class Watchdog:
     """``[watchdog]``: stop a run that blew up, with the knob to change."""
@@ -402,14 +404,11 @@ def _check_scene(scene, path):
                          "threaded space, which has only the baseline contact solver; set "
                          "engine.solver = \"baseline\" with it")
     if scene.scene.kind == "drum":
-        d = scene.drum
-        if d.diameter_d < 4 * g.size_max:
-            raise SceneError(f"{path}: drum.diameter_d = {d.diameter_d:g} is too small for "
-                             f"grains up to {g.size_max:g} d; allowed: >= {4 * g.size_max:g}")
         n = estimate_grain_count(scene)
         if n > 200_000:
             raise SceneError(f"{path}: the drum would hold about {n:.3g} grains; "
                              "allowed: at most 200000 (drum.diameter_d)")
+        check_drum_holds(scene, path)
         steps = (r.settle_time + r.warmup_time + r.record_time) / scene.engine.dt
         if steps * max(n, 1) > 1e13:
             raise SceneError(f"{path}: {steps:.3g} steps of {n} grains would run for years; "
@@ -440,6 +439,11 @@ def _check_open_pile(scene, path):
                          f"set by [skips] in a {kind} scene (skips.sleep, skips.sleep_speed, "
                          "skips.sleep_time); remove them from [engine]")
     size_max = scene.grains.size_max
+    length, wall_d = getattr(scene, kind).length_d, scene.walls.wall_grain_d
+    if math.floor(length / wall_d) < 2:   # dem.heap.build_base: floor(L / wall_grain_d) base grains
+        raise SceneError(f"{path}: {kind}.length_d = {length:g} is too short for a rough base of "
+                         f"walls.wall_grain_d = {wall_d:g} d grains; allowed: {kind}.length_d >= "
+                         f"{2 * wall_d:g}")
     if kind == "heap":
         h = scene.heap
         if h.feed_gap_d + h.feed_width_d > 0.5 * h.length_d:
@@ -499,10 +503,112 @@ def estimate_grain_count(scene):
     if scene.scene.kind == "avalanche":
         a = scene.avalanche
         return int(round(0.82 * 0.5 * a.length_d * a.depth_d / mean_disk_area(g)))
-    R = scene.drum.diameter_d / 2
-    mean_r2 = (g.size_max**3 - g.size_min**3) / (3 * (g.size_max - g.size_min)) / 4 \
-        if g.size_max > g.size_min else g.size_min**2 / 4
-    return int(round(0.82 * scene.drum.fill_fraction * math.pi * R * R / (math.pi * mean_r2)))
+    return _drum_count(scene.drum.diameter_d, scene.drum.fill_fraction, g)
+
+
+def _mean_r2(g):
+    """Mean squared radius (d²) of diameters uniform in [size_min, size_max]."""
+    if g.size_max > g.size_min:
+        return (g.size_max**3 - g.size_min**3) / (3 * (g.size_max - g.size_min)) / 4
+    return g.size_min**2 / 4
+
+
+def _drum_count(diameter_d, fill_fraction, g):
+    """Grains that fill a drum of ``diameter_d`` (d) to ``fill_fraction`` (:func:`estimate_grain_count`)."""
+    R = diameter_d / 2
+    return int(round(0.82 * fill_fraction * math.pi * R * R / (math.pi * _mean_r2(g))))
+
+
+def drum_lattice(R, size_max):
+    """Sites (d) of the lattice the drum's grains are poured from, inside a drum of radius ``R`` (d).
+
+    A triangular lattice of spacing s = 1.05·size_max leaves a gap of at least
+    0.05·size_max between any two grains; a site is kept when a grain on it,
+    jittered by a quarter of the gap, stays a gap away from the wall.
+    """
+    s = 1.05 * size_max
+    gap = s - size_max
+    rows = np.arange(-R, R + s, s * math.sqrt(3) / 2)
+    shift = np.where(np.arange(len(rows)) % 2 == 1, s / 2, 0.0)
+    x = np.arange(-R, R + s, s)[None, :] + shift[:, None]
+    y = np.broadcast_to(rows[:, None], x.shape)
+    keep = np.hypot(x, y) < R - 0.5 * size_max - gap
+    return np.column_stack([x[keep], y[keep]])
+
+
+def _drum_holds(diameter_d, fill_fraction, g):
+    """Whether the drum holds a grain and its pouring lattice has a site for every grain."""
+    n = _drum_count(diameter_d, fill_fraction, g)
+    return n >= 1 and len(drum_lattice(diameter_d / 2, g.size_max)) >= n
+
+
+def _drum_surely_holds(fill_fraction, g):
+    """A diameter (d) from which every larger drum holds its grains, or None when none does.
+
+    The Voronoi cells (circumradius s/√3, area s²·√3/2) of the sites inside the
+    keep radius r = R − 0.55·size_max cover the disk of radius r − s/√3, so there
+    are at least π(r − s/√3)²/(s²·√3/2) sites; the grains are at most c·R² + 1/2.
+    The difference is a convex quadratic in R once the lattice is the denser.
+    """
+    s = 1.05 * g.size_max
+    offset = 0.55 * g.size_max + s / math.sqrt(3)
+    a = math.pi / (s * s * math.sqrt(3) / 2)
+    c = 0.82 * fill_fraction / _mean_r2(g)
+    if a <= c:
+        return None
+    # a (R - offset)^2 - c R^2 - 1/2 = 0, larger root
+    A, B, C = a - c, -2 * a * offset, a * offset * offset - 0.5
+    R = (-B + math.sqrt(B * B - 4 * A * C)) / (2 * A)
+    return 2 * max(R, math.sqrt(0.5 / c))  # and at least one grain: c·R² >= 1/2
+
+
+def _min_drum_diameter(fill_fraction, g, step=0.01):
+    """The smallest diameter (d, on a grid of ``step``) from which every larger drum holds its grains.
+
+    None when no drum up to the largest allowed diameter does (too high a ``fill_fraction``).
+    """
+    top = _drum_surely_holds(fill_fraction, g)
+    hi = Drum.__dataclass_fields__["diameter_d"].metadata["hi"]
+    if top is None or top > hi:
+        return None
+    low = 4 * g.size_max
+    D = max(low, math.ceil(top / step) * step)
+    while D - step >= low and _drum_holds(D - step, fill_fraction, g):
+        D -= step
+    return round(D, 6)
+
+
+def _max_fill_fraction(diameter_d, g):
+    """The largest fill fraction (to 0.001) whose grains the drum's lattice holds, or None."""
+    f = math.floor(1000 * Drum.__dataclass_fields__["fill_fraction"].metadata["hi"]) / 1000
+    while f > 0 and not _drum_holds(diameter_d, f, g):
+        f = round(f - 0.001, 3)
+    return f if f > 0 else None
+
+
+def check_drum_holds(scene, path):
+    """Refuse a drum too small for its grains (the builder pours them from a lattice)."""
+    d, g = scene.drum, scene.grains
+    n = estimate_grain_count(scene)
+    if d.diameter_d >= 4 * g.size_max and n >= 1:
+        top = _drum_surely_holds(d.fill_fraction, g)
+        if (top is not None and d.diameter_d >= top) or _drum_holds(d.diameter_d, d.fill_fraction, g):
+            return
+    what = (f"{path}: drum.diameter_d = {d.diameter_d:g} is too small to hold its grains "
+            f"({n} of up to {g.size_max:g} d at drum.fill_fraction = {d.fill_fraction:g})")
+    if n < 1:
+        what = (f"{path}: the drum holds no grain (drum.diameter_d = {d.diameter_d:g}, "
+                f"drum.fill_fraction = {d.fill_fraction:g}, grains of up to {g.size_max:g} d)")
+    options = []
+    d_min = _min_drum_diameter(d.fill_fraction, g)
+    if d_min is not None:
+        options.append(f"drum.diameter_d >= {d_min:g}")
+    f_max = _max_fill_fraction(d.diameter_d, g) if d.diameter_d >= 4 * g.size_max else None
+    if f_max is not None and n >= 1:
+        options.append(f"drum.fill_fraction <= {f_max:g}")
+    if n < 1:
+        options.append("a larger drum.fill_fraction")
+    raise SceneError(f"{what}; allowed: {' or '.join(options)}")
 
 
 def load_scene(path) -> Scene:

@@ -1,0 +1,96 @@
+"""Issue 16, item 15 and its neighbours: messages that name the key at fault, checks made
+when the input is read, no output directory for a run that cannot start, ``Scene.replace``
+refusing another kind, and fields.h5 tied to its trajectory by an identity."""
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pytest
+
+from dem.errors import SceneError
+from dem.scene import load_scene, parse_scene
+
+from conftest import SCENES
+
+DRUM_SMALL = (SCENES / "drum-small.toml").read_text()
+
+
+def _drum_small(diameter_d=24.0, fill_fraction=0.5):
+    text = DRUM_SMALL.replace("diameter_d = 24.0", f"diameter_d = {diameter_d}")
+    text = text.replace("fill_fraction = 0.5", f"fill_fraction = {fill_fraction}")
+    return parse_scene(text, "d.toml")
+
+
+def _allowed(msg, key):
+    """The number after ``key >=`` or ``key <=`` in an error line."""
+    return float(re.search(re.escape(key) + r" [<>]= ([0-9.e+-]+)", msg).group(1))
+
+
+def _pours(scene):
+    """Whether the drum builder finds a lattice site for each of the scene's grains."""
+    from dem.drum import fill_positions
+    from dem.scene import estimate_grain_count
+
+    n = estimate_grain_count(scene)
+    R = scene.drum.diameter_d / 2
+    return n >= 1 and fill_positions(np.random.default_rng(0), R, n, scene.grains.size_max) is not None
+
+
+# --- a. a drum too small for its grains: drum.diameter_d, when the scene is read ----------------
+
+def test_small_drum_is_refused_when_read_naming_its_diameter():
+    with pytest.raises(SceneError) as info:
+        _drum_small(diameter_d=4.4)   # parse_scene: no build, no run
+    msg = str(info.value)
+    assert msg.startswith("d.toml: drum.diameter_d = 4.4 is too small to hold its grains")
+    assert "1.1 d" in msg and "\n" not in msg
+    assert "drum.fill_fraction = 0.5 needs" not in msg      # the old message blamed fill_fraction
+    d_min = _allowed(msg, "drum.diameter_d")
+    # the minimum it gives works, and every drum above it does (to 0.001 d); just below, it does not
+    for D in np.arange(d_min, d_min + 3.0, 0.001):
+        assert _pours(_drum_small(diameter_d=round(float(D), 3))), D
+    assert not _pours(dataclass_replace(_drum_small(), diameter_d=d_min - 0.01))
+
+
+def dataclass_replace(scene, **drum):
+    """The scene with drum knobs changed without validation (to probe the builder)."""
+    import dataclasses
+
+    return dataclasses.replace(scene, drum=dataclasses.replace(scene.drum, **drum))
+
+
+def test_overfilled_drum_names_the_fill_fraction_that_fits():
+    with pytest.raises(SceneError) as info:
+        _drum_small(fill_fraction=0.9)   # no drum diameter holds 0.9 of these grains
+    msg = str(info.value)
+    assert "drum.diameter_d >=" not in msg
+    f_max = _allowed(msg, "drum.fill_fraction")
+    assert _pours(_drum_small(fill_fraction=f_max))
+    assert not _pours(dataclass_replace(_drum_small(), fill_fraction=f_max + 0.001))
+
+
+def test_drum_without_a_grain_is_refused_when_read():
+    with pytest.raises(SceneError, match="holds no grain") as info:
+        _drum_small(diameter_d=5.0, fill_fraction=0.01)
+    assert _pours(_drum_small(diameter_d=_allowed(str(info.value), "drum.diameter_d"),
+                              fill_fraction=0.01))
+
+
+def test_drum_builder_gives_the_same_message():
+    """A Scene changed in code, past validation, is refused by the builder with the same line."""
+    from dem.drum import build
+
+    bad = dataclass_replace(_drum_small(), diameter_d=4.4)
+    with pytest.raises(SceneError, match="drum.diameter_d = 4.4 is too small"):
+        build(bad, np.random.default_rng(0))
+
+
+@pytest.mark.parametrize("kind", ["heap", "avalanche"])
+def test_pile_too_short_for_its_base_is_refused_when_read(kind):
+    scene = load_scene(SCENES / f"{kind}-small.toml")
+    changes = {kind: {"length_d": 5.0}, "walls": {"wall_grain_d": 3.0}}
+    if kind == "heap":
+        changes[kind].update(feed_gap_d=0.0, feed_width_d=1.1)
+    with pytest.raises(SceneError, match=rf"{kind}.length_d = 5 is too short .*>= 6"):
+        scene.replace(**changes)
