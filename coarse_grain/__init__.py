@@ -2,7 +2,7 @@
 
 It reads any trajectory in the suite's H5MD layout (:mod:`dem.h5md`; Pymunk is
 never imported) and follows MercuryCG's decomposition: coordinates (a regular
-(x, z) grid in the fixed frame of DESIGN.md) × kernel (Gaussian or Lucy, width
+(x, z) grid in the fixed frame of docs/design.md) × kernel (Gaussian or Lucy, width
 w ~ d) × fields (φ, ρ, u, σ) × time window. The Python API is freud-like:
 
 >>> from coarse_grain import KernelFields, Calibration            # doctest: +SKIP

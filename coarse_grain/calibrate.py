@@ -1,6 +1,6 @@
 """Velocity profiles in the tangent frame and the calibration of Γ0, θ_dyn and μ_dyn.
 
-Tangent frame (DESIGN.md): X̂ = (cos θ, sin θ) along the interface, uphill;
+Tangent frame (docs/design.md): X̂ = (cos θ, sin θ) along the interface, uphill;
 Ẑ = (−sin θ, cos θ) normal, out of the pile; Z = 0 on the fitted interface line.
 At each chosen position x_p the fields are sampled (bilinear interpolation)
 along the normal through the interface, giving v_X(Z) and φ(Z); the downhill

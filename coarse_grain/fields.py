@@ -6,7 +6,7 @@ grid spacing, time window) go to the constructor, the trajectory to
 The pass over frames is prepare / accumulate (sums and sums of squares per
 frame) / conclude (divisions and scatter), as in MDAnalysis' ``AnalysisBase``.
 
-Fields, in the fixed frame of DESIGN.md (see :mod:`coarse_grain.frame`) and SI:
+Fields, in the fixed frame of docs/design.md (see :mod:`coarse_grain.frame`) and SI:
 
 * φ: packing fraction (disk areas π r²), 1;
 * ρ: mass density, kg m⁻² (2D);
@@ -168,6 +168,22 @@ def _accumulate_frame(f, k, b, box, phi_empty, blocks, sq, su, cnt, phi_t, urx_t
                 su[0, iz, ix] += ux
                 su[1, iz, ix] += uz
                 cnt[iz, ix] += 1.0
+
+
+def _n_nodes(extent, c, dx):
+    """Nodes (nx, nz) of spacing ``dx`` covering ``extent`` (m) padded by ``c`` (m) each side."""
+    xmin, xmax, zmin, zmax = extent
+    return (int(math.floor((xmax - xmin + 2 * c) / dx)) + 1,
+            int(math.floor((zmax - zmin + 2 * c) / dx)) + 1)
+
+
+def _largest(ok, lo, hi, rel=1e-4):
+    """The largest v in [lo, hi] with ``ok(v)``, ``ok`` true at ``lo`` and false at ``hi``, to ``rel``
+    of ``hi``, rounded down (so it is allowed); ``ok`` must be monotone."""
+    while hi - lo > rel * hi:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+    return lo
 
 
 def _box(pos, c, x, z):
@@ -344,36 +360,55 @@ class KernelFields:
         return idx
 
     def _grid(self, tr, idx, frame, geometry, c):
-        dx = self.spacing_d * geometry["d"]
+        """Node coordinates (m) along x and z: the grains' extent padded by the cutoff ``c`` (m)."""
+        d = geometry["d"]
+        dx = self.spacing_d * d
         if self.extent is not None:
-            xmin, xmax, zmin, zmax = self.extent
-        elif "drum_radius" in geometry:
-            rr = geometry["drum_radius"] + c
-            xmin, xmax = geometry["center_x"] - rr, geometry["center_x"] + rr
-            zmin, zmax = geometry["center_z"] - rr, geometry["center_z"] + rr
+            base, c = self.extent, 0.0
         else:
-            lo, hi = np.full(2, np.inf), np.full(2, -np.inf)
-            for i in sorted({int(idx[0]), int(idx[len(idx) // 2]), int(idx[-1])}):
-                fr = tr.frame(i)
-                if len(fr.id) == 0:
-                    continue
-                p = frame.positions(fr.position)
-                lo = np.minimum(lo, p.min(axis=0))
-                hi = np.maximum(hi, p.max(axis=0))
-            if not np.all(np.isfinite(lo)):
-                raise CoarseGrainError(f"{tr.path}: no grain in the window's frames")
-            pad = c + float(np.nanmax(tr.radius))
-            xmin, zmin = lo - pad
-            xmax, zmax = hi + pad
-        nx = int(math.floor((xmax - xmin) / dx)) + 1
-        nz = int(math.floor((zmax - zmin) / dx)) + 1
+            base = self._grain_extent(tr, idx, frame, geometry)
+        nx, nz = _n_nodes(base, c, dx)
         if nx < 2 or nz < 2:
             raise CoarseGrainError(f"the grid has {nx} x {nz} nodes: spacing {self.spacing_d} d is "
                                    "too coarse for the extent")
-        if nx * nz > 4_000_000:
-            raise CoarseGrainError(f"the grid would have {nx} x {nz} nodes: spacing "
-                                   f"{self.spacing_d} d is too fine for the extent")
-        return xmin + dx * np.arange(nx), zmin + dx * np.arange(nz)
+        if nx * nz > MAX_NODES:
+            raise CoarseGrainError(self._too_many_nodes(base, c, dx, d, nx, nz))
+        return base[0] - c + dx * np.arange(nx), base[2] - c + dx * np.arange(nz)
+
+    def _grain_extent(self, tr, idx, frame, geometry):
+        """(xmin, xmax, zmin, zmax) in m the grains can reach: the drum, or the pile's grains."""
+        if "drum_radius" in geometry:
+            rr = geometry["drum_radius"]
+            return (geometry["center_x"] - rr, geometry["center_x"] + rr,
+                    geometry["center_z"] - rr, geometry["center_z"] + rr)
+        lo, hi = np.full(2, np.inf), np.full(2, -np.inf)
+        for i in sorted({int(idx[0]), int(idx[len(idx) // 2]), int(idx[-1])}):
+            fr = tr.frame(i)
+            if len(fr.id) == 0:
+                continue
+            p = frame.positions(fr.position)
+            lo = np.minimum(lo, p.min(axis=0))
+            hi = np.maximum(hi, p.max(axis=0))
+        if not np.all(np.isfinite(lo)):
+            raise CoarseGrainError(f"{tr.path}: no grain in the window's frames")
+        r = float(np.nanmax(tr.radius))
+        return (lo[0] - r, hi[0] + r, lo[1] - r, hi[1] + r)
+
+    def _too_many_nodes(self, base, c, dx, d, nx, nz):
+        """The line refusing a grid of more than MAX_NODES: the kernel width when its cutoff
+        is what makes the grid too large, else the spacing; each with its limit."""
+        size = f"the grid would have {nx} x {nz} nodes (at most {MAX_NODES})"
+        if math.prod(_n_nodes(base, 0.0, dx)) <= MAX_NODES:
+            per_w = c / self.width_d  # cutoff per d of width (m)
+            w_max = _largest(lambda w: math.prod(_n_nodes(base, w * per_w, dx)) <= MAX_NODES,
+                             0.0, self.width_d)
+            return (f"{size}: the {self.kernel} kernel's cutoff {c / d:.3g} d pads the extent on "
+                    f"each side; kernel width {self.width_d:g} d is too wide for spacing "
+                    f"{self.spacing_d:g} d; allowed: kernel width (--width) <= {w_max:.3g} d")
+        s_min = 1.0 / _largest(lambda u: math.prod(_n_nodes(base, c, d / u)) <= MAX_NODES,
+                               0.0, 1.0 / self.spacing_d)
+        return (f"{size}: spacing {self.spacing_d:g} d is too fine for the extent; allowed: "
+                f"spacing (--spacing) >= {s_min:.3g} d")
 
     def _compute(self, tr, path):
         # -- prepare

@@ -1,4 +1,4 @@
-"""From the trajectory's coordinates to the fixed frame of DESIGN.md.
+"""From the trajectory's coordinates to the fixed frame of docs/design.md.
 
 The fixed frame has x horizontal, z upward, gravity along −z and the surface
 flowing toward −x (uphill is +x). A trajectory whose gravity is turned by

@@ -5,7 +5,7 @@ This module is the only one that writes or reads it. The tree::
     fields.h5                              +-- title, conventions = "CF-1.8"
      |                                     +-- geometry (JSON), method (JSON)
      \\-- t: Float[t]                       "s"    times of the frames used
-     \\-- z: Float[z], x: Float[x]           "m"    fixed frame (DESIGN.md)
+     \\-- z: Float[z], x: Float[x]           "m"    fixed frame (docs/design.md)
      \\-- block: Integer[block]                    time blocks (uncertainties)
      \\-- phi, u_rel_x, u_rel_z: Float32[t][z][x]   per frame ("1", "m s-1")
      \\-- phi_mean, rho_mean, u_x_mean, u_z_mean, u_rel_x_mean, u_rel_z_mean,

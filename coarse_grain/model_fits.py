@@ -1,6 +1,6 @@
 """Fits of the BCRE parameters v_d and γ to coarse-grained data (pure array functions).
 
-The continuum models (DESIGN.md, "continuum/") share the mass balance of the
+The continuum models (docs/design.md, "continuum/") share the mass balance of the
 rolling layer, in the fixed frame (x uphill, R the vertical thickness, q the
 x-flux of rolling grains, negative downhill, a bulk-equivalent flux in m²/s):
 

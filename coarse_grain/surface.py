@@ -1,6 +1,6 @@
 """Free surface, static/rolling interface, h, R, 𝓡 and θ from kernel fields.
 
-All in the fixed frame of DESIGN.md (x horizontal, uphill +x, z up), SI:
+All in the fixed frame of docs/design.md (x horizontal, uphill +x, z up), SI:
 
 * free surface z_s(x): in each grid column, the top of the longest run of
   nodes with φ ≥ φ_bulk/2 (a grain in flight above the pile is ignored), the

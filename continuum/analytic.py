@@ -1,4 +1,4 @@
-"""Exact solutions of the continuum equations (DESIGN.md, "Exact solutions").
+"""Exact solutions of the continuum equations (docs/design.md, "Exact solutions").
 
 All solve, in the fixed frame (uphill +x, q the downhill flux, q ≤ 0),
 
@@ -11,7 +11,7 @@ E = γ·R·(θ − θ_n) (eq. (3)). The flux is given as ``flux="linear"`` with
 ``a = v_d`` (m/s) or ``flux="quadratic"`` with ``a = Γ`` (1/s) (Saint-Venant and the
 modified BCRE of sec. 4.1, v_d(R) = Γ·R).
 
-Small slopes θ = ∂h/∂x by default, as in DESIGN.md. Where the exact-angle form
+Small slopes θ = ∂h/∂x by default, as in docs/design.md. Where the exact-angle form
 θ = arctan(∂h/∂x) has a closed solution as well, ``small_slope=False`` gives it
 (the rolling thickness R is the same in both forms for the steady cases; the
 avalanche's static front then moves at v_up·δθ/(tan θ0 − tan θ_n), the
@@ -101,7 +101,7 @@ def _rolling_ahead(x, t, E, L, flux, a):
 
 
 def avalanche(x, t, *, L, theta_n, dtheta, v_up, flux="linear", a, small_slope=True):
-    """Avalanche on an open slope of length L (DESIGN.md; the paper's sec. 4.2).
+    """Avalanche on an open slope of length L (docs/design.md; the paper's sec. 4.2).
 
     At t = 0 the pile at rest (R = 0) has the slope θ0 = θ_n + δθ (h = s0·x,
     h(0, t) = 0 at the open foot x = 0, nothing fed at the top x = L, a wall).

@@ -1,6 +1,6 @@
 """Finite-volume kernels (numba): pure array functions, no objects.
 
-Discretisation of (DESIGN.md "continuum/"; the paper's eqs. (1), (5), (13))
+Discretisation of (docs/design.md "continuum/"; the paper's eqs. (1), (5), (13))
 
     ∂R/∂t + ∂q/∂x = E          ∂h/∂t = −E + S
 

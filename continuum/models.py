@@ -1,6 +1,6 @@
 """The models: a flux q(R) and an exchange E(R, θ) with one signature.
 
-Every model of the paper is the same pair of conservation laws (DESIGN.md,
+Every model of the paper is the same pair of conservation laws (docs/design.md,
 "continuum/"; the paper's eqs. (1), (5), (13)):
 
     ∂R/∂t + ∂q/∂x = E          ∂h/∂t = −E + S

@@ -1,6 +1,6 @@
 """The avalanche: a pile at rest below its repose angle, then gravity turned by Δ above it.
 
-Frame (DESIGN.md): x horizontal, z up, the same rough base and wall as the
+Frame (docs/design.md): x horizontal, z up, the same rough base and wall as the
 heap (:mod:`dem.heap`): open foot at x = 0, wall at x = L, the pile rising
 toward the wall so that grains flow toward −x (``flow_direction = -1``) and are
 removed once past the foot.

@@ -8,7 +8,7 @@ pouring grains from a loose lattice and letting them settle with the drum at
 rest, then spun up to ω = √(Fr·g/(D/2)) (the Froude number Fr = ω²·(D/2)/g)
 and run through a warm-up before recording. Counter-clockwise rotation carries
 the bed up on the +x side, so the free surface rises toward +x and grains flow
-toward −x: the frame of DESIGN.md, ``flow_direction = -1``.
+toward −x: the frame of docs/design.md, ``flow_direction = -1``.
 """
 from __future__ import annotations
 

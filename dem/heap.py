@@ -1,6 +1,6 @@
 """The heap: an open pile against a wall, fed near the wall at a steady bulk flux Q.
 
-Frame (DESIGN.md): x horizontal, z up. A rough base of fixed wall grains
+Frame (docs/design.md): x horizontal, z up. A rough base of fixed wall grains
 (diameter ``walls.wall_grain_d``, touching, their tops at z = 0) runs from the
 open foot at x = 0 to a smooth vertical wall at x = L. The pile rises toward
 the wall, so grains flow toward −x (``flow_direction = -1``) and leave at the

@@ -516,7 +516,7 @@ def run_pipeline(scene, out=None, *, calibration=None, force=False, progress=Non
     record = calibration_record(drum, drum_out) if drum is not None else None
     calibration_run = None
     if drum is not None:
-        # calibrate on the drum, predict this scene (DESIGN.md): the drum's own run,
+        # calibrate on the drum, predict this scene (docs/design.md): the drum's own run,
         # beside this one and cached like any run
         drum_out.parent.mkdir(parents=True, exist_ok=True)
         # tasks of a sweep share it: the first runs it, the others wait and skip it

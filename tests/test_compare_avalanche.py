@@ -1,7 +1,7 @@
 """The avalanche comparison (runs/compare/avalanche.py): exact solutions and the chain.
 
 Physics: the continuum stage's solver, started from a straight static slope given
-as a DEM-like pile, must give back the exact Saint-Venant avalanche (DESIGN.md):
+as a DEM-like pile, must give back the exact Saint-Venant avalanche (docs/design.md):
 R_max = [√(c² + 2E·Γ·L) − c]/Γ and an uphill front at c = v_up·δθ/(tan θ0 − tan θ_n)
 (exact-angle form), measured with the comparison's own definitions. The
 avalanche-small chain (with drum-small for the calibration) runs end to end.

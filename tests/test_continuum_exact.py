@@ -1,5 +1,5 @@
 """Each exact solution against the solver, for every model and scheme it applies to,
-with the observed order of convergence asserted (DESIGN.md "Exact solutions").
+with the observed order of convergence asserted (docs/design.md "Exact solutions").
 
 Expected orders: ≥ 1.8 for the second-order schemes on smooth solutions, ≥ 0.9 for
 first-order upwind; near discontinuities the textbook rates (shock 1, contact

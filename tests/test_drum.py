@@ -70,7 +70,7 @@ def test_bed_turns_with_the_drum(drum_small_trajectory):
 
 
 def test_free_surface_rises_toward_plus_x_in_the_literature_band(drum_small_trajectory):
-    """Counter-clockwise rotation: the surface rises toward +x (DESIGN.md's frame).
+    """Counter-clockwise rotation: the surface rises toward +x (docs/design.md's frame).
 
     The band: DEM of frictional disks without rolling resistance in a rotating
     drum flows at 20-30° for μ ≈ 0.5 (GDR MiDi, Eur. Phys. J. E 14, 341 (2004),

@@ -12,7 +12,7 @@ Two stages of :mod:`runs.pipeline` for an avalanche scene:
 * :func:`compare` puts the two side by side on the DEM's grid and frames and
   writes ``comparison.json``, ``comparison.png`` and ``table.txt``.
 
-Frame and fields (both sides): the fixed frame of DESIGN.md, gravity along −z
+Frame and fields (both sides): the fixed frame of docs/design.md, gravity along −z
 (the tilt undone by the coarse-graining), x horizontal from the open foot
 (the foot, the origin of the trajectory, is a fixed point of the rotation),
 uphill +x; h and R vertical thicknesses (m). In the DEM
@@ -53,7 +53,7 @@ Definitions (stated in ``comparison.json`` too):
   standard error) of the running maximum of x_f(t) over the frames where it lies
   within ``FRONT_FIT`` of its rise, before it first reaches the upper bound.
 
-Exact reference (DESIGN.md, "Exact solutions"): on a straight slope θ_0 = θ_n + δθ
+Exact reference (docs/design.md, "Exact solutions"): on a straight slope θ_0 = θ_n + δθ
 the Saint-Venant avalanche has R_max = (g/Γ²)·[√(1 + 2Γ²·δθ·L/g) − 1] and, in the
 exact-angle form, a front at v_up·δθ/(tan θ_0 − tan θ_n); both are given beside
 the measured values, for the DEM's fitted δθ and L_eff.
@@ -199,7 +199,7 @@ def solve_from_pile(x, h0, times, params, L, *, model="saint_venant", n_cells=No
     ``n_cells`` (default ``CELLS_PER_D`` per d). Open foot h(0) = 0, a wall at L
     (:func:`continuum.cases.avalanche`), exact-angle form unless ``small_slope``.
     ``info`` of the result: L_eff, θ0 (the slope fitted over REGION), δθ = θ0 − θ_n,
-    and the straight-slope R_max and front speed of that δθ (DESIGN.md).
+    and the straight-slope R_max and front speed of that δθ (docs/design.md).
     Returns a :class:`continuum.Result`.
     """
     import continuum
@@ -243,8 +243,8 @@ def rmax_straight_slope(*, L, dtheta, Gamma, v_up, c):
     Ahead of the front R = min(E·t, √(2E·(L − x)/Γ)), E = v_up·δθ; the front, at
     x = c·t, carries the largest R where both meet: E·t*²·Γ/2 + c·t* = L, so
     R_max = E·t* = [√(c² + 2E·Γ·L) − c]/Γ. With c = v_up = g/Γ (small slopes) this
-    is DESIGN.md's (g/Γ²)·[√(1 + 2Γ²·δθ·L/g) − 1]; the exact-angle front is slower,
-    c = v_up·δθ/(tan θ0 − tan θ_n), and R_max larger. Both grow as √(2E·L/Γ) for
+    is docs/design.md's (g/Γ²)·[√(1 + 2Γ²·δθ·L/g) − 1]; the exact-angle front is
+    slower, c = v_up·δθ/(tan θ0 − tan θ_n), and R_max larger. Both grow as √(2E·L/Γ) for
     large L.
     """
     E = v_up * dtheta
@@ -421,8 +421,8 @@ def compare(cg_dir, cont_dir, cal_file, out_dir, *, scene=None):
                    straight_slope_small_slope_d=in_d(info.get("R_max_small_slope")),
                    straight_slope_description="[sqrt(c^2 + 2 E Gamma L_eff) - c]/Gamma, E = v_up "
                                               "dtheta, c the exact-angle front speed, for the "
-                                              "fitted dtheta (small_slope: DESIGN.md's (g/Gamma^2)"
-                                              "[sqrt(1 + 2 Gamma^2 dtheta L/g) - 1])"),
+                                              "fitted dtheta (small_slope: docs/design.md's "
+                                              "(g/Gamma^2)[sqrt(1 + 2 Gamma^2 dtheta L/g) - 1])"),
         front_speed=dict(dem=speed_entry(c_dem, c_dem_err, n_dem),
                          model=speed_entry(c_mod, c_mod_err, n_mod),
                          straight_slope=info.get("front_speed"),

@@ -72,7 +72,7 @@ def compare_drum(cg_dir, cont_dir, cal_file, out_dir, *, scene=None):
     X is the coordinate along the chord, from the drum's centre, uphill positive;
     the DEM's 𝓡 = R·cos θ is the time average over the recorded window; the
     model's 𝓡 = R·cos θ_dyn with its x read as X (R(x) = √(ω(L² − x²)/Γ) gives
-    𝓡(X) = √(ω(L² − X²)/Γ0), DESIGN.md).
+    𝓡(X) = √(ω(L² − X²)/Γ0), docs/design.md).
     """
     import h5netcdf
 

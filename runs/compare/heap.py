@@ -46,7 +46,7 @@ def compare_heap(cg_dir, cont_dir, cal_file, out_dir, *, scene=None):
     """Heap: 𝓡 and θ along the slope against √(2Q/Γ0) and θ_dyn, the drum's calibration.
 
     Q is the bulk feed flux (m²/s); in the steady state it is the flux of the
-    rolling layer, q = Γ0·𝓡²/2 (DESIGN.md), so 𝓡 = √(2Q/Γ0) and the slope is
+    rolling layer, q = Γ0·𝓡²/2 (docs/design.md), so 𝓡 = √(2Q/Γ0) and the slope is
     θ_dyn, both uniform. The continuum heap case, fed at the same Q with the same
     calibration, is compared too (its R·cos θ_dyn at the end of its run).
     """
