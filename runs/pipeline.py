@@ -23,11 +23,11 @@ Replicas. A drum scene with ``run.replicas`` = R > 1 is run as R independent rep
 the same scene with the seeds seed, seed+1, ..., seed+R−1 (replica K has seed + K − 1)::
 
     out/
-     \-- dem/replica-K/  trajectory.h5, summary.json               (replica K's simulation)
-     \-- cg/replica-K/   fields.h5, calibration.json, figures       (its coarse-graining, calibration)
-     \-- cg/             calibration.json: the replicas combined   (coarse_grain.combine)
+     \\-- dem/replica-K/  trajectory.h5, summary.json               (replica K's simulation)
+     \\-- cg/replica-K/   fields.h5, calibration.json, figures       (its coarse-graining, calibration)
+     \\-- cg/             calibration.json: the replicas combined   (coarse_grain.combine)
      |                   fields.h5: their mean fields and profile (the comparison's DEM side)
-     \-- continuum/, report/  as above
+     \\-- continuum/, report/  as above
 
 Each replica (simulate, coarse-grain, calibrate) is one task, its stages cached like a
 single run's: the unfinished replicas run in parallel on a process pool of ``workers``
