@@ -78,8 +78,40 @@ def run_module(module, argv=None):
     return module.run(parser.parse_args(argv))
 
 
-def write_result(out_dir, name, result):
-    """Write a benchmark's ``result`` (JSON-able, numpy floats allowed) as ``out_dir/name``; its path."""
+def provenance(module):
+    """What produced a result: the command, the date (UTC), the machine and the versions.
+
+    Stored under ``provenance`` in a result (:func:`write_result` with ``module``,
+    ``bench stability``); ``docs/benchmarks.md`` (``python -m runs.docs``) shows it.
+    """
+    import datetime
+    import os
+    import platform
+
+    from dem.loop import versions
+
+    try:
+        import numba
+        numba_version = numba.__version__
+    except ImportError:  # pragma: no cover - a dependency
+        numba_version = None
+    return dict(command=command_line(module),
+                date=datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+                machine=dict(platform=platform.platform(), processor=platform.machine(),
+                             cpus=os.cpu_count()),
+                versions=dict(versions(), numba_version=numba_version))
+
+
+def write_result(out_dir, name, result, module=None):
+    """Write a benchmark's ``result`` (JSON-able, numpy floats allowed) as ``out_dir/name``.
+
+    Returns its path.
+
+    With ``module`` (the benchmark's module name) the result gets its
+    :func:`provenance` unless it has one.
+    """
     from runs.stages import write_json_atomic   # NaN and ±inf written as null
 
+    if module is not None and "provenance" not in result:
+        result = dict(result, provenance=provenance(module))
     return write_json_atomic(Path(out_dir) / name, result)

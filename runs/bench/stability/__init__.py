@@ -57,7 +57,7 @@ import sys
 import tempfile
 import time
 
-from runs.bench import add_out_arguments, prepare_out, run_module
+from runs.bench import add_out_arguments, prepare_out, provenance, run_module
 from runs.bench.stability.continuum_part import continuum_map, continuum_point, extremes
 from runs.bench.stability.dem_part import (FULL_SIZE, Plan, converged, deviation, full_size_check,
                                            measure, plans, scan_scene)
@@ -101,7 +101,8 @@ def run(args):
         return _publish(report, out)
     parts = set(args.parts.split(","))
     t0 = time.perf_counter()
-    report = dict(quick=bool(args.quick), tolerance=TOL, n_sigma=N_SIGMA, dem=[])
+    report = dict(quick=bool(args.quick), tolerance=TOL, n_sigma=N_SIGMA, dem=[],
+                  provenance=provenance("runs.bench.stability"))
     with tempfile.TemporaryDirectory(prefix="bench-stability-") as tmp:
         for plan in plans(args.quick):
             if plan.scene.split("-")[0] not in parts:
