@@ -6,6 +6,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 import json
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -142,24 +143,24 @@ def test_rerun_redoes_only_the_missing_replica(parallel_run, tmp_path, monkeypat
     calls = {"simulate": [], "coarse-grain": [], "calibrate": []}
     real = (dem.simulate, coarse_grain.coarse_grain_trajectory, coarse_grain.calibrate_directory)
 
-    def counted(name, func, which):
+    def counted(name, func, record):
         def wrapper(*args, **kwargs):
-            calls[name].append((which(*args), args[1] if name == "coarse-grain" else args[0]))
+            calls[name].append(record(*args))
             return func(*args, **kwargs)
         return wrapper
 
-    monkeypatch.setattr(dem, "simulate", counted("simulate", real[0], lambda s, d: s.scene.seed))
+    monkeypatch.setattr(dem, "simulate",
+                        counted("simulate", real[0], lambda scene, d: (scene.scene.seed, Path(d))))
     monkeypatch.setattr(coarse_grain, "coarse_grain_trajectory",
-                        counted("coarse-grain", real[1], lambda t, d: str(t)))
+                        counted("coarse-grain", real[1], lambda traj, d: Path(d)))
     monkeypatch.setattr(coarse_grain, "calibrate_directory",
-                        counted("calibrate", real[2], lambda d: str(d)))
+                        counted("calibrate", real[2], lambda d: Path(d)))
     # the same executor path, on threads: the patched functions are seen by the tasks
     monkeypatch.setattr(executors, "make_executor",
                         lambda workers, scheduler: (cf.ThreadPoolExecutor(workers), None))
     res = run_pipeline(_scene(replicas=2), out, progress=False)
     assert calls["simulate"] == [(SEEDS[1], out / "dem" / "replica-2")]
-    assert [d for _, d in calls["coarse-grain"]] == [out / "cg" / "replica-2"]
-    assert [d for _, d in calls["calibrate"]] == [out / "cg" / "replica-2"]
+    assert calls["coarse-grain"] == calls["calibrate"] == [out / "cg" / "replica-2"]
     assert [r["ran"] for r in res.replicas] == [
         dict.fromkeys(("simulate", "coarse-grain", "calibrate"), False),
         dict.fromkeys(("simulate", "coarse-grain", "calibrate"), True)]
