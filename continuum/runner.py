@@ -175,6 +175,9 @@ STEADY_SNAPSHOTS = 50
 #: windows a steady run may take before it is declared not steady
 STEADY_MAX_WINDOWS = 30
 
+#: a layer thinner than this (in grain diameters) everywhere has died: nothing rolls
+DEAD_LAYER = 1e-3
+
 STEADY_DEFINITION = ("max over the snapshots u_k of the last window W of "
                      "(||R_k - R_end||_1 + ||h_k - h_end||_1) / ||R_end||_1")
 
@@ -190,8 +193,9 @@ def steady_residual(h, R):
     scale = float(np.sum(np.abs(R[-1])))
     if not scale > 0.0:
         return math.inf
-    dist = np.sum(np.abs(R - R[-1]), axis=1) + np.sum(np.abs(h - h[-1]), axis=1)
-    return float(dist.max() / scale)
+    with np.errstate(over="ignore"):  # a run that blew up: an infinite residual
+        dist = np.sum(np.abs(R - R[-1]), axis=1) + np.sum(np.abs(h - h[-1]), axis=1)
+        return float(dist.max() / scale)
 
 
 def solve_steady(case: Case, *, tol=STEADY_TOL, window=None, max_windows=STEADY_MAX_WINDOWS,
@@ -239,10 +243,12 @@ def solve_steady(case: Case, *, tol=STEADY_TOL, window=None, max_windows=STEADY_
             Rs.append(state.R)
             ths.append(solver.theta(state))
             ts.append(state.t)
-            if not np.any(state.R > 0.0):
+            if not np.any(state.R > DEAD_LAYER * case.params.d):
                 raise ContinuumError(
-                    f"{case.name} ({case.model}): nothing rolls at t = {state.t:.4g} s (R = 0 "
-                    "everywhere): this model cannot start or keep a flow from this state")
+                    f"{case.name} ({case.model}): nothing rolls at t = {state.t:.4g} s (R < "
+                    f"{DEAD_LAYER:g} d everywhere, the slope reaches "
+                    f"{math.degrees(float(np.max(solver.theta(state)))):.3g} deg): this model "
+                    "cannot start or keep a flow from this state")
             if residuals[-1] < tol:
                 reached = True
                 break

@@ -25,6 +25,7 @@ COMMANDS = [
     "runs.cmd_run",
     "runs.report",
     "runs.cmd_sweep",
+    "runs.cmd_validate",
     "runs.cmd_bench",
 ]
 
@@ -36,8 +37,9 @@ def _user_errors():
     from continuum.errors import ContinuumError
     from dem.errors import DEMError
     from runs.sweep import SweepError
+    from runs.validate import ValidationError
 
-    return (DEMError, CoarseGrainError, ContinuumError, SweepError)
+    return (DEMError, CoarseGrainError, ContinuumError, SweepError, ValidationError)
 
 
 def build_parser() -> Parser:

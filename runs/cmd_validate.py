@@ -1,0 +1,47 @@
+"""``avalanche validate``: every model of the review, calibrated from the grains, against every scene."""
+from __future__ import annotations
+
+from pathlib import Path
+
+from runs.argcheck import check_out_dir, int_range, positive_int
+
+
+def register(subparsers):
+    p = subparsers.add_parser(
+        "validate", help="every continuum model, calibrated from the grains, against every "
+                         "scene, with the seed scatter as the yardstick",
+        description="Run the bundled drum, heap and avalanche for several seeds (the -small "
+                    "scenes with --quick) on a process pool or a Dask cluster, fit every "
+                    "parameter of BCRE, saturated BCRE, Saint-Venant and modified BCRE to the "
+                    "grains (sources: drum, heap, both), solve every scene with every model "
+                    "and source, and judge each observable against the DEM's seed scatter. "
+                    "Writes validation.json, validation.md, matrix.png, drum.png, "
+                    "observables.png and timings.json into DIR. A rerun into the same DIR "
+                    "redoes only what had not finished (the tables are made again).")
+    p.add_argument("--quick", action="store_true",
+                   help="the -small scenes, 2 seeds (minutes)")
+    p.add_argument("-o", "--out", type=Path, default=None,
+                   help="output directory (default out/validation, out/validation-quick)")
+    p.add_argument("--seeds", type=int_range(1, 50), default=None,
+                   help="seeds 1..N of each scene (default 3; 2 with --quick)")
+    p.add_argument("--workers", type=positive_int, default=2,
+                   help="local worker processes (default 2)")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="address of a dask.distributed scheduler, e.g. tcp://host:8786")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=run)
+
+
+def run(args):
+    from runs.validate import run_validation
+    from runs.validate.report import headline
+
+    check_out_dir(args.out)
+    result = run_validation(args.out, quick=args.quick, seeds=args.seeds, workers=args.workers,
+                            scheduler=args.scheduler,
+                            progress=False if args.no_progress else None)
+    out = args.out or Path("out") / ("validation-quick" if args.quick else "validation")
+    for scene, good in headline(result).items():
+        print(f"{scene:>10}: within the seed scatter: " + (", ".join(good) if good else "none"))
+    print(f"\nmatrix in {out}/validation.md and {out}/validation.json")
+    return 0

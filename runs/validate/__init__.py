@@ -1,0 +1,180 @@
+"""``avalanche validate``: every model of the review, calibrated from the grains, against every scene.
+
+The bundled drum, heap and avalanche (the ``-small`` ones with ``quick``) run for
+several seeds as independent tasks on a process pool or a Dask cluster
+(:func:`runs.sweep.make_executor`, the sweeps' path); each task is the grains' side of
+the pipeline (:func:`runs.pipeline.grain_stages`: simulate, coarse-grain, calibrate),
+cached, so a rerun after a kill redoes only what had not finished. From them:
+
+1. **Parameters, from the grains only** (:func:`source_parameters`), for three
+   calibration sources: ``drum`` (Γ0 and θ_dyn of its flowing layer; v_d from its
+   steady flux, q(X) = −ω·(L² − X²)/2 = −v_d·R), ``heap`` (its own Γ0 and θ_dyn;
+   v_d from its rolling flux against its thickness, :func:`coarse_grain.model_fits.fit_directory`)
+   and ``joint`` (the two combined by inverse-variance weights); γ of BCRE from the
+   growth of the avalanche's rolling layer, with θ_n of the source. Each value is the
+   mean over seeds, with the seed scatter and the fit's own uncertainty; the fits'
+   data, window and residual are in ``calibrations/SOURCE.json`` (calibration.json's
+   format, so ``avalanche continuum --calibration`` takes it).
+2. **Predictions**: every model (BCRE, saturated BCRE, Saint-Venant, modified BCRE)
+   with every source solves every scene: the drum to its measured steady state, the
+   heap fed at the DEM's flux to its steady layer, the avalanche from each seed's own
+   pile at the tilt, at the DEM's frames. A model that cannot do it (BCRE from R = 0, a
+   drum that does not settle) is a cell of the matrix with its reason, not an error.
+3. **Verdicts** (:func:`verdict`): each observable against the DEM's own seed scatter.
+   A value (the largest 𝓡, the bend, θ, R_max, the front speed, the final slope, the
+   outflow) gets z = (model − DEM mean)/DEM seed standard deviation, within the scatter
+   when |z| <= :data:`Z_WITHIN`. A profile (𝓡(X) of the drum, R(x, t) and h(x, t) of the
+   avalanche) gets r = the model's mean L1 relative distance to the seeds over the
+   seeds' mean distance to each other, within when r <= 1.
+
+Writes into DIR: ``validation.json`` (parameters, DEM statistics, the matrix),
+``validation.md`` (the tables and the findings with their numbers), ``matrix.png``,
+``drum.png``, ``observables.png``, ``timings.json`` (wall time of each phase; apart, so
+that ``validation.json`` depends only on the inputs).
+"""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+from runs.validate.common import (MODELS, OBSERVABLES, SCENES, SOURCES, Z_WITHIN,
+                                  ValidationError)
+from runs.validate.grains import GrainTask, _measure_file, grain_task
+from runs.validate.models import (ModelTask, build_matrix, calibration_file, dem_statistics,
+                                  fit_gamma_per_source, model_task, source_parameters, verdict)
+
+__all__ = ["MODELS", "OBSERVABLES", "SCENES", "SOURCES", "Z_WITHIN", "ValidationError",
+           "GrainTask", "ModelTask", "build_matrix", "calibration_file", "dem_statistics",
+           "grain_task", "model_task", "run_validation", "source_parameters", "verdict"]
+
+
+# --------------------------------------------------------------------------- the run
+def _executor_map(fn, tasks, workers, scheduler, desc, progress, store):
+    """Run ``fn`` over ``tasks`` on the pool or cluster; results by task name.
+
+    ``store(task)``: the JSON file of a finished task (a rerun reads it instead).
+    """
+    import concurrent.futures as cf
+
+    from tqdm import tqdm
+
+    from dem.atomic import write_json_atomic
+    from runs.sweep import make_executor
+
+    results, todo = {}, []
+    for t in tasks:
+        f = store(t)
+        if f.is_file():
+            results[t.name] = json.loads(f.read_text())
+        else:
+            todo.append(t)
+    if not todo:
+        return results
+    executor, client = make_executor(workers, scheduler)
+    try:
+        futures = {executor.submit(fn, t): t for t in todo}
+        with tqdm(total=len(tasks), initial=len(tasks) - len(todo), unit="task", desc=desc,
+                  disable=not progress) as bar:
+            for fut in cf.as_completed(futures):
+                t = futures[fut]
+                try:
+                    res = fut.result()
+                except Exception as exc:
+                    raise ValidationError(f"{t.name} failed: {type(exc).__name__}: "
+                                          f"{str(exc).splitlines()[0] if str(exc) else ''}") \
+                        from exc
+                write_json_atomic(store(t), res)
+                results[t.name] = res
+                bar.update(1)
+    finally:
+        executor.shutdown(wait=True, cancel_futures=True)
+        if client is not None and isinstance(scheduler, str):
+            client.close()
+    return results
+
+
+def run_validation(out=None, *, quick=False, seeds=None, workers=2, scheduler=None,
+                   progress=None) -> dict:
+    """Run the validation (module doc) into ``out``; returns validation.json's content."""
+    import sys
+
+    from dem.atomic import write_json_atomic
+    from runs import __version__
+    from runs.stages import digest
+
+    n_seeds = (2 if quick else 3) if seeds is None else seeds
+    if isinstance(n_seeds, bool) or not isinstance(n_seeds, int) or not 1 <= n_seeds <= 50:
+        raise ValidationError(f"--seeds must be an integer in 1..50, got {n_seeds!r}")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValidationError(f"--workers must be an integer >= 1, got {workers!r}")
+    scenes = SCENES["quick" if quick else "full"]
+    out = Path(out) if out is not None else Path("out") / ("validation-quick" if quick
+                                                             else "validation")
+    if out.exists() and not out.is_dir():
+        raise ValidationError(f"{out}: exists and is not a directory")
+    show = sys.stderr.isatty() if progress is None else progress
+    timings, t0 = {}, time.perf_counter()
+
+    # 1. the grains
+    tasks = [GrainTask(s, k, str(out / "grains" / s / f"seed-{k}")) for s in scenes
+             for k in range(1, n_seeds + 1)]
+    measures = _executor_map(grain_task, tasks, workers, scheduler, "validate: grains", show,
+                             _measure_file)
+    timings["grains_s"] = time.perf_counter() - t0
+    by_kind = {}
+    for t in tasks:
+        m = measures[t.name]
+        by_kind.setdefault(m["kind"], []).append(m)
+
+    # 2. the parameters
+    t1 = time.perf_counter()
+    d, g = by_kind["drum"][0]["d"], by_kind["drum"][0]["g"]
+    params = source_parameters(by_kind["drum"] + by_kind["heap"])
+    aval_dirs = [Path(t.out) / "cg" for t in tasks if measures[t.name]["kind"] == "avalanche"]
+    params = fit_gamma_per_source(aval_dirs, params)
+    cal_dir = out / "calibrations"
+    for src, p in params.items():
+        write_json_atomic(cal_dir / f"{src}.json", calibration_file(p, d, g))
+    timings["fits_s"] = time.perf_counter() - t1
+
+    # 3. the models
+    t2 = time.perf_counter()
+    mtasks = [ModelTask(kind, model, src, str(cal_dir / f"{src}.json"),
+                        tuple(json.dumps(m, sort_keys=True) for m in by_kind[kind]))
+              for kind in ("drum", "heap", "avalanche") for model in MODELS for src in SOURCES]
+
+    def store(t):
+        k = digest(dict(cal=(cal_dir / f"{t.source}.json").read_text(), m=t.measures,
+                        version=__version__))
+        return out / "models" / t.kind / t.model / t.source / f"cell-{k}.json"
+
+    results = _executor_map(model_task, mtasks, workers, scheduler, "validate: models", show,
+                            store)
+    cells = {(t.kind, t.model, t.source): results[t.name] for t in mtasks}
+    timings["models_s"] = time.perf_counter() - t2
+
+    # 4. the matrix, its files
+    t3 = time.perf_counter()
+    dem = dem_statistics(by_kind)
+    matrix = build_matrix(dem, cells)
+    result = dict(
+        provenance=dict(command="avalanche validate" + (" --quick" if quick else "")
+                        + ("" if seeds is None else f" --seeds {n_seeds}"),
+                        suite_version=__version__, scenes=list(scenes),
+                        seeds=list(range(1, n_seeds + 1)), models=list(MODELS),
+                        sources=list(SOURCES), z_within=Z_WITHIN),
+        parameters={s: {k: {kk: vv for kk, vv in v.items() if kk != "fits"}
+                        for k, v in p.items()} for s, p in params.items()},
+        dem=dem, matrix=matrix,
+        cells={f"{k[0]}/{k[1]}/{k[2]}": dict(status=c["status"], message=c.get("message"))
+               for k, c in cells.items()})
+    write_json_atomic(out / "validation.json", result)
+    from runs.validate import report
+
+    report.write_all(out, result, by_kind, cells)
+    timings["report_s"] = time.perf_counter() - t3
+    timings["total_s"] = time.perf_counter() - t0
+    timings["fits_share"] = timings["fits_s"] / timings["total_s"]
+    write_json_atomic(out / "timings.json", timings)
+    return result

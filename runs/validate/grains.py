@@ -1,0 +1,171 @@
+"""The grains' side of the validation: one DEM run per scene and seed, and its measures."""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+@dataclasses.dataclass(frozen=True)
+class GrainTask:
+    """One DEM run of the validation: a bundled scene at a seed, into ``out``."""
+
+    scene: str
+    seed: int
+    out: str
+
+    @property
+    def name(self):
+        return f"{self.scene} seed {self.seed}"
+
+
+# --------------------------------------------------------------------------- the grains
+def grain_task(task: GrainTask) -> dict:
+    """Run (or skip, when cached) the grains' stages of ``task``; return its measures.
+
+    Runs in a worker process. The measures (JSON-able, SI unless the key says) are what
+    the later phases need of this run: its calibration, its DEM observables, its fits.
+    """
+    from dem.scene import load_scene
+    from runs import scene_path
+    from runs.pipeline import grain_stages
+
+    scene = load_scene(scene_path(task.scene)).replace(scene={"seed": task.seed})
+    out = Path(task.out)
+    for stage in grain_stages(scene, out):
+        stage.execute()
+    return MEASURES[scene.scene.kind](out, scene)
+
+
+def _entry(cal, key):
+    e = cal.get(key) or {}
+    return dict(value=e.get("value"), uncertainty=e.get("uncertainty"))
+
+
+def _fit_entry(fit):
+    return dict(value=fit.value, uncertainty=fit.uncertainty, residual_rms=fit.residual_rms,
+                n=fit.n_points, method=fit.method)
+
+
+def measure_drum(out, scene):
+    """The drum's calibration, its layer along the chord and v_d from its steady flux."""
+    from coarse_grain import read_fields
+    from coarse_grain.model_fits import fit_vd
+    from runs.compare.drum import dem_profile
+    from runs.pipeline import _continuum_geometry
+
+    cal = json.loads((out / "cg" / "calibration.json").read_text())
+    fields = read_fields(out / "cg")
+    geo = _continuum_geometry(scene)
+    L, omega = geo["L"], geo["omega"]
+    theta = math.radians(cal["theta_dyn"]["value"])
+    prof = dem_profile(fields, theta, L)
+    sel = prof["sel"] & np.isfinite(prof["R_perp"])
+    X, Rp = prof["X"][sel], prof["R_perp"][sel]
+    # the steady drum carries the bed's feed back: q(X) = -ω(L² − X²)/2 through every
+    # section, so saturated BCRE's constant velocity is v_d = -q/R (R = 𝓡/cos θ)
+    q = -0.5 * omega * (L * L - X * X)
+    vd = fit_vd(Rp / math.cos(theta), q, x=X, residual="R",
+                data=f"{out / 'cg'}: time-averaged 𝓡(X) on |X| <= 0.8 L against the "
+                     "steady flux -omega (L^2 - X^2)/2")
+    d = scene.grains.diameter
+    return dict(kind="drum", d=d, g=scene.run.g, L=L, omega=omega,
+                gamma0=_entry(cal, "gamma0"), theta_dyn=_entry(cal, "theta_dyn"),
+                v_d=_fit_entry(vd), X=X.tolist(), R_perp=Rp.tolist(),
+                R_perp_max_d=prof["R_perp_max"] / d if prof["R_perp_max"] else None,
+                bend=prof["bend"])
+
+
+def measure_heap(out, scene):
+    """The heap's own calibration, its steady layer and v_d from its rolling flux."""
+    from coarse_grain import read_fields
+    from coarse_grain.model_fits import fit_directory
+    from runs.compare.common import _trajectory_geometry
+    from runs.compare.heap import dem_layer
+    from runs.pipeline import _continuum_geometry
+
+    cal = json.loads((out / "cg" / "calibration.json").read_text())
+    geo, _ = _trajectory_geometry(out / "cg")
+    layer = dem_layer(read_fields(out / "cg"), geo)
+    fits = fit_directory(out / "cg", "heap")
+    cg = _continuum_geometry(scene)
+    d = scene.grains.diameter
+    return dict(kind="heap", d=d, g=scene.run.g, L=cg["L"], Q=cg["Q"],
+                gamma0=_entry(cal, "gamma0"), theta_dyn=_entry(cal, "theta_dyn"),
+                v_d=_fit_entry(fits["v_d"]), R_perp_mean_d=layer["R_perp_mean"] / d,
+                theta_deg=layer["theta_deg"])
+
+
+def avalanche_observables(x, t, h, R, L, theta0, d, g):
+    """R_max, front speed, final slope and outflow of a smoothed avalanche (t, x) on ``x``.
+
+    The DEM's and every model's alike. The front (:func:`runs.compare.avalanche.front_positions`)
+    is where the slope falls below the mean of the initial and the final slope, which
+    needs no θ_n of a calibration. Lengths in d, speeds in √(g·d).
+    """
+    from runs.compare.avalanche import (FRONT_SPAN_D, _peak, front_positions, front_speed,
+                                        initial_angle)
+
+    final = initial_angle(x, h[-1], L) if np.isfinite(h[-1]).sum() >= 3 else float("nan")
+    span = min(FRONT_SPAN_D * d, (x[-1] - x[0]) / 3)
+    xf, _ = front_positions(h, x, 0.5 * (theta0 + final), span)
+    c, c_err, _ = front_speed(t, xf)
+    rmax, _, _ = _peak(R, t, x)
+    mass = np.trapezoid(np.nan_to_num(h + R), x, axis=1)
+    return dict(R_max_d=rmax / d if rmax is not None else None,
+                front_speed=c / math.sqrt(g * d) if c is not None else None,
+                final_slope_deg=math.degrees(final), outflow_d2=float(mass[0] - mass[-1]) / d ** 2)
+
+
+def _smooth(f, t, x, d, g):
+    from runs.compare.avalanche import SMOOTH_TAU, SMOOTH_X_D, running_median
+
+    return running_median(f, t, x, SMOOTH_TAU * math.sqrt(d / g), SMOOTH_X_D * d)
+
+
+def measure_avalanche(out, scene):
+    """The avalanche's pile at the tilt, its smoothed h, R after it and their observables.
+
+    The arrays go to ``out/validation-dem.npz`` (the models are started from the pile
+    and compared with the fields), the rest is returned.
+    """
+    from coarse_grain import read_fields
+    from runs.compare.avalanche import (REGION, dem_fields, dem_pile, effective_length,
+                                        initial_angle, tilt_index)
+    from runs.compare.common import _trajectory_geometry
+
+    cg = out / "cg"
+    fields = read_fields(cg)
+    geo, _ = _trajectory_geometry(cg)
+    d, g = float(geo["d"]), float(geo.get("g", 9.81))
+    L = effective_length(geo)
+    x_all, h0, times, _, t_tilt = dem_pile(cg)
+    k0 = tilt_index(fields.t, geo)
+    sel = (fields.x >= REGION[0] * L) & (fields.x <= REGION[1] * L)
+    x = fields.x[sel]
+    h, R = (f[k0:][:, sel] for f in dem_fields(fields, geo))
+    hs, Rs = _smooth(h, times, x, d, g), _smooth(R, times, x, d, g)
+    theta0 = initial_angle(x_all[np.isfinite(h0)], h0[np.isfinite(h0)], L)
+    np.savez(out / "validation-dem.npz", x_all=x_all, h0=h0, times=times, x=x, h=hs, R=Rs)
+    return dict(kind="avalanche", d=d, g=g, L=L, theta0=theta0, t_tilt=t_tilt,
+                arrays=str(out / "validation-dem.npz"),
+                **avalanche_observables(x, times, hs, Rs, L, theta0, d, g))
+
+
+def _measure_file(task):
+    """The record of a grain task's measures, named by the hash of its stages (their
+    scene, settings and the suite's version): a changed input is measured again."""
+    from dem.scene import load_scene
+    from runs import scene_path
+    from runs.pipeline import grain_stages
+
+    scene = load_scene(scene_path(task.scene)).replace(scene={"seed": task.seed})
+    cal = grain_stages(scene, task.out)[2]
+    return Path(task.out) / f"validation-measure-{cal.hash}.json"
+
+
+MEASURES = {"drum": measure_drum, "heap": measure_heap, "avalanche": measure_avalanche}
+
+

@@ -1,0 +1,278 @@
+"""The validation's tables, findings and figures (:mod:`runs.validate` writes the numbers).
+
+``validation.md``: the parameters of each source, the DEM's observables with their seed
+scatter, one table per scene (a row per model and source, a column per observable: the
+model's value and its distance to the grains), the headline (which model predicts which
+scene within the scatter) and the findings, each with the numbers behind it.
+``matrix.png``: the distances as a map; ``drum.png``: 𝓡(X) of every seed and of every
+model (drum calibration); ``observables.png``: every value observable, the DEM's band
+against each model and source.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from runs.validate.common import MODELS, OBSERVABLES, SOURCES, Z_WITHIN
+
+MODEL_LABELS = {"bcre": "BCRE", "bcre_saturated": "saturated BCRE",
+                "saint_venant": "Saint-Venant", "bcre_modified": "modified BCRE"}
+
+
+def _f(v, spec=".3g"):
+    return "—" if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v, spec)
+
+
+def _pm(p, scale=1.0, spec=".3g"):
+    if p.get("value") is None:
+        return "—"
+    s = f"{_f(p['value'] * scale, spec)} ± {_f((p.get('uncertainty') or 0) * scale, '.2g')}"
+    if p.get("seed_sd") is not None:
+        s += f" (s.d. {_f(p['seed_sd'] * scale, '.2g')})"
+    return s
+
+
+def cell_text(row):
+    """A matrix cell: the model's value, its distance and a mark (✓ within, ✗ outside)."""
+    if row["status"] != "ok":
+        return row["status"]
+    if row["score"] is None:
+        return f"{_f(row['value'])} ({row['note']})"
+    mark = "✓" if row["within"] else "✗"
+    what = "z" if row["note"] == "z" else "r"
+    return f"{_f(row['value'])} ({what} = {row['score']:+.1f} {mark})" if what == "z" else \
+        f"{_f(row['value'])} (r = {row['score']:.1f} {mark})"
+
+
+def headline(result):
+    """Per scene, the (model, source) pairs whose every judged observable is within."""
+    out = {}
+    for scene in ("drum", "heap", "avalanche"):
+        rows = [r for r in result["matrix"] if r["scene"] == scene]
+        good = []
+        for model in MODELS:
+            for src in SOURCES:
+                rs = [r for r in rows if r["model"] == model and r["source"] == src]
+                judged = [r for r in rs if r["within"] is not None]
+                if rs and judged and all(r["within"] for r in judged):
+                    good.append(f"{MODEL_LABELS[model]} ({src})")
+        out[scene] = good
+    return out
+
+
+def _apart(a, b):
+    """How many combined standard errors two parameters are apart (None without errors)."""
+    if a.get("value") is None or b.get("value") is None:
+        return None
+    u = math.hypot(a.get("uncertainty") or 0.0, b.get("uncertainty") or 0.0)
+    return abs(a["value"] - b["value"]) / u if u > 0 else None
+
+
+def findings(result, by_kind):
+    """Sentences, each with its numbers, on where the models and the grains part."""
+    P, dem, lines = result["parameters"], result["dem"], []
+    d = by_kind["drum"][0]["d"]
+    g = by_kind["drum"][0]["g"]
+    sq, v = math.sqrt(d / g), 1 / math.sqrt(g * d)
+    for key, label, scale, unit in (("gamma0", "Γ0·√(d/g)", sq, ""), ("theta_dyn", "θ_dyn", 1, "°"),
+                                    ("v_d", "v_d/√(gd)", v, "")):
+        a, b = P["drum"][key], P["heap"][key]
+        n = _apart(a, b)
+        if n is None:
+            continue
+        verdict_ = ("the drum and the heap do not agree: it is not one constant of the grains"
+                    if n > 2 else "the drum and the heap agree within their errors")
+        lines.append(f"**{label}**: drum {_pm(a, scale)}{unit}, heap {_pm(b, scale)}{unit}, "
+                     f"{n:.1f} combined standard errors apart: {verdict_}.")
+    ga = P["drum"].get("gamma") or {}
+    if ga.get("value") is not None:
+        res = [r for r in ga.get("residual_rms_per_seed") or [] if r is not None]
+        per = ", ".join(_f(x * sq) for x in ga.get("per_seed") or [] if x is not None)
+        lines.append(
+            f"**BCRE's exchange E = γ·R·(θ − θ_n) on the avalanche**: γ·√(d/g) = {_pm(ga, sq)} "
+            f"(θ_n of the drum; per seed {per}), residual {_f(np.mean(res) / d if res else None)} d "
+            "in R; BCRE cannot start a flow from the pile at rest (R = 0) at all.")
+    bend = dem.get("drum.bend")
+    sv = [r for r in result["matrix"] if r["observable"] == "drum.bend"
+          and r["model"] == "saint_venant" and r["source"] == "drum"]
+    if bend and bend.get("mean") and sv and sv[0]["value"]:
+        lines.append(
+            f"**The drum's interface bends {bend['mean'] / sv[0]['value']:.1f}× more than "
+            f"θ_n + ω·X/v_up**: the DEM's dθ/dX = {_f(bend['mean'])} ± {_f(bend.get('sd'), '.2g')} "
+            f"rad/m, Saint-Venant with the drum's calibration {_f(sv[0]['value'])} rad/m "
+            "(v_up = g/(Γ0 cos²θ_dyn) is large because Γ0 is small).")
+    same = [r for r in result["matrix"] if r["model"] == "bcre_modified"]
+    twins = [r for r in result["matrix"] if r["model"] == "saint_venant"]
+    if same and all(a["value"] == b["value"] for a, b in zip(same, twins)):
+        lines.append("**Modified BCRE gives Saint-Venant's numbers** everywhere: calibrated with "
+                     "v_up = g/Γ and θ_n = θ_dyn (the review's section 4.1), it is the same "
+                     "model; only a separate fit of v_up and θ_n would tell them apart.")
+    seen = set()
+    for key, c in sorted(result["cells"].items()):
+        scene, model, _ = key.split("/")
+        if c["status"] != "ok" and (scene, model) not in seen:
+            seen.add((scene, model))
+            lines.append(f"{MODEL_LABELS[model]} on the {scene}: {c['status']} "
+                         f"({c['message']}).")
+    return lines
+
+
+def markdown(result, by_kind):
+    prov = result["provenance"]
+    d, g = by_kind["drum"][0]["d"], by_kind["drum"][0]["g"]
+    sq, v = math.sqrt(d / g), 1 / math.sqrt(g * d)
+    out = ["# Validation: the review's models against the grains", "",
+           f"Made by `{prov['command']}` (suite {prov['suite_version']}): scenes "
+           f"{', '.join(prov['scenes'])}, seeds {', '.join(map(str, prov['seeds']))}. "
+           "Every parameter comes from a fit to these runs; the DEM's seed scatter is the "
+           f"yardstick: a value is within it when |z| <= {Z_WITHIN:g} (z = (model − DEM mean)"
+           "/DEM seed s.d.), a profile when r <= 1 (r = the model's mean L1 relative "
+           "distance to the seeds over the seeds' mean distance to each other).", "",
+           "## Headline", ""]
+    for scene, good in headline(result).items():
+        out.append(f"- **{scene}**: " + (", ".join(good) if good else
+                                          "no model and source within the scatter on every "
+                                          "observable"))
+    out += ["", "## Parameters from the grains (mean ± standard error over seeds, seed s.d.)",
+            "", "| source | Γ0·√(d/g) | θ_dyn (°) | v_d/√(gd) | γ·√(d/g) |", "|---|---|---|---|---|"]
+    for src, p in result["parameters"].items():
+        out.append(f"| {src} | {_pm(p['gamma0'], sq)} | {_pm(p['theta_dyn'])} | "
+                   f"{_pm(p['v_d'], v)} | {_pm(p.get('gamma', {}), sq)} |")
+    out += ["", "## The grains (mean ± seed s.d.; profiles: the seeds' mean L1 distance)", "",
+            "| observable | DEM | unit | seeds |", "|---|---|---|---|"]
+    for name, st in result["dem"].items():
+        val = (f"{_f(st['mean'])} ± {_f(st['sd'], '.2g')}" if st["kind"] == "value"
+               else f"{_f(st['seed_distance'])}")
+        out.append(f"| {name} ({st['description']}) | {val} | {st['unit']} | {st['n']} |")
+    for scene in ("drum", "heap", "avalanche"):
+        names = [n for n, o in OBSERVABLES.items() if o[0] == scene and n in result["dem"]]
+        out += ["", f"## {scene}", "", "| model (source) | " + " | ".join(
+            n.split(".", 1)[1] for n in names) + " |", "|---" * (len(names) + 1) + "|"]
+        for model in MODELS:
+            for src in SOURCES:
+                rows = {r["observable"]: r for r in result["matrix"] if r["scene"] == scene
+                        and r["model"] == model and r["source"] == src}
+                if rows:
+                    out.append(f"| {MODEL_LABELS[model]} ({src}) | " + " | ".join(
+                        cell_text(rows[n]) if n in rows else "" for n in names) + " |")
+    out += ["", "## Findings", ""] + [f"- {s}" for s in findings(result, by_kind)]
+    out += ["", "Figures: [matrix.png](matrix.png), [drum.png](drum.png), "
+                "[observables.png](observables.png).", ""]
+    return "\n".join(out)
+
+
+def matrix_figure(result, path):
+    from runs.figures import save_figure_atomic
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = [n for n in OBSERVABLES if n in result["dem"]]
+    rows = [(m, s) for m in MODELS for s in SOURCES]
+    M = np.full((len(rows), len(names)), np.nan)
+    text = [["" for _ in names] for _ in rows]
+    for r in result["matrix"]:
+        i, j = rows.index((r["model"], r["source"])), names.index(r["observable"])
+        if r["status"] != "ok":
+            text[i][j] = r["status"].replace(" ", "\n")
+        elif r["score"] is not None:
+            # |z| / Z_WITHIN and r share one scale: 1 is the edge of the scatter
+            M[i, j] = abs(r["score"]) / Z_WITHIN if r["note"] == "z" else r["score"]
+            text[i][j] = f"{r['score']:+.1f}" if r["note"] == "z" else f"{r['score']:.1f}"
+    fig, ax = plt.subplots(figsize=(1.0 * len(names) + 3, 0.42 * len(rows) + 2))
+    im = ax.imshow(np.clip(M, 0, 4), cmap="RdYlGn_r", vmin=0, vmax=4, aspect="auto")
+    for i in range(len(rows)):
+        for j in range(len(names)):
+            ax.text(j, i, text[i][j], ha="center", va="center", fontsize=6)
+    ax.set_xticks(range(len(names)), [n.replace(".", "\n") for n in names], fontsize=7)
+    ax.set_yticks(range(len(rows)), [f"{MODEL_LABELS[m]} ({s})" for m, s in rows], fontsize=7)
+    fig.colorbar(im, ax=ax, label="distance to the grains: |z|/2 or r (1 = edge of the seed "
+                 "scatter)")
+    ax.set_title("Models against the grains (numbers: z or r)")
+    fig.tight_layout()
+    save_figure_atomic(fig, path)
+    plt.close(fig)
+
+
+def drum_figure(by_kind, cells, path):
+    from runs.figures import save_figure_atomic
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    for k, m in enumerate(by_kind["drum"]):
+        ax.plot(np.asarray(m["X"]) / m["d"], np.asarray(m["R_perp"]) / m["d"], color="0.5",
+                lw=1, label="DEM, each seed" if k == 0 else None)
+    d = by_kind["drum"][0]["d"]
+    for i, model in enumerate(MODELS):
+        c = cells.get(("drum", model, "drum"))
+        if c and c["status"] == "ok":
+            prof = c["per_seed"][0]["profile"]
+            ax.plot(np.asarray(prof["x"]) / d, np.asarray(prof["R_perp"]) / d, f"C{i}--",
+                    label=MODEL_LABELS[model] + (" (= Saint-Venant here)"
+                                                 if model == "bcre_modified" else ""))
+    ax.set_xlabel("X / d (along the chord, uphill)")
+    ax.set_ylabel(r"$\mathcal{R}$ / d")
+    ax.set_title("Drum: the grains and every model (the drum's calibration)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    save_figure_atomic(fig, path)
+    plt.close(fig)
+
+
+def observables_figure(result, path):
+    from runs.figures import save_figure_atomic
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = [n for n, o in OBSERVABLES.items() if o[1] == "value" and n in result["dem"]]
+    ncol = 3
+    nrow = math.ceil(len(names) / ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(4.0 * ncol, 2.8 * nrow), squeeze=False)
+    for ax, name in zip(axes.flat, names):
+        st = result["dem"][name]
+        if st["mean"] is not None:
+            sd = st["sd"] or 0.0
+            ax.axhspan(st["mean"] - Z_WITHIN * sd, st["mean"] + Z_WITHIN * sd, color="0.85",
+                       label=f"DEM ± {Z_WITHIN:g} s.d.")
+            ax.axhline(st["mean"], color="k", lw=1)
+        for j, src in enumerate(SOURCES):
+            xs, ys = [], []
+            for i, model in enumerate(MODELS):
+                r = [r for r in result["matrix"] if r["observable"] == name
+                     and r["model"] == model and r["source"] == src]
+                if r and r[0]["value"] is not None:
+                    xs.append(i + 0.2 * (j - 1))
+                    ys.append(r[0]["value"])
+            ax.plot(xs, ys, "os^"[j], color=f"C{j}", label=src, ms=4)
+        ax.set_xticks(range(len(MODELS)), [MODEL_LABELS[m].replace(" ", "\n") for m in MODELS],
+                      fontsize=6)
+        ax.set_title(f"{name} ({st['unit']})", fontsize=8)
+    for ax in list(axes.flat)[len(names):]:
+        ax.axis("off")
+    axes.flat[0].legend(fontsize=6)
+    fig.tight_layout()
+    save_figure_atomic(fig, path)
+    plt.close(fig)
+
+
+def write_all(out, result, by_kind, cells):
+    """``validation.md`` and the three figures into ``out``."""
+    from dem.atomic import write_atomic
+
+    out = Path(out)
+    text = markdown(result, by_kind)
+    write_atomic(out / "validation.md", lambda fh: fh.write(text))
+    matrix_figure(result, out / "matrix.png")
+    drum_figure(by_kind, cells, out / "drum.png")
+    observables_figure(result, out / "observables.png")
