@@ -125,6 +125,11 @@ def test_finished_tasks_are_skipped(tmp_path, monkeypatch):
     assert sorted(p.name for p in calls.glob("*_1")) == ["broken_2_1"]
     assert len(recs) == 5
 
+    # --report-only: the stored records, nothing run
+    recs = knobs.run_tasks(base, settings, [1, 2, 3, 4], out, workers=2, progress=False,
+                           run=False)
+    assert len(recs) == 5 and len(list(calls.iterdir())) == 7
+
     # a stored task made for another scene (here: another time step) is run again
     path = knobs.task_path(out, settings[0], 1)
     rec = json.loads(path.read_text())

@@ -50,6 +50,9 @@ def add_arguments(parser):
     parser.add_argument("--knob-settings", nargs="+", default=None, metavar="NAME",
                         help="knobs: only these settings (and the reference); names in "
                              "runs/bench/knobs.py")
+    parser.add_argument("--report-only", action="store_true",
+                        help="knobs: tabulate the finished tasks stored in DIR, run none (a "
+                             "setting then has the seeds it has)")
 
 
 def _diameter_for(n, base):

@@ -198,12 +198,12 @@ def load_finished(out, base, setting, seed):
     return rec if rec.get("digest") == scene_digest(task_scene(base, setting, seed)) else None
 
 
-def run_tasks(base, settings, seeds, out, *, workers=2, task=None, progress=None):
+def run_tasks(base, settings, seeds, out, *, workers=2, task=None, progress=None, run=True):
     """Every (setting, seed) record: the stored ones, and the missing ones run on ``workers``.
 
     Each finished task is written to ``OUT/knobs_tasks/`` as it arrives. ``task``
-    (default :func:`run_task`) is called as ``task(base, setting, seed)``.
-    Returns {(setting name, seed): record}.
+    (default :func:`run_task`) is called as ``task(base, setting, seed)``;
+    ``run=False`` runs none (the stored ones only). Returns {(setting name, seed): record}.
     """
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
@@ -220,9 +220,10 @@ def run_tasks(base, settings, seeds, out, *, workers=2, task=None, progress=None
                 todo.append((s, seed))
             else:
                 records[(s.name, seed)] = rec
-    print(f"knobs: {len(records)} tasks stored, {len(todo)} to run on {workers} workers",
+    print(f"knobs: {len(records)} tasks stored, {len(todo)} "
+          + (f"to run on {workers} workers" if run else "missing (not run: --report-only)"),
           flush=True)
-    if not todo:
+    if not todo or not run:
         return records
     failures = []
     with ProcessPoolExecutor(workers) as pool, \
@@ -474,7 +475,8 @@ def _panel(ax, rows, obs, k, unit):
                label=f"target, one run: {TARGETS[obs] * k:g} {unit}")
     ax.axhline(RESOLUTION[obs] * k, color="C2", ls="--", lw=1,
                label=f"bias resolution wanted: {RESOLUTION[obs] * k:g} {unit}")
-    ax.set_xscale("log")
+    if any(math.isfinite(r["cpu_time"]["mean"]) for r in rows):
+        ax.set_xscale("log")
     ax.set_xlabel("CPU time per run (s)")
     ax.set_ylabel(f"error ({unit})")
     ax.set_title(OBSERVABLES[obs][0] + (" (relative)" if OBSERVABLES[obs][2] else ""))
@@ -541,7 +543,8 @@ def run_knobs(args, base):
         base = base.replace(run=QUICK_RUN)
     settings, seeds = plan(args)
     out = Path(args.out)
-    records = run_tasks(base, settings, seeds, out, workers=args.workers)
+    records = run_tasks(base, settings, seeds, out, workers=args.workers,
+                        run=not getattr(args, "report_only", False))
     rows = aggregate(records, settings, seeds)
     lines = table_lines(rows, base, seeds)
     best, shown = cheapest_within(rows), cheapest_within(rows, "shown_within")
