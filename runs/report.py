@@ -71,11 +71,27 @@ def _run_directory(directory):
     raise FileNotFoundError(errno.ENOENT, "no such run directory", str(directory))
 
 
+def _image(p, directory):
+    b64 = base64.b64encode(p.read_bytes()).decode()
+    return (f"<h2>{html.escape(str(p.relative_to(directory)))}</h2>"
+            f'<img alt="{html.escape(p.name)}" src="data:image/png;base64,{b64}">')
+
+
+def _validation_parts(directory):
+    """A validation directory (``avalanche validate``): its tables, then its own figures
+    (not those of the runs below it)."""
+    parts = [f"<h2>Validation</h2><pre>{html.escape((directory / 'validation.md').read_text())}"
+             "</pre>"]
+    return parts + [_image(p, directory) for p in sorted(directory.glob("*.png"))]
+
+
 def build_report(directory: Path) -> str:
     directory = _run_directory(directory)
     parts = [f"<h1>Run report: {html.escape(directory.name)}</h1>",
              f"<p>Directory <code>{html.escape(str(directory.resolve()))}</code>, page made "
              f"{datetime.datetime.now().isoformat(timespec='seconds')}.</p>"]
+    if (directory / "validation.md").is_file():
+        return _page(directory, parts + _validation_parts(directory))
     found = False
     for name, title in (("table.txt", "Measured against predicted"),):
         for p in sorted(directory.rglob(name)):
@@ -90,9 +106,7 @@ def build_report(directory: Path) -> str:
                          f"</small></h2>{_table(_flatten(data))}")
     for p in sorted(directory.rglob("*.png")):
         found = True
-        b64 = base64.b64encode(p.read_bytes()).decode()
-        parts.append(f"<h2>{html.escape(str(p.relative_to(directory)))}</h2>"
-                     f'<img alt="{html.escape(p.name)}" src="data:image/png;base64,{b64}">')
+        parts.append(_image(p, directory))
     stages = sorted(directory.rglob("stage-*.json"))
     if stages:
         rows = []
@@ -102,6 +116,10 @@ def build_report(directory: Path) -> str:
         parts.append("<h2>Stages</h2>" + _table(rows))
     if not found:
         raise FileNotFoundError(2, "no figures or results in the run directory", str(directory))
+    return _page(directory, parts)
+
+
+def _page(directory, parts):
     style = ("body{font-family:sans-serif;max-width:60em;margin:2em auto;line-height:1.4}"
              "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #ccc;"
              "padding:2px 8px;text-align:left}img{max-width:100%}pre{background:#f6f6f6;"

@@ -136,12 +136,20 @@ def _l1(f_dem, f_model, X):
     return _errors(np.asarray(f_dem), np.asarray(f_model), np.asarray(X))["l1_relative"]
 
 
+#: the parameters each model takes from its own fits (the others follow from Γ0, θ_dyn)
+NEEDS = {"bcre": ("v_d", "gamma"), "bcre_saturated": ("v_d",)}
+
+
 def model_task(task: ModelTask) -> dict:
     """Solve ``task`` (in a worker); its model values per seed, or the reason it cannot."""
     import continuum
     from continuum.errors import ContinuumError
 
     params = continuum.load_calibration(task.calibration)
+    missing = [n for n in NEEDS.get(task.model, ()) if n in params.invented]
+    if missing:  # never an invented default in the matrix
+        return dict(status="not calibrated", message=f"{', '.join(missing)}: no positive value "
+                    f"fitted from the grains (source {task.source})")
     ms = [json.loads(m) for m in task.measures]
     try:
         per_seed = PREDICT[task.kind](task.model, params, ms)

@@ -1,0 +1,168 @@
+"""``avalanche validate``: the yardstick, the parameters it hands the models, a quick run
+end to end against the stored regression figures, and a killed run that resumes."""
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+import continuum
+from runs.validate import (MODELS, OBSERVABLES, SOURCES, ValidationError, calibration_file,
+                           run_validation, verdict)
+from runs.validate.models import _combine, _parameter
+
+from test_regression import _reference
+
+
+# --------------------------------------------------------------------------- the yardstick
+def test_a_value_is_judged_in_seed_standard_deviations():
+    dem = dict(kind="value", mean=10.0, sd=2.0)
+    inside = verdict(dem, [13.0, 15.0])      # mean 14: z = +2, on the edge: within
+    assert inside["value"] == 14.0 and inside["score"] == pytest.approx(2.0) and inside["within"]
+    outside = verdict(dem, [5.0])
+    assert outside["score"] == pytest.approx(-2.5) and outside["within"] is False
+    assert verdict(dict(dem, sd=None), [1.0])["within"] is None      # one seed: no yardstick
+    assert verdict(dem, [None, float("nan")])["value"] is None
+
+
+def test_a_profile_is_judged_against_the_seeds_distance_to_each_other():
+    dem = dict(kind="profile", seed_distance=0.1)
+    assert verdict(dem, [0.05, 0.07])["score"] == pytest.approx(0.6)
+    assert verdict(dem, [0.3])["within"] is False
+    assert verdict(dict(dem, seed_distance=None), [0.3])["within"] is None
+
+
+def test_seed_statistics_and_the_joint_source():
+    p = _parameter([1.0, 2.0, 3.0], [0.3, 0.3, 0.3], "s-1", "x")
+    assert p["value"] == 2.0 and p["seed_sd"] == pytest.approx(1.0)
+    assert p["uncertainty"] == pytest.approx(1.0 / math.sqrt(3))   # the standard error
+    assert p["fit_uncertainty"] == pytest.approx(0.3 / math.sqrt(3))
+    one = _parameter([2.0], [0.4], "s-1", "x")
+    assert one["uncertainty"] == 0.4 and one["seed_sd"] is None    # one seed: the fit's
+    a = dict(value=1.0, uncertainty=1.0, n=2, unit="1")
+    b = dict(value=4.0, uncertainty=2.0, n=2, unit="1")
+    j = _combine(a, b, "both")
+    # weights 1 and 1/4: (1 + 1)/(1.25) = 1.6, uncertainty 1/sqrt(1.25)
+    assert j["value"] == pytest.approx(1.6) and j["uncertainty"] == pytest.approx(1.25 ** -0.5)
+
+
+def test_calibration_file_is_consistent_and_carries_the_fits():
+    def par(v, u):
+        return dict(value=v, uncertainty=u, unit="")
+    p = dict(gamma0=par(38.0, 2.0), theta_dyn=par(24.0, 0.8), v_d=par(0.032, 0.002),
+             gamma=par(17.0, 9.0))
+    cal = calibration_file(p, 0.002, 9.81)
+    P = continuum.get_parameters(cal)           # the loader's consistency checks pass
+    assert P.invented == () and P.v_d == 0.032 and P.gamma == 17.0
+    assert P.v_up == pytest.approx(9.81 / (38.0 * math.cos(math.radians(24.0)) ** 2))
+    cal = calibration_file(dict(p, gamma=par(-5.0, 9.0)), 0.002, 9.81)
+    assert "gamma" not in cal and continuum.get_parameters(cal).invented == ("gamma",)
+
+
+def test_bad_arguments_are_refused_before_any_work(tmp_path):
+    with pytest.raises(ValidationError, match="seeds"):
+        run_validation(tmp_path / "v", seeds=0)
+    with pytest.raises(ValidationError, match="workers"):
+        run_validation(tmp_path / "v", workers=0)
+    (tmp_path / "afile").write_text("x")
+    with pytest.raises(ValidationError, match="not a directory"):
+        run_validation(tmp_path / "afile")
+    assert not (tmp_path / "v").exists()
+
+
+# --------------------------------------------------------------------------- end to end
+@pytest.fixture(scope="module")
+def quick_one_seed(tmp_path_factory):
+    out = tmp_path_factory.mktemp("validate") / "v"
+    result = run_validation(out, quick=True, seeds=1, workers=2, progress=False)
+    return out, result
+
+
+@pytest.mark.slow
+def test_quick_validation_writes_the_whole_matrix(quick_one_seed):
+    out, result = quick_one_seed
+    for name in ("validation.json", "validation.md", "matrix.png", "drum.png",
+                 "observables.png", "timings.json"):
+        assert (out / name).is_file(), name
+    assert (out / "matrix.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    rows = {(r["model"], r["source"], r["observable"]) for r in result["matrix"]}
+    assert rows == {(m, s, o) for m in MODELS for s in SOURCES for o in OBSERVABLES}
+    # no parameter of a judged cell is an invented default
+    for src in SOURCES:
+        P = continuum.load_calibration(out / "calibrations" / f"{src}.json")
+        ok = [r for r in result["matrix"] if r["source"] == src and r["status"] == "ok"
+              and r["model"] == "bcre_saturated"]
+        assert ok and "v_d" not in P.invented
+    # the physics the review predicts exactly: modified BCRE calibrated by section 4.1 is
+    # Saint-Venant, cell by cell
+    sv = {(r["source"], r["observable"]): r["value"] for r in result["matrix"]
+          if r["model"] == "saint_venant"}
+    mb = {(r["source"], r["observable"]): r["value"] for r in result["matrix"]
+          if r["model"] == "bcre_modified"}
+    assert sv == mb
+    # BCRE cannot start the avalanche from rest, and says so
+    assert {r["status"] for r in result["matrix"]
+            if r["model"] == "bcre" and r["scene"] == "avalanche"} <= {"cannot flow",
+                                                                        "not calibrated"}
+    md = (out / "validation.md").read_text()
+    assert "## Headline" in md and "## Findings" in md
+
+
+@pytest.mark.slow
+def test_quick_validation_grains_agree_with_the_regression_reference(quick_one_seed):
+    """Seed 1 of each -small scene, measured by the validation's own code, within the
+    stored tolerance (3 seed standard deviations over six seeds) of the regression means:
+    the validation sees the same grains as the rest of the suite."""
+    out, result = quick_one_seed
+    ref = _reference()["scenes"]
+    d, g = 0.002, 9.81
+    drum = result["parameters"]["drum"]
+    got = {("drum-small", "gamma0_dimensionless"): drum["gamma0"]["value"] * math.sqrt(d / g),
+           ("drum-small", "theta_dyn_deg"): drum["theta_dyn"]["value"],
+           ("heap-small", "R_perp_mean_d"): result["dem"]["heap.R_perp_mean_d"]["mean"],
+           ("heap-small", "theta_deg"): result["dem"]["heap.theta_deg"]["mean"],
+           ("heap-small", "gamma0_dimensionless_own"):
+               result["parameters"]["heap"]["gamma0"]["value"] * math.sqrt(d / g),
+           ("avalanche-small", "R_max_d"): result["dem"]["avalanche.R_max_d"]["mean"]}
+    for (scene, key), value in got.items():
+        e = ref[scene][key]
+        assert abs(value - e["mean"]) <= e["tolerance"], (scene, key, value, e)
+
+
+@pytest.mark.slow
+def test_a_killed_validation_resumes_to_the_same_result(quick_one_seed, tmp_path):
+    """SIGKILL during the models' phase (the grains copied from the finished run, one
+    coarse-graining dropped so that it must be redone), then a rerun: validation.json is
+    the uninterrupted one's, to the byte, and the DEM is not run again."""
+    done, _ = quick_one_seed
+    out = tmp_path / "v"
+    shutil.copytree(done / "grains", out / "grains")
+    aval = out / "grains" / "avalanche-small" / "seed-1"
+    for p in list(aval.glob("validation-measure-*.json")) + [aval / "cg" / "stage-coarse-grain.json"]:
+        p.unlink()
+    sim_record = (aval / "dem" / "stage-simulate.json").read_bytes()
+    proc = subprocess.Popen([sys.executable, "-m", "runs.cli", "validate", "--quick", "--seeds",
+                             "1", "-o", str(out), "--no-progress"], start_new_session=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and proc.poll() is None:
+        if len(list((out / "models").rglob("cell-*.json"))) >= 3:
+            break
+        time.sleep(0.2)
+    assert proc.poll() is None, "the run ended before it could be killed"
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert not (out / "validation.json").exists()
+    resumed = run_validation(out, quick=True, seeds=1, workers=2, progress=False)
+    assert (out / "validation.json").read_text() == (done / "validation.json").read_text()
+    assert resumed["matrix"] == json.loads((done / "validation.json").read_text())["matrix"]
+    assert (aval / "dem" / "stage-simulate.json").read_bytes() == sim_record
+    assert np.isfinite(json.loads((out / "timings.json").read_text())["total_s"])
