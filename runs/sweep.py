@@ -327,8 +327,8 @@ def output_schema(scene, stages="run"):
     Taken from the code that writes each file, for ``scene``'s kind:
     ``summary`` from the fields of :class:`dem.loop.SimulationResult`;
     ``calibration`` from :data:`continuum.params.CALIBRATION_KEYS` (which the loader
-    refuses to go beyond), ``gamma0_flux`` for a heap and ``mu_stress`` with
-    stresses only, as :class:`coarse_grain.Calibration` writes them; ``comparison``
+    refuses to go beyond) but the BCRE fits ``v_d`` and ``gamma`` (written by ``avalanche
+    validate``), ``gamma0_flux`` for a heap and ``mu_stress`` with stresses only, as :class:`coarse_grain.Calibration` writes them; ``comparison``
     from the dictionary the kind's comparison builds (:func:`_written_dict`) and the
     pipeline's ``calibration_scene``.
     """
@@ -343,7 +343,8 @@ def output_schema(scene, stages="run"):
     if kind != "avalanche":
         from continuum.params import CALIBRATION_KEYS, ENTRY_FIELDS
 
-        skip = {"gamma0_flux"} if kind != "heap" else set()
+        # v_d and gamma come from the model fits of avalanche validate, not from a run
+        skip = {"v_d", "gamma"} | ({"gamma0_flux"} if kind != "heap" else set())
         if not scene.run.stresses:
             skip.add("mu_stress")
         cal = {k: {f: {} for f in ENTRY_FIELDS} for k in CALIBRATION_KEYS if k not in skip}
