@@ -37,6 +37,8 @@ from coarse_grain.frame import FixedFrame
 
 #: φ below which a per-frame velocity is undefined (NaN): no grain in the kernel
 PHI_EMPTY = 1e-3
+#: the largest grid (nodes) a coarse graining makes (200 snapshots of 3 float32 fields on it: 9.6 GB)
+MAX_NODES = 4_000_000
 
 
 @dataclasses.dataclass
@@ -170,20 +172,31 @@ def _accumulate_frame(f, k, b, box, phi_empty, blocks, sq, su, cnt, phi_t, urx_t
                 cnt[iz, ix] += 1.0
 
 
-def _n_nodes(extent, c, dx):
-    """Nodes (nx, nz) of spacing ``dx`` covering ``extent`` (m) padded by ``c`` (m) each side."""
-    xmin, xmax, zmin, zmax = extent
-    return (int(math.floor((xmax - xmin + 2 * c) / dx)) + 1,
-            int(math.floor((zmax - zmin + 2 * c) / dx)) + 1)
+def _padded(box, c):
+    """(xmin, xmax, zmin, zmax) in m of the grid: the grains' ``box`` padded by the cutoff ``c`` (m)."""
+    xlo, xhi, zlo, zhi, r = box
+    return xlo - (r + c), xhi + (r + c), zlo - (r + c), zhi + (r + c)
+
+
+def _n_nodes(box, c, dx):
+    """Nodes (nx, nz) of spacing ``dx`` (m) covering the ``box`` padded by ``c`` (m)."""
+    xmin, xmax, zmin, zmax = _padded(box, c)
+    return int(math.floor((xmax - xmin) / dx)) + 1, int(math.floor((zmax - zmin) / dx)) + 1
 
 
 def _largest(ok, lo, hi, rel=1e-4):
-    """The largest v in [lo, hi] with ``ok(v)``, ``ok`` true at ``lo`` and false at ``hi``, to ``rel``
-    of ``hi``, rounded down (so it is allowed); ``ok`` must be monotone."""
+    """About the largest v in [lo, hi] with ``ok(v)`` (to ``rel`` of ``hi``, on the allowed side),
+    for ``ok`` monotone, true at ``lo`` and false at ``hi``."""
     while hi - lo > rel * hi:
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if ok(mid) else (lo, mid)
     return lo
+
+
+def _three_digits(v, up):
+    """``v`` > 0 to three significant digits, rounded up or down (a limit that stays allowed)."""
+    scale = 10.0 ** (math.floor(math.log10(v)) - 2)
+    return (math.ceil(v / scale) if up else math.floor(v / scale)) * scale
 
 
 def _box(pos, c, x, z):
@@ -364,23 +377,25 @@ class KernelFields:
         d = geometry["d"]
         dx = self.spacing_d * d
         if self.extent is not None:
-            base, c = self.extent, 0.0
+            xmin, xmax, zmin, zmax = self.extent
+            box, c = (xmin, xmax, zmin, zmax, 0.0), 0.0
         else:
-            base = self._grain_extent(tr, idx, frame, geometry)
-        nx, nz = _n_nodes(base, c, dx)
+            box = self._grain_box(tr, idx, frame, geometry)
+        nx, nz = _n_nodes(box, c, dx)
         if nx < 2 or nz < 2:
             raise CoarseGrainError(f"the grid has {nx} x {nz} nodes: spacing {self.spacing_d} d is "
                                    "too coarse for the extent")
         if nx * nz > MAX_NODES:
-            raise CoarseGrainError(self._too_many_nodes(base, c, dx, d, nx, nz))
-        return base[0] - c + dx * np.arange(nx), base[2] - c + dx * np.arange(nz)
+            raise CoarseGrainError(self._too_many_nodes(box, c, dx, d, nx, nz))
+        xmin, _, zmin, _ = _padded(box, c)
+        return xmin + dx * np.arange(nx), zmin + dx * np.arange(nz)
 
-    def _grain_extent(self, tr, idx, frame, geometry):
-        """(xmin, xmax, zmin, zmax) in m the grains can reach: the drum, or the pile's grains."""
+    def _grain_box(self, tr, idx, frame, geometry):
+        """Where the grains can be (m): (xlo, xhi, zlo, zhi, r), within r of the box
+        [xlo, xhi] x [zlo, zhi]: the drum (a point and its radius) or the pile's grains."""
         if "drum_radius" in geometry:
-            rr = geometry["drum_radius"]
-            return (geometry["center_x"] - rr, geometry["center_x"] + rr,
-                    geometry["center_z"] - rr, geometry["center_z"] + rr)
+            cx, cz = geometry["center_x"], geometry["center_z"]
+            return (cx, cx, cz, cz, geometry["drum_radius"])
         lo, hi = np.full(2, np.inf), np.full(2, -np.inf)
         for i in sorted({int(idx[0]), int(idx[len(idx) // 2]), int(idx[-1])}):
             fr = tr.frame(i)
@@ -391,24 +406,30 @@ class KernelFields:
             hi = np.maximum(hi, p.max(axis=0))
         if not np.all(np.isfinite(lo)):
             raise CoarseGrainError(f"{tr.path}: no grain in the window's frames")
-        r = float(np.nanmax(tr.radius))
-        return (lo[0] - r, hi[0] + r, lo[1] - r, hi[1] + r)
+        return (lo[0], hi[0], lo[1], hi[1], float(np.nanmax(tr.radius)))
 
-    def _too_many_nodes(self, base, c, dx, d, nx, nz):
-        """The line refusing a grid of more than MAX_NODES: the kernel width when its cutoff
-        is what makes the grid too large, else the spacing; each with its limit."""
+    def _too_many_nodes(self, box, c, dx, d, nx, nz):
+        """The line refusing a grid of more than MAX_NODES, with the limit of what makes it
+        too large: the kernel width when the grid would fit without its cutoff's padding and
+        the padding more than doubles it, else the spacing."""
         size = f"the grid would have {nx} x {nz} nodes (at most {MAX_NODES})"
-        if math.prod(_n_nodes(base, 0.0, dx)) <= MAX_NODES:
+        unpadded = math.prod(_n_nodes(box, 0.0, dx))
+        if unpadded <= MAX_NODES and nx * nz > 2 * unpadded:
             per_w = c / self.width_d  # cutoff per d of width (m)
-            w_max = _largest(lambda w: math.prod(_n_nodes(base, w * per_w, dx)) <= MAX_NODES,
+            w_max = _largest(lambda w: math.prod(_n_nodes(box, w * per_w, dx)) <= MAX_NODES,
                              0.0, self.width_d)
-            return (f"{size}: the {self.kernel} kernel's cutoff {c / d:.3g} d pads the extent on "
-                    f"each side; kernel width {self.width_d:g} d is too wide for spacing "
-                    f"{self.spacing_d:g} d; allowed: kernel width (--width) <= {w_max:.3g} d")
-        s_min = 1.0 / _largest(lambda u: math.prod(_n_nodes(base, c, d / u)) <= MAX_NODES,
+            return (f"{size}: kernel width {self.width_d:g} d (its {self.kernel} cutoff, "
+                    f"{c / d:.3g} d, pads the extent on each side) is too wide for spacing "
+                    f"{self.spacing_d:g} d; allowed: kernel width (--width) <= "
+                    f"{_three_digits(w_max, up=False):.3g} d")
+        s_min = 1.0 / _largest(lambda u: math.prod(_n_nodes(box, c, d / u)) <= MAX_NODES,
                                0.0, 1.0 / self.spacing_d)
+        padded = ""
+        if nx * nz > 2 * unpadded:
+            padded = (f" at kernel width (--width) {self.width_d:g} d, whose cutoff {c / d:.3g} d "
+                      "pads the extent on each side")
         return (f"{size}: spacing {self.spacing_d:g} d is too fine for the extent; allowed: "
-                f"spacing (--spacing) >= {s_min:.3g} d")
+                f"spacing (--spacing) >= {_three_digits(s_min, up=True):.3g} d{padded}")
 
     def _compute(self, tr, path):
         # -- prepare

@@ -94,3 +94,60 @@ def test_pile_too_short_for_its_base_is_refused_when_read(kind):
         changes[kind].update(feed_gap_d=0.0, feed_width_d=1.1)
     with pytest.raises(SceneError, match=rf"{kind}.length_d = 5 is too short .*>= 6"):
         scene.replace(**changes)
+
+
+# --- b. a grid too large because of the kernel's cutoff names the kernel width ---------------
+
+class _GridMade(Exception):
+    """Raised in place of the coarse graining once its grid is made (nodes: nx·nz)."""
+
+
+@pytest.fixture(scope="module")
+def shear_trajectory(tmp_path_factory):
+    import cg_synthetic as S
+
+    path = tmp_path_factory.mktemp("cg16") / "trajectory.h5"
+    S.shear_layer(path, n_frames=4, n_x=40, n_flow=10)
+    return path
+
+
+def _coarse_grain(path, capsys, monkeypatch, *args):
+    """``avalanche coarse-grain`` stopped after its grid: (status, stderr) or the grid's node count."""
+    from coarse_grain import fields
+    from runs.cli import main
+
+    grid = fields.KernelFields._grid
+
+    def made(self, *a):
+        x, z = grid(self, *a)
+        raise _GridMade(len(x) * len(z))
+
+    monkeypatch.setattr(fields.KernelFields, "_grid", made)
+    try:
+        rc = main(["coarse-grain", str(path), "-o", str(path.parent / "cg"), "--no-progress", *args])
+    except _GridMade as made_:
+        return made_.args[0]
+    return rc, capsys.readouterr().err.strip()
+
+
+def test_a_kernel_too_wide_for_the_grid_names_the_width(shear_trajectory, capsys, monkeypatch):
+    from coarse_grain.fields import MAX_NODES
+
+    rc, err = _coarse_grain(shear_trajectory, capsys, monkeypatch, "--width", "1e6")
+    assert rc == 2 and "\n" not in err
+    assert "kernel width 1e+06 d" in err and "spacing 0.25 d is too fine" not in err
+    w_max = _allowed(err, "kernel width (--width)")
+    assert _coarse_grain(shear_trajectory, capsys, monkeypatch, "--width", f"{w_max:g}") <= MAX_NODES
+    rc, err = _coarse_grain(shear_trajectory, capsys, monkeypatch, "--width", f"{w_max * 1.01:g}")
+    assert rc == 2 and "kernel width (--width) <=" in err
+
+
+def test_a_spacing_too_fine_names_the_spacing(shear_trajectory, capsys, monkeypatch):
+    from coarse_grain.fields import MAX_NODES
+
+    rc, err = _coarse_grain(shear_trajectory, capsys, monkeypatch, "--spacing", "1e-4")
+    assert rc == 2 and "spacing 0.0001 d is too fine" in err and "kernel width 0.5 d (" not in err
+    s_min = _allowed(err, "spacing (--spacing)")
+    assert _coarse_grain(shear_trajectory, capsys, monkeypatch, "--spacing", f"{s_min:g}") <= MAX_NODES
+    rc, err = _coarse_grain(shear_trajectory, capsys, monkeypatch, "--spacing", f"{s_min * 0.99:g}")
+    assert rc == 2 and "spacing (--spacing) >=" in err
