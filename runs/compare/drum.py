@@ -16,6 +16,7 @@ import numpy as np
 
 from runs.compare.common import (_cal_value, _errors, _fmt, _pyplot, _save, model_steady_state,
                                  text_table)
+from runs.accuracy import accuracy
 from runs.stages import write_json_atomic
 
 #: fraction of the chord compared in the drum (the ends, against the wall, are left out:
@@ -128,6 +129,7 @@ def compare_drum(cg_dir, cont_dir, cal_file, out_dir, *, scene=None):
                   description="dθ/dX; the model's bend is ω/v_up"),
         gamma0=dict(value=gamma0, uncertainty=gamma0_err, unit="1/s"),
         theta_dyn=dict(value=theta_dyn_deg, unit="deg"),
+        accuracy=accuracy(scene, cal),
     )
     out_dir = Path(out_dir)
     write_json_atomic(out_dir / "comparison.json", result)
@@ -156,13 +158,27 @@ def drum_table(result, cal, geo):
         ("θ mean |Δ| (°)", _fmt(result["theta"]["mean_abs_deg"]), ""),
         ("θ max |Δ| (°)", _fmt(result["theta"]["max_abs_deg"]), ""),
     ]
+    acc = result.get("accuracy") or {}
+    if acc.get("available"):
+        sq = g0d / g0 if g0 else float("nan")
+        a, b = acc["theta_dyn"], acc["gamma0"]
+        rows.append(("θ_dyn total error (°)", f"± {a['total']:.2g}",
+                     f"bias {a['bias']:+.2g} ± {a['bias_error']:.2g}"))
+        rows.append(("Γ0·√(d/g) total error", f"± {b['total'] * sq:.2g}",
+                     f"bias {b['bias'] * sq:+.2g} ± {b['bias_error'] * sq:.2g}"))
     st = result.get("model_steady")
     if st:
         rows.append(("model steady at t (s)", "", f"{st['t']:.4g}"))
         rows.append((f"  moved in its last {st['window']:.3g} s by", "",
                      f"{st['residual']:.1e} < {st['tol']:g}"))
-    return text_table(f"Drum: DEM against Saint-Venant ({result['region']['description']})",
-                      rows, 16)
+    table = text_table(f"Drum: DEM against Saint-Venant ({result['region']['description']})",
+                       rows, 16)
+    if acc.get("available"):
+        table += (f"\ntotal error = statistics ⊕ the knobs' bias ⊕ its error, the bias from "
+                  f"{acc['source']}")
+    elif acc:
+        table += f"\naccuracy: {acc['reason']}"
+    return table
 
 
 def _drum_figure(X, Rp, Rp_band, th, th_raw, x_c, Rp_c, th_c, region, d, path):
