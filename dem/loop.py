@@ -500,8 +500,9 @@ def simulate(scene, out, *, force=False, progress=None, resume=False) -> Simulat
     scene : Scene or path-like
         A scene or a scene file.
     out : path-like
-        Output directory (created). An existing trajectory or checkpoint is an
-        error unless ``force`` (start again) or ``resume``.
+        Output directory, created once the scene is built (a scene that cannot be
+        built leaves none). An existing trajectory or checkpoint is an error
+        unless ``force`` (start again) or ``resume``.
     progress : bool or None
         Show a progress bar (None: only on a terminal).
     resume : bool
@@ -527,9 +528,10 @@ def simulate(scene, out, *, force=False, progress=None, resume=False) -> Simulat
                 raise FileExistsError(
                     f"{path} exists ({what}); pass --force (force=True) to start again"
                     + (f", or --resume {out} to continue it" if path == ck_path else ""))
+    state = RunState(scene)   # builds the scene: a scene that cannot be built leaves no directory
     out.mkdir(parents=True, exist_ok=True)
     ck_path.unlink(missing_ok=True)
-    return _Driver(RunState(scene), out, progress).run()
+    return _Driver(state, out, progress).run()
 
 
 def resume(out, *, progress=None) -> SimulationResult:

@@ -151,3 +151,20 @@ def test_a_spacing_too_fine_names_the_spacing(shear_trajectory, capsys, monkeypa
     assert _coarse_grain(shear_trajectory, capsys, monkeypatch, "--spacing", f"{s_min:g}") <= MAX_NODES
     rc, err = _coarse_grain(shear_trajectory, capsys, monkeypatch, "--spacing", f"{s_min * 0.99:g}")
     assert rc == 2 and "spacing (--spacing) >=" in err
+
+
+# --- c. dem.simulate makes its output directory only once the run can start -----------------
+
+def test_simulate_leaves_no_directory_for_a_scene_it_cannot_run(tmp_path):
+    import dem
+
+    bad_file = tmp_path / "d44.toml"
+    bad_file.write_text(DRUM_SMALL.replace("diameter_d = 24.0", "diameter_d = 4.4"))
+    with pytest.raises(SceneError, match="drum.diameter_d = 4.4"):
+        dem.simulate(bad_file, tmp_path / "from-file", progress=False)
+    assert not (tmp_path / "from-file").exists()
+    # a Scene changed in code past its checks: refused by the builder, still no directory
+    bad = dataclass_replace(_drum_small(), diameter_d=4.4)
+    with pytest.raises(SceneError, match="drum.diameter_d = 4.4"):
+        dem.simulate(bad, tmp_path / "a" / "b", progress=False)
+    assert not (tmp_path / "a").exists()
