@@ -26,15 +26,11 @@ def drum_small_trajectory(tmp_path_factory) -> Path:
     return out / "trajectory.h5"
 
 
-@pytest.fixture(scope="session")
-def tiny_drum_scene():
-    """A drum of 16 d run for a few tens of τ: for tests of behaviour, not of physics."""
-    from dem.scene import parse_scene
-
-    text = """
+#: a drum of 16 d run for a few tens of τ (``{seed}`` to fill in)
+TINY_DRUM = """
 [scene]
 kind = "drum"
-seed = 7
+seed = {seed}
 [drum]
 diameter_d = 16.0
 [run]
@@ -43,4 +39,11 @@ warmup_time = 10.0
 record_time = 20.0
 record_interval = 2.0
 """
-    return parse_scene(text, "tiny-drum.toml")
+
+
+@pytest.fixture(scope="session")
+def tiny_drum_scene():
+    """A drum of 16 d run for a few tens of τ: for tests of behaviour, not of physics."""
+    from dem.scene import parse_scene
+
+    return parse_scene(TINY_DRUM.format(seed=7), "tiny-drum.toml")

@@ -7,20 +7,9 @@ import pytest
 
 from runs.cli import main
 
-pytestmark = pytest.mark.slow
+from conftest import TINY_DRUM
 
-TINY = """
-[scene]
-kind = "drum"
-seed = {seed}
-[drum]
-diameter_d = 16.0
-[run]
-settle_time = 10.0
-warmup_time = 10.0
-record_time = 20.0
-record_interval = 2.0
-"""
+pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +21,7 @@ def two_runs(tmp_path_factory):
 
     root = tmp_path_factory.mktemp("two-runs")
     for seed in (7, 8):
-        scene = parse_scene(TINY.format(seed=seed), f"tiny-{seed}.toml")
+        scene = parse_scene(TINY_DRUM.format(seed=seed), f"tiny-{seed}.toml")
         dem.simulate(scene, root / f"s{seed}", progress=False)
     coarse_grain.coarse_grain_trajectory(root / "s7" / "trajectory.h5", root / "s7" / "cg",
                                          figures=False)
