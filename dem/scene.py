@@ -273,10 +273,16 @@ class Scene:
         return math.sqrt(self.grains.diameter / self.run.g)
 
     def replace(self, **tables):
-        """A copy with some knobs changed: ``scene.replace(engine={"dt": 0.01})``."""
+        """A copy with some knobs changed: ``scene.replace(engine={"dt": 0.01})``.
+
+        The kind stays: a table the kind does not use, ``scene.kind`` changed or an
+        unknown table is a :class:`SceneError` naming it.
+        """
         new = {}
         recorded = {t: dict(c) for t, c in self.changes.items()}
+        where = self.path or "<scene>"
         for table, changes in tables.items():
+            _check_replaced_table(table, changes, self.scene.kind, where)
             current = getattr(self, table)
             merged = {f.name: getattr(current, f.name) for f in dataclasses.fields(current)}
             merged.update(changes)
@@ -291,6 +297,32 @@ TABLES = {f.name: f.type for f in dataclasses.fields(Scene) if f.name not in ("t
 _TABLE_TYPES = {"scene": SceneInfo, "grains": Grains, "walls": Walls, "drum": Drum,
                 "heap": Heap, "avalanche": Avalanche, "skips": Skips,
                 "engine": Engine, "run": Run, "watchdog": Watchdog}
+
+
+def _unused_table(table, kind):
+    """Why a scene of ``kind`` has no table ``table`` (None when it uses it)."""
+    if table in KINDS and table != kind:
+        return f"table [{table}] is not used by scene.kind = {kind!r}"
+    if table == "skips" and kind == "drum":
+        return ("table [skips] is not used by scene.kind = 'drum' (its bed rotates: nothing "
+                "freezes or sleeps)")
+    return None
+
+
+def _check_replaced_table(table, changes, kind, where):
+    """Refuse what :meth:`Scene.replace` cannot change: unknown or unused tables, the kind."""
+    if table not in _TABLE_TYPES:
+        raise SceneError(f"{where}: unknown table [{table}]{_closest(table, _TABLE_TYPES)}; "
+                         f"known tables: {', '.join(_TABLE_TYPES)}")
+    if not isinstance(changes, dict):
+        raise SceneError(f"{where}: [{table}] changes must be a table of keys, got {changes!r}")
+    why = _unused_table(table, kind)
+    if why:
+        raise SceneError(f"{where}: {why}; "
+                         + ("a replaced scene keeps its kind" if table in KINDS else "remove it"))
+    if table == "scene" and changes.get("kind", kind) != kind:
+        raise SceneError(f"{where}: scene.kind = {changes['kind']!r}: a replaced scene keeps its "
+                         f"kind {kind!r}; read a scene of that kind instead")
 
 
 def _closest(key, known):
@@ -642,13 +674,11 @@ def parse_scene(text, path="<scene>") -> Scene:
     if "kind" not in data["scene"]:
         raise SceneError(f"{path}: missing key scene.kind; allowed: one of {', '.join(KINDS)}")
     kind = tables["scene"].kind
-    for other in ("drum", "heap", "avalanche"):
-        if other != kind and other in tables:
-            raise SceneError(f"{path}: table [{other}] is not used by scene.kind = {kind!r}; "
-                             f"remove it (or set scene.kind = {other!r})")
-    if kind == "drum" and "skips" in tables:
-        raise SceneError(f"{path}: table [skips] is not used by scene.kind = 'drum' (its bed "
-                         "rotates: nothing freezes or sleeps); remove it")
+    for table in tables:
+        why = _unused_table(table, kind)
+        if why:
+            raise SceneError(f"{path}: {why}; remove it"
+                             + (f" (or set scene.kind = {table!r})" if table in KINDS else ""))
     scene = Scene(**tables, text=text, path=str(path))
     _check_scene(scene, path)
     return scene

@@ -168,3 +168,28 @@ def test_simulate_leaves_no_directory_for_a_scene_it_cannot_run(tmp_path):
     with pytest.raises(SceneError, match="drum.diameter_d = 4.4"):
         dem.simulate(bad, tmp_path / "a" / "b", progress=False)
     assert not (tmp_path / "a").exists()
+
+
+# --- d. Scene.replace keeps the scene's kind ------------------------------------------------
+
+@pytest.mark.parametrize("changes, named", [
+    (dict(heap={"length_d": 50.0}), "table [heap] is not used by scene.kind = 'drum'"),
+    (dict(avalanche={}), "table [avalanche] is not used by scene.kind = 'drum'"),
+    (dict(skips={"freeze": False}), "table [skips] is not used by scene.kind = 'drum'"),
+    (dict(scene={"kind": "heap"}), "scene.kind = 'heap': a replaced scene keeps its kind 'drum'"),
+    (dict(hep={"length_d": 50.0}), "unknown table [hep] (did you mean 'heap'?)"),
+])
+def test_replace_refuses_another_kind(changes, named):
+    scene = load_scene(SCENES / "drum-small.toml")
+    with pytest.raises(SceneError) as info:
+        scene.replace(**changes)
+    msg = str(info.value)
+    assert msg.startswith(f"{scene.path}: {named}") and "\n" not in msg
+
+
+def test_replace_keeps_changes_within_the_kind():
+    scene = load_scene(SCENES / "heap-small.toml")
+    out = scene.replace(scene={"kind": "heap", "seed": 3}, heap={"flux": 0.2})
+    assert (out.scene.kind, out.scene.seed, out.heap.flux) == ("heap", 3, 0.2)
+    with pytest.raises(SceneError, match=r"table \[drum\] is not used by scene.kind = 'heap'"):
+        scene.replace(drum={"froude": 0.01})
