@@ -172,6 +172,14 @@ def _accumulate_frame(f, k, b, box, phi_empty, blocks, sq, su, cnt, phi_t, urx_t
                 cnt[iz, ix] += 1.0
 
 
+def _trajectory_id(path):
+    """The identity of the trajectory file at ``path`` (:func:`coarse_grain.io.trajectory_id`),
+    None without a file."""
+    from coarse_grain.io import trajectory_id
+
+    return trajectory_id(path) if path and Path(path).is_file() else None
+
+
 def _padded(box, c):
     """(xmin, xmax, zmin, zmax) in m of the grid: the grains' ``box`` padded by the cutoff ``c`` (m)."""
     xlo, xhi, zlo, zhi, r = box
@@ -561,6 +569,7 @@ class KernelFields:
             "stress": ("kinetic + contact (branch-vector line integral), tension positive"
                        if has_contacts else "not recorded by the trajectory"),
             "trajectory": path,
+            "trajectory_id": _trajectory_id(path),
         }
         self._n_eval = n_eval
         self._fields = FieldSet(

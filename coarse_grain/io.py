@@ -3,7 +3,8 @@
 This module is the only one that writes or reads it. The tree::
 
     fields.h5                              +-- title, conventions = "CF-1.8"
-     |                                     +-- geometry (JSON), method (JSON)
+     |                                     +-- geometry (JSON), method (JSON),
+     |                                         trajectory_id (the source's, trajectory_id())
      \\-- t: Float[t]                       "s"    times of the frames used
      \\-- z: Float[z], x: Float[x]           "m"    fixed frame (docs/design.md)
      \\-- block: Integer[block]                    time blocks (uncertainties)
@@ -131,6 +132,8 @@ def write_fields(fields: FieldSet, path):
         f.attrs["Conventions"] = "CF-1.8"
         f.attrs["geometry"] = _dumps(fields.geometry)
         f.attrs["method"] = _dumps(fields.method)
+        if fields.method.get("trajectory_id"):
+            f.attrs["trajectory_id"] = fields.method["trajectory_id"]
         nb = fields.n_blocks
         f.dimensions = {"t": len(fields.t), "z": len(fields.z), "x": len(fields.x),
                         "block": nb}
@@ -209,6 +212,25 @@ def read_fields(path) -> FieldSet:
                     u_rel_z=v["u_rel_z"], geometry=geometry, method=method, stress=stress,
                     stress_block=stress_block, layer=layer or None,
                     **{k: v[k] for k in [*_MEANS, *_BLOCKS]})
+
+
+def trajectory_id(path):
+    """The identity of a trajectory file: ``"sha256:"`` and the SHA-256 of its bytes.
+
+    A trajectory is not written again once its run is complete, so two files
+    with one identity are one trajectory, wherever they are (a moved or copied
+    run keeps it); another seed, scene or rerun has another one. Hashing the
+    whole file costs 3-4 ms for drum-small's 3.1 MB trajectory and 45-75 ms
+    (107 ms from a cold cache) for a 27 MB one on this machine, against seconds
+    to minutes for the coarse graining.
+    """
+    import hashlib
+
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(chunk)
+    return "sha256:" + digest.hexdigest()
 
 
 def write_json(obj, path):

@@ -69,10 +69,13 @@ def check_fields_source(fields_path, trajectory):
     """Refuse a ``fields.h5`` that was not coarse-grained from ``trajectory``.
 
     The source path the fields record is not trusted either way (a run
-    directory may move; a trajectory rerun in place is another pile): the φ of
-    the first and the last snapshot are computed again from ``trajectory``'s
-    frames at those times with the recorded kernel, width and grid, and must
-    match the stored ones.
+    directory may move; a trajectory rerun in place is another pile). Fields
+    record the identity of their trajectory (``method["trajectory_id"]``, the
+    SHA-256 of its bytes: :func:`coarse_grain.io.trajectory_id`), which must be
+    ``trajectory``'s. Fields written before the identity existed are checked as
+    they were: the φ of the first and the last snapshot are computed again from
+    ``trajectory``'s frames at those times with the recorded kernel, width and
+    grid, and must match the stored ones.
 
     Raises
     ------
@@ -82,23 +85,32 @@ def check_fields_source(fields_path, trajectory):
     import h5netcdf
 
     from coarse_grain.errors import CoarseGrainError
+    from coarse_grain.io import trajectory_id
 
     try:
         with h5netcdf.File(fields_path, "r") as f:
             method = json.loads(f.attrs["method"])
             t = np.asarray(f.variables["t"][...], dtype=np.float64)
-            snaps = {k: np.asarray(f.variables["phi"][k], dtype=np.float64) for k in (0, -1)}
+            recorded = method.get("trajectory_id")
+            snaps = {} if recorded else {
+                k: np.asarray(f.variables["phi"][k], dtype=np.float64) for k in (0, -1)}
     except (OSError, KeyError, IndexError, ValueError) as exc:
         raise CoarseGrainError(f"{fields_path}: not a fields file of `avalanche coarse-grain` "
                                f"({type(exc).__name__}: {exc})") from None
+    another = (f"{fields_path}: coarse-grained from another trajectory (recorded source "
+               f"{method.get('trajectory')}), not from {trajectory}")
+    if recorded:
+        here = trajectory_id(trajectory)
+        if here != recorded:
+            raise CoarseGrainError(f"{another}: its trajectory_id {recorded[:19]}... is not "
+                                   f"this trajectory's {here[:19]}...")
+        return
     for k, stored in snaps.items():
         again = _phi_at(trajectory, method, float(t[k]))
         if again is None or again.shape != stored.shape or not np.allclose(
                 again, stored, rtol=1e-5, atol=1e-6):
-            raise CoarseGrainError(
-                f"{fields_path}: coarse-grained from another trajectory (recorded source "
-                f"{method.get('trajectory')}), not from {trajectory}: its packing fraction at "
-                f"t = {t[k]:.6g} s is not this trajectory's")
+            raise CoarseGrainError(f"{another}: its packing fraction at t = {t[k]:.6g} s is not "
+                                   "this trajectory's")
 
 
 def _phi_at(trajectory, method, time):

@@ -3,6 +3,7 @@ when the input is read, no output directory for a run that cannot start, ``Scene
 refusing another kind, and fields.h5 tied to its trajectory by an identity."""
 from __future__ import annotations
 
+import json
 import re
 
 import numpy as np
@@ -193,3 +194,16 @@ def test_replace_keeps_changes_within_the_kind():
     assert (out.scene.kind, out.scene.seed, out.heap.flux) == ("heap", 3, 0.2)
     with pytest.raises(SceneError, match=r"table \[drum\] is not used by scene.kind = 'heap'"):
         scene.replace(drum={"froude": 0.01})
+
+
+# --- e. calibration.json keeps the identity of the trajectory it was calibrated from --------
+
+def test_calibration_records_the_trajectory_id(drum_small_trajectory, tmp_path):
+    import coarse_grain
+    from coarse_grain.io import trajectory_id
+
+    out = tmp_path / "cg"
+    coarse_grain.coarse_grain_trajectory(drum_small_trajectory, out, figures=False)
+    coarse_grain.calibrate_directory(out, figures=False)
+    method = json.loads((out / "calibration.json").read_text())["method"]
+    assert method["trajectory_id"] == trajectory_id(drum_small_trajectory)
