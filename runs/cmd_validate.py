@@ -28,6 +28,9 @@ def register(subparsers):
                    help="local worker processes (default 2)")
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="address of a dask.distributed scheduler, e.g. tcp://host:8786")
+    p.add_argument("--publish", type=Path, metavar="DIR", default=None,
+                   help="also copy the products (validation.json, validation.md, timings.json, "
+                        "the figures, calibrations/) into DIR, e.g. docs/validation")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=run)
 
@@ -37,6 +40,8 @@ def run(args):
     from runs.validate.report import headline
 
     check_out_dir(args.out)
+    if args.publish is not None:
+        check_out_dir(args.publish)
     result = run_validation(args.out, quick=args.quick, seeds=args.seeds, workers=args.workers,
                             scheduler=args.scheduler,
                             progress=False if args.no_progress else None)
@@ -44,4 +49,23 @@ def run(args):
     for scene, good in headline(result).items():
         print(f"{scene:>10}: within the seed scatter: " + (", ".join(good) if good else "none"))
     print(f"\nmatrix in {out}/validation.md and {out}/validation.json")
+    if args.publish is not None:
+        publish(out, args.publish)
+        print(f"copied to {args.publish}")
     return 0
+
+
+#: what ``--publish`` copies: the products, not the runs they were made from
+PRODUCTS = ("validation.json", "validation.md", "timings.json", "*.png", "calibrations/*.json")
+
+
+def publish(out, target):
+    """Copy the validation's products from ``out`` into ``target`` (made if missing)."""
+    import shutil
+
+    target = Path(target)
+    for pattern in PRODUCTS:
+        for src in sorted(Path(out).glob(pattern)):
+            dst = target / src.relative_to(out)
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, dst)

@@ -166,3 +166,15 @@ def test_a_killed_validation_resumes_to_the_same_result(quick_one_seed, tmp_path
     assert resumed["matrix"] == json.loads((done / "validation.json").read_text())["matrix"]
     assert (aval / "dem" / "stage-simulate.json").read_bytes() == sim_record
     assert np.isfinite(json.loads((out / "timings.json").read_text())["total_s"])
+
+
+@pytest.mark.slow
+def test_publish_copies_the_products_not_the_runs(quick_one_seed, tmp_path):
+    from runs.cmd_validate import publish
+
+    out, _ = quick_one_seed
+    publish(out, tmp_path / "pub")
+    names = {p.relative_to(tmp_path / "pub").as_posix() for p in (tmp_path / "pub").rglob("*")
+             if p.is_file()}
+    assert {"validation.json", "validation.md", "matrix.png", "calibrations/drum.json"} <= names
+    assert not any(n.startswith(("grains", "models")) for n in names)
