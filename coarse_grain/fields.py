@@ -172,11 +172,27 @@ def _accumulate_frame(f, k, b, box, phi_empty, blocks, sq, su, cnt, phi_t, urx_t
                 cnt[iz, ix] += 1.0
 
 
-def _trajectory_id(path):
-    """The identity of the trajectory file at ``path`` (:func:`coarse_grain.io.trajectory_id`),
-    None without a file."""
-    from coarse_grain.io import trajectory_id
+def trajectory_id(path):
+    """The identity of a trajectory file: ``"sha256:"`` and the SHA-256 of its bytes.
 
+    A trajectory is not written again once its run is complete, so two files
+    with one identity are one trajectory, wherever they are (a moved or copied
+    run keeps it); another seed, scene or rerun has another one. Hashing the
+    whole file costs 3-4 ms for drum-small's 3.1 MB trajectory and 45-75 ms
+    (107 ms from a cold cache) for a 27 MB one on this machine, against seconds
+    to minutes for the coarse graining.
+    """
+    import hashlib
+
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(chunk)
+    return "sha256:" + digest.hexdigest()
+
+
+def _trajectory_id(path):
+    """:func:`trajectory_id` of the file at ``path``, None without a file."""
     return trajectory_id(path) if path and Path(path).is_file() else None
 
 

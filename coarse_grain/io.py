@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from coarse_grain.errors import CoarseGrainError
-from coarse_grain.fields import FieldSet
+from coarse_grain.fields import FieldSet, trajectory_id  # noqa: F401  (trajectory_id re-exported)
 
 _MEANS = {
     "phi_mean": ("1", "packing fraction, time average"),
@@ -212,25 +212,6 @@ def read_fields(path) -> FieldSet:
                     u_rel_z=v["u_rel_z"], geometry=geometry, method=method, stress=stress,
                     stress_block=stress_block, layer=layer or None,
                     **{k: v[k] for k in [*_MEANS, *_BLOCKS]})
-
-
-def trajectory_id(path):
-    """The identity of a trajectory file: ``"sha256:"`` and the SHA-256 of its bytes.
-
-    A trajectory is not written again once its run is complete, so two files
-    with one identity are one trajectory, wherever they are (a moved or copied
-    run keeps it); another seed, scene or rerun has another one. Hashing the
-    whole file costs 3-4 ms for drum-small's 3.1 MB trajectory and 45-75 ms
-    (107 ms from a cold cache) for a 27 MB one on this machine, against seconds
-    to minutes for the coarse graining.
-    """
-    import hashlib
-
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(chunk)
-    return "sha256:" + digest.hexdigest()
 
 
 def write_json(obj, path):
