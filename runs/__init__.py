@@ -25,3 +25,15 @@ def scene_path(name_or_path):
     if p.is_file() or p.suffix == ".toml" or (p.exists() and not bundled.is_file()):
         return p
     return bundled
+
+
+def copy_products(out, target, patterns):
+    """Copy the files of ``out`` matching ``patterns`` (glob, relative) into ``target``."""
+    import shutil
+
+    target = Path(target)
+    for pattern in patterns:
+        for src in sorted(Path(out).glob(pattern)):
+            dst = target / src.relative_to(out)
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, dst)

@@ -19,6 +19,9 @@ def register(subparsers):
     p.add_argument("--workers", type=positive_int, default=2, help="local worker processes (default 2)")
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="address of a dask.distributed scheduler, e.g. tcp://host:8786")
+    p.add_argument("--publish", type=Path, metavar="DIR", default=None,
+                   help="also copy the results (results.json, results.csv, the figures) into "
+                        "DIR, e.g. docs/sweeps/NAME")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=run)
 
@@ -30,6 +33,8 @@ def run(args):
     if not path.exists() and path.suffix != ".toml":
         path = Path(__file__).resolve().parent / "sweeps" / f"{path}.toml"
     check_out_dir(args.out)
+    if args.publish is not None:
+        check_out_dir(args.publish)
     summary = run_sweep(path, args.out, workers=args.workers, scheduler=args.scheduler,
                         progress=False if args.no_progress else None)
     rows = summary["rows"]
@@ -47,8 +52,13 @@ def run(args):
               + (f" (model: {fit['expected_exponent']:g})" if fit.get("expected_exponent") else ""))
     for name, err in summary["failures"].items():
         print(f"task {name} failed: {err}")
-    print(f"\n{summary['finished']}/{summary['tasks']} tasks finished; results in "
-          f"{args.out or 'out/sweeps/' + summary['sweep']}")
+    out = args.out or Path("out") / "sweeps" / summary["sweep"]
+    print(f"\n{summary['finished']}/{summary['tasks']} tasks finished; results in {out}")
+    if args.publish is not None:
+        from runs import copy_products
+
+        copy_products(out, args.publish, ("results.json", "results.csv", "*.png"))
+        print(f"copied to {args.publish}")
     return 1 if summary["failures"] else 0
 
 

@@ -61,11 +61,6 @@ PRODUCTS = ("validation.json", "validation.md", "timings.json", "*.png", "calibr
 
 def publish(out, target):
     """Copy the validation's products from ``out`` into ``target`` (made if missing)."""
-    import shutil
+    from runs import copy_products
 
-    target = Path(target)
-    for pattern in PRODUCTS:
-        for src in sorted(Path(out).glob(pattern)):
-            dst = target / src.relative_to(out)
-            dst.parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(src, dst)
+    copy_products(out, target, PRODUCTS)
