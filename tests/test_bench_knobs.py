@@ -86,6 +86,15 @@ def test_aggregate_biases_and_verdicts():
     row = knobs.aggregate(records, [ref, fast], seeds)[1]
     assert (row["n_tasks"], row["n_ok"], row["obs"]["theta_dyn"]["n"]) == (4, 3, 3)
     assert row["not_ok"][0]["status"] == "stopped"
+    # a setting the watchdog stops once is not a candidate, however close its biases
+    records[("fast", 4)]["status"] = "ok"
+    records[("fast", 4)].update(theta_dyn=theta_ref[3], gamma0=g_ref[3])
+    for k, s in enumerate(seeds[:3]):
+        records[("fast", s)].update(theta_dyn=theta_ref[k], gamma0=g_ref[k])
+    assert knobs.cheapest_within(knobs.aggregate(records, [ref, fast], seeds))["setting"] == "fast"
+    records[("fast", 4)]["status"] = "stopped"
+    assert knobs.cheapest_within(knobs.aggregate(records, [ref, fast], seeds))["setting"] == \
+        "reference"
 
 
 # ----------------------------------------------------------------- resume

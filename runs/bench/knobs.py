@@ -355,9 +355,11 @@ def verdict(row):
 
 def cheapest_within(rows, key="within"):
     """The cheapest setting (CPU per run) whose biases of θ_dyn and Γ0 are both ``key``
-    (``"within"`` or ``"shown_within"``, see :func:`verdict`); the reference counts as within."""
+    (``"within"`` or ``"shown_within"``, see :func:`verdict`); the reference counts as within.
+    A setting with a run the watchdog stopped (or that could not be calibrated) does not count."""
     ok = [r for r in rows if (r["setting"] == REFERENCE or r["verdict"] and all(
-          v[key] for v in r["verdict"].values())) and math.isfinite(r["cpu_time"]["mean"])]
+          v[key] for v in r["verdict"].values())) and math.isfinite(r["cpu_time"]["mean"])
+          and not r["not_ok"]]
     return min(ok, key=lambda r: r["cpu_time"]["mean"]) if ok else None
 
 
@@ -397,10 +399,12 @@ def _verdict_text(row):
     v = row["verdict"]
     if not v:
         return "reference" if row["setting"] == REFERENCE else "no runs"
-    res = {"fine": "", "coarse": ", coarsely resolved", "no": ", NOT resolved"}
+    stopped = (f" [{len(row['not_ok'])} of {row['n_tasks']} runs stopped/failed: not usable]"
+               if row["not_ok"] else "")
+    res = {"fine": ", resolved", "coarse": ", coarsely resolved", "no": ", NOT resolved"}
     return "; ".join(f"{o}: {'shown within' if x['shown_within'] else 'within' if x['within'] else 'OUTSIDE'}"
                      f"{res[x['resolution']]}{', significant' if x['significant'] else ''}"
-                     for o, x in v.items())
+                     for o, x in v.items()) + stopped
 
 
 def _cost_lines(rows):
