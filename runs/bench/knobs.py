@@ -461,11 +461,13 @@ def _panel(ax, rows, obs, k, unit):
         color = "C3" if r["setting"] == REFERENCE else "C0"
         y = st.get("total", math.nan) * k
         if math.isfinite(x) and math.isfinite(y):
-            ax.errorbar(x, y, xerr=xerr, yerr=st["total_err"] * k, fmt="o", color=color, ms=4,
-                        capsize=2)
-            ax.annotate(r["setting"], (x, y), fontsize=7, xytext=(3, 3),
-                        textcoords="offset points")
-            pts.append((x, y))
+            stopped = bool(r["not_ok"])   # not usable: left out of the front, drawn as x
+            ax.errorbar(x, y, xerr=xerr, yerr=st["total_err"] * k, fmt="x" if stopped else "o",
+                        color="C7" if stopped else color, ms=5 if stopped else 4, capsize=2)
+            ax.annotate(r["setting"] + (f" ({len(r['not_ok'])} stopped)" if stopped else ""),
+                        (x, y), fontsize=7, xytext=(3, 3), textcoords="offset points")
+            if not stopped:
+                pts.append((x, y))
         b = abs(st.get("bias", math.nan)) * k
         if r["setting"] != REFERENCE and math.isfinite(x) and math.isfinite(b):
             ax.errorbar(x, b, yerr=st["bias_err"] * k if math.isfinite(st["bias_err"]) else None,
@@ -475,6 +477,7 @@ def _panel(ax, rows, obs, k, unit):
         ax.step(*zip(*front), where="post", color="k", lw=1, label="lower front (total)")
     ax.errorbar([], [], fmt="o", color="C0", ms=4, label="total error of one run, |bias| ⊕ σ1")
     ax.errorbar([], [], fmt="o", mfc="none", color="C1", ms=4, label="|bias| ± its error")
+    ax.errorbar([], [], fmt="x", color="C7", ms=5, label="runs stopped by the watchdog")
     ax.axhline(TARGETS[obs] * k, color="C2", ls="-", lw=1,
                label=f"target, one run: {TARGETS[obs] * k:g} {unit}")
     ax.axhline(RESOLUTION[obs] * k, color="C2", ls="--", lw=1,
