@@ -70,6 +70,20 @@ finite_float = _ranged(float, what="a finite number")
 #: a fraction in [0, 1]
 fraction = float_range(0.0, 1.0)
 
+def add_pool_arguments(parser, *, what="results", example="docs/NAME"):
+    """``--workers``, ``--scheduler``, ``--publish DIR`` (copy the ``what`` there) and
+    ``--no-progress``: the options of a command that runs tasks on the pool or Dask."""
+    from pathlib import Path
+
+    parser.add_argument("--workers", type=positive_int, default=2,
+                        help="local worker processes (default 2)")
+    parser.add_argument("--scheduler", metavar="ADDRESS",
+                        help="address of a dask.distributed scheduler, e.g. tcp://host:8786")
+    parser.add_argument("--publish", type=Path, metavar="DIR", default=None,
+                        help=f"also copy the {what} into DIR (e.g. {example})")
+    parser.add_argument("--no-progress", action="store_true")
+
+
 # -- output paths --------------------------------------------------------------------------
 
 

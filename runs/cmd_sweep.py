@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from runs.argcheck import check_out_dir, positive_int
+from runs.argcheck import add_pool_arguments, check_out_dir
 
 
 def register(subparsers):
@@ -16,13 +16,8 @@ def register(subparsers):
     p.add_argument("sweep", type=Path, metavar="SWEEP", help="sweep file (TOML), or a bundled "
                    "sweep name (avalanche-length, drum-speed)")
     p.add_argument("-o", "--out", type=Path, help="output directory (default: out/sweeps/NAME)")
-    p.add_argument("--workers", type=positive_int, default=2, help="local worker processes (default 2)")
-    p.add_argument("--scheduler", metavar="ADDRESS",
-                   help="address of a dask.distributed scheduler, e.g. tcp://host:8786")
-    p.add_argument("--publish", type=Path, metavar="DIR", default=None,
-                   help="also copy the results (results.json, results.csv, the figures) into "
-                        "DIR, e.g. docs/sweeps/NAME")
-    p.add_argument("--no-progress", action="store_true")
+    add_pool_arguments(p, what="results (results.json, results.csv, the figures)",
+                       example="docs/sweeps/NAME")
     p.set_defaults(func=run)
 
 

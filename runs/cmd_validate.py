@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from runs.argcheck import check_out_dir, int_range, positive_int
+from runs.argcheck import add_pool_arguments, check_out_dir, int_range
 
 
 def register(subparsers):
@@ -24,14 +24,8 @@ def register(subparsers):
                    help="output directory (default out/validation, out/validation-quick)")
     p.add_argument("--seeds", type=int_range(1, 50), default=None,
                    help="seeds 1..N of each scene (default 3; 2 with --quick)")
-    p.add_argument("--workers", type=positive_int, default=2,
-                   help="local worker processes (default 2)")
-    p.add_argument("--scheduler", metavar="ADDRESS",
-                   help="address of a dask.distributed scheduler, e.g. tcp://host:8786")
-    p.add_argument("--publish", type=Path, metavar="DIR", default=None,
-                   help="also copy the products (validation.json, validation.md, timings.json, "
-                        "the figures, calibrations/) into DIR, e.g. docs/validation")
-    p.add_argument("--no-progress", action="store_true")
+    add_pool_arguments(p, what="products (validation.json, validation.md, timings.json, the "
+                       "figures, calibrations/)", example="docs/validation")
     p.set_defaults(func=run)
 
 
