@@ -21,12 +21,12 @@ from continuum.cases import CASES, Case, build_case, case_names
 from continuum.errors import ContinuumError
 from continuum.models import MODELS, get_model
 from continuum.params import Parameters, get_parameters, load_calibration
-from continuum.runner import Result, run_case, solve, solve_case
+from continuum.runner import Result, run_case, solve, solve_case, solve_steady
 from continuum.solver import SCHEMES, Solver, get_scheme
 from continuum.state import Boundary, Grid, State
 
 __all__ = [
     "CASES", "Case", "build_case", "case_names", "ContinuumError", "MODELS", "get_model",
     "Parameters", "get_parameters", "load_calibration", "Result", "run_case", "solve",
-    "solve_case", "SCHEMES", "Solver", "get_scheme", "Boundary", "Grid", "State",
+    "solve_case", "solve_steady", "SCHEMES", "Solver", "get_scheme", "Boundary", "Grid", "State",
 ]
