@@ -299,7 +299,7 @@ def findings_page(validation=VALIDATION):
         timings = Path(validation) / "timings.json"
         if timings.is_file():
             t = json.loads(timings.read_text())
-            lines += ["", f"Run time of that validation on the shared 2-core machine: "
+            lines += ["", f"Run time of that validation from nothing cached, on the shared 2-core machine: "
                           f"{t['total_s'] / 60:.1f} min (DEM {t['grains_s'] / 60:.1f} min, "
                           f"fits {t['fits_s']:.0f} s = {100 * t['fits_share']:.0f} % of the "
                           f"total, models {t['models_s'] / 60:.1f} min)."]

@@ -178,3 +178,13 @@ def test_publish_copies_the_products_not_the_runs(quick_one_seed, tmp_path):
              if p.is_file()}
     assert {"validation.json", "validation.md", "matrix.png", "calibrations/drum.json"} <= names
     assert not any(n.startswith(("grains", "models")) for n in names)
+
+
+def test_drum_asymmetry_of_known_profiles():
+    from runs.validate.common import drum_asymmetry
+
+    X = (np.arange(200) + 0.5) / 100 - 1.0    # cell centres, symmetric, none on a bound
+    assert drum_asymmetry(X, 1.0 - X ** 2, 1.0) == pytest.approx(1.0)
+    # a ramp 1 + X/2: means over [0.3, 0.8] and [-0.8, -0.3] are 1.275 and 0.725
+    assert drum_asymmetry(X, 1.0 + 0.5 * X, 1.0) == pytest.approx(1.275 / 0.725, rel=1e-3)
+    assert drum_asymmetry(X[X > 0], 1.0 + X[X > 0], 1.0) is None

@@ -17,6 +17,7 @@ OBSERVABLES = {
     "drum.R_perp_l1": ("drum", "profile", "1", "𝓡(X) along the chord, |X| <= 0.8 L"),
     "drum.R_perp_max_d": ("drum", "value", "d", "largest 𝓡 on the chord"),
     "drum.bend": ("drum", "value", "rad m-1", "dθ/dX of the interface"),
+    "drum.asymmetry": ("drum", "value", "1", "mean 𝓡 on 0.3-0.8 L over mean 𝓡 on −0.8-−0.3 L"),
     "heap.R_perp_mean_d": ("heap", "value", "d", "mean 𝓡 on 0.2-0.8 L"),
     "heap.theta_deg": ("heap", "value", "deg", "interface slope on 0.2-0.8 L"),
     "avalanche.R_l1": ("avalanche", "profile", "1", "R(x, t) at the DEM's frames"),
@@ -26,6 +27,24 @@ OBSERVABLES = {
     "avalanche.final_slope_deg": ("avalanche", "value", "deg", "slope at the last frame"),
     "avalanche.outflow_d2": ("avalanche", "value", "d2", "∫(h + R)dx lost, first to last frame"),
 }
+
+
+#: the version of what the tasks measure and predict: a change of either writes new task
+#: records (the DEM's stages stay cached: they do not depend on it)
+MEASURES_VERSION = 2
+
+
+def drum_asymmetry(X, R_perp, L):
+    """Mean 𝓡 on the uphill part of the chord (0.3 L <= X <= 0.8 L) over the downhill
+    part (−0.8 L <= X <= −0.3 L); 1 for a profile symmetric in X. None without both."""
+    import numpy as np
+
+    X, R = np.asarray(X, dtype=float), np.asarray(R_perp, dtype=float)
+    up = (X >= 0.3 * L) & (X <= 0.8 * L) & np.isfinite(R)
+    down = (X <= -0.3 * L) & (X >= -0.8 * L) & np.isfinite(R)
+    if not up.any() or not down.any():
+        return None
+    return float(R[up].mean() / R[down].mean())
 
 
 class ValidationError(ValueError):

@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
+from runs.validate.common import MEASURES_VERSION, drum_asymmetry
+
 @dataclasses.dataclass(frozen=True)
 class GrainTask:
     """One DEM run of the validation: a bundled scene at a seed, into ``out``."""
@@ -75,7 +77,7 @@ def measure_drum(out, scene):
                 gamma0=_entry(cal, "gamma0"), theta_dyn=_entry(cal, "theta_dyn"),
                 v_d=_fit_entry(vd), X=X.tolist(), R_perp=Rp.tolist(),
                 R_perp_max_d=prof["R_perp_max"] / d if prof["R_perp_max"] else None,
-                bend=prof["bend"])
+                bend=prof["bend"], asymmetry=drum_asymmetry(X, Rp, L))
 
 
 def measure_heap(out, scene):
@@ -163,7 +165,7 @@ def _measure_file(task):
 
     scene = load_scene(scene_path(task.scene)).replace(scene={"seed": task.seed})
     cal = grain_stages(scene, task.out)[2]
-    return Path(task.out) / f"validation-measure-{cal.hash}.json"
+    return Path(task.out) / f"validation-measure-v{MEASURES_VERSION}-{cal.hash}.json"
 
 
 MEASURES = {"drum": measure_drum, "heap": measure_heap, "avalanche": measure_avalanche}

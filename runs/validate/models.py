@@ -8,7 +8,8 @@ import math
 import numpy as np
 
 from runs.pipeline import DRUM_CELLS
-from runs.validate.common import HEAP_CELLS, HEAP_FILL_TIMES, OBSERVABLES, Z_WITHIN
+from runs.validate.common import (HEAP_CELLS, HEAP_FILL_TIMES, OBSERVABLES, Z_WITHIN,
+                                  drum_asymmetry)
 from runs.validate.grains import _smooth, avalanche_observables
 
 # --------------------------------------------------------------------------- parameters
@@ -177,6 +178,7 @@ def predict_drum(model, params, ms):
         X = np.asarray(m["X"])
         out.append({"R_perp_l1": _l1(m["R_perp"], np.interp(X, x, Rp), X),
                     "R_perp_max_d": float(Rp[inside].max()) / m["d"], "bend": bend,
+                    "asymmetry": drum_asymmetry(x, Rp, m0["L"]),
                     "profile": dict(x=x[inside].tolist(), R_perp=Rp[inside].tolist()),
                     "steady": res.info["steady"]["t"]})
     return out

@@ -103,6 +103,15 @@ def findings(result, by_kind):
             f"θ_n + ω·X/v_up**: the DEM's dθ/dX = {_f(bend['mean'])} ± {_f(bend.get('sd'), '.2g')} "
             f"rad/m, Saint-Venant with the drum's calibration {_f(sv[0]['value'])} rad/m "
             "(v_up = g/(Γ0 cos²θ_dyn) is large because Γ0 is small).")
+    asym = dem.get("drum.asymmetry")
+    sv_a = [r for r in result["matrix"] if r["observable"] == "drum.asymmetry"
+            and r["model"] == "saint_venant" and r["source"] == "drum"]
+    if asym and asym.get("mean") and sv_a and sv_a[0]["value"]:
+        lines.append(
+            f"**The drum's layer is not symmetric along the chord**: the mean 𝓡 of its uphill "
+            f"part over that of its downhill part is {_f(asym['mean'])} ± "
+            f"{_f(asym.get('sd'), '.2g')} in the DEM, {_f(sv_a[0]['value'])} for Saint-Venant "
+            "(every model's steady layer is even in X).")
     same = [r for r in result["matrix"] if r["model"] == "bcre_modified"]
     twins = [r for r in result["matrix"] if r["model"] == "saint_venant"]
     if same and all(a["value"] == b["value"] for a, b in zip(same, twins)):
