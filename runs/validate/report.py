@@ -70,9 +70,20 @@ def _apart(a, b):
     return abs(a["value"] - b["value"]) / u if u > 0 else None
 
 
+def _dem_and_saint_venant(result, name):
+    """(the DEM's statistics, Saint-Venant's value with the drum's calibration) of
+    observable ``name``, or (None, None) when either is missing."""
+    dem = result["dem"].get(name)
+    sv = [r["value"] for r in result["matrix"] if r["observable"] == name
+          and r["model"] == "saint_venant" and r["source"] == "drum"]
+    if not dem or not dem.get("mean") or not sv or not sv[0]:
+        return None, None
+    return dem, sv[0]
+
+
 def findings(result, by_kind):
     """Sentences, each with its numbers, on where the models and the grains part."""
-    P, dem, lines = result["parameters"], result["dem"], []
+    P, lines = result["parameters"], []
     d = by_kind["drum"][0]["d"]
     g = by_kind["drum"][0]["g"]
     sq, v = math.sqrt(d / g), 1 / math.sqrt(g * d)
@@ -94,23 +105,19 @@ def findings(result, by_kind):
             f"**BCRE's exchange E = γ·R·(θ − θ_n) on the avalanche**: γ·√(d/g) = {_pm(ga, sq)} "
             f"(θ_n of the drum; per seed {per}), residual {_f(np.mean(res) / d if res else None)} d "
             "in R; BCRE cannot start a flow from the pile at rest (R = 0) at all.")
-    bend = dem.get("drum.bend")
-    sv = [r for r in result["matrix"] if r["observable"] == "drum.bend"
-          and r["model"] == "saint_venant" and r["source"] == "drum"]
-    if bend and bend.get("mean") and sv and sv[0]["value"]:
+    bend, sv = _dem_and_saint_venant(result, "drum.bend")
+    if bend is not None:
         lines.append(
-            f"**The drum's interface bends {bend['mean'] / sv[0]['value']:.1f}× more than "
+            f"**The drum's interface bends {bend['mean'] / sv:.1f}× more than "
             f"θ_n + ω·X/v_up**: the DEM's dθ/dX = {_f(bend['mean'])} ± {_f(bend.get('sd'), '.2g')} "
-            f"rad/m, Saint-Venant with the drum's calibration {_f(sv[0]['value'])} rad/m "
+            f"rad/m, Saint-Venant with the drum's calibration {_f(sv)} rad/m "
             "(v_up = g/(Γ0 cos²θ_dyn) is large because Γ0 is small).")
-    asym = dem.get("drum.asymmetry")
-    sv_a = [r for r in result["matrix"] if r["observable"] == "drum.asymmetry"
-            and r["model"] == "saint_venant" and r["source"] == "drum"]
-    if asym and asym.get("mean") and sv_a and sv_a[0]["value"]:
+    asym, sv = _dem_and_saint_venant(result, "drum.asymmetry")
+    if asym is not None:
         lines.append(
             f"**The drum's layer is not symmetric along the chord**: the mean 𝓡 of its uphill "
             f"part over that of its downhill part is {_f(asym['mean'])} ± "
-            f"{_f(asym.get('sd'), '.2g')} in the DEM, {_f(sv_a[0]['value'])} for Saint-Venant "
+            f"{_f(asym.get('sd'), '.2g')} in the DEM, {_f(sv)} for Saint-Venant "
             "(every model's steady layer is even in X).")
     same = [r for r in result["matrix"] if r["model"] == "bcre_modified"]
     twins = [r for r in result["matrix"] if r["model"] == "saint_venant"]
