@@ -5,6 +5,8 @@ from pathlib import Path
 
 from runs.argcheck import add_pool_arguments, check_out_dir
 
+BUNDLED = Path(__file__).resolve().parent / "sweeps"
+
 
 def register(subparsers):
     p = subparsers.add_parser(
@@ -14,7 +16,7 @@ def register(subparsers):
                     "results into results.csv, results.json and figures. Finished tasks are "
                     "skipped on a rerun; failed tasks are reported by name.")
     p.add_argument("sweep", type=Path, metavar="SWEEP", help="sweep file (TOML), or a bundled "
-                   "sweep name (avalanche-length, drum-speed)")
+                   "sweep name (" + ", ".join(sorted(f.stem for f in BUNDLED.glob("*.toml"))) + ")")
     p.add_argument("-o", "--out", type=Path, help="output directory (default: out/sweeps/NAME)")
     add_pool_arguments(p, what="results (results.json, results.csv, the figures)",
                        example="docs/sweeps/NAME")
@@ -26,7 +28,7 @@ def run(args):
 
     path = args.sweep
     if not path.exists() and path.suffix != ".toml":
-        path = Path(__file__).resolve().parent / "sweeps" / f"{path}.toml"
+        path = BUNDLED / f"{path}.toml"
     check_out_dir(args.out)
     if args.publish is not None:
         check_out_dir(args.publish)
