@@ -26,6 +26,7 @@ COMMANDS = [
     "runs.report",
     "runs.cmd_sweep",
     "runs.cmd_validate",
+    "runs.cmd_signatures",
     "runs.cmd_bench",
 ]
 

@@ -1,0 +1,385 @@
+"""The review's signature predictions held against the grains (``avalanche signatures``).
+
+Each signature is one figure: the DEM's points of a bundled sweep (mean ± standard
+deviation over its seeds at each grid value; the sweep's rows, ``docs/sweeps/NAME``)
+and every model's curve at the same grid values, from the parameters that
+``avalanche validate`` fitted to the grains (its ``validation.json`` and
+``calibrations/SOURCE.json``; sources drum and heap). The models' curves are their
+exact steady or similarity solutions (:mod:`continuum.analytic`, through
+:func:`continuum.build_case`), so no solver runs:
+
+- ``front-speed`` (avalanche-length): the uphill front of an avalanche on a slope
+  θ0 (the DEM's own angle after the tilt, mean over seeds) relaxing to θ_n runs at
+  v_up·δθ/(tan θ0 − tan θ_n), v_up = g/(Γ0·cos²θ_dyn) (the small-slope v_up itself);
+  BCRE cannot start from a layer at rest (R = 0 stays 0).
+- ``avalanche-rmax`` (avalanche-length): the largest R, v_up·δθ·L/(v_up + v_d) for
+  saturated BCRE (∝ L) and (g/Γ²)·[√(1 + 2Γ²δθL/g) − 1] for Saint-Venant (√L at
+  large L), on the DEM's effective length L_eff.
+- ``heap-flux``: the steady layer 𝓡 = R·cos θ_n of a heap fed at Q, Q/v_d (the
+  BCREs) or √(2Q/Γ) (Saint-Venant, modified BCRE).
+- ``drum-speed-rmax``, ``drum-speed-bend`` (drum-speed), ``drum-size-rmax``,
+  ``drum-size-bend`` (drum-size): the steady drum's largest 𝓡 on the chord and the
+  bend dθ/dX of its static interface, ω/v_up for every model, with L and ω of each
+  grid point's scene.
+- ``drum-size-gamma0``, ``drum-size-theta`` (drum-size): the drum's own calibration
+  against its diameter, beside the values the drum and the heap of the validation give
+  (horizontal bands: mean ± standard error over seeds).
+
+The exponent b of y ∝ x^b is fitted (log-log least squares) to the DEM's seeds and to
+each model's curve over the same grid values, with the DEM's standard error, so the
+figure and ``signatures.json`` say which model's scaling the grains follow.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from runs.validate.common import MODELS, ValidationError
+
+#: the calibration sources drawn (the joint one lies between them)
+SIG_SOURCES = ("drum", "heap")
+MODEL_LABELS = {"bcre": "BCRE", "bcre_saturated": "saturated BCRE",
+                "saint_venant": "Saint-Venant", "bcre_modified": "modified BCRE"}
+#: the BCRE models' own parameters (the others follow from Γ0 and θ_dyn)
+NEEDS = {"bcre": ("v_d", "gamma"), "bcre_saturated": ("v_d",)}
+
+
+@dataclasses.dataclass(frozen=True)
+class Signature:
+    name: str
+    sweep: str
+    x: str            # the swept key
+    y: str            # the DEM's column
+    label: str        # y axis
+    title: str
+    predict: str      # name of the model function below, or "bands"
+    scale: str = ""   # "gd": the DEM column in m/s, drawn in √(g·d)
+
+
+SIGNATURES = (
+    Signature("front-speed", "avalanche-length", "avalanche.length_d", "front_speed_dem",
+              "uphill front speed / √(g d)", "the avalanche's uphill front", "front_speed",
+              scale="gd"),
+    Signature("avalanche-rmax", "avalanche-length", "avalanche.length_d", "R_max_d",
+              "largest R / d", "the avalanche's largest R against L", "avalanche_rmax"),
+    Signature("heap-flux", "heap-flux", "heap.flux", "R_perp_mean_d",
+              r"mean $\mathcal{R}$ on 0.2-0.8 L / d", "the heap's layer against its flux Q", "heap_layer"),
+    Signature("drum-speed-rmax", "drum-speed", "drum.froude", "R_perp_max_d",
+              r"largest $\mathcal{R}$ / d", "the drum's layer against its speed", "drum_rmax"),
+    Signature("drum-speed-bend", "drum-speed", "drum.froude", "bend_dem",
+              "bend dθ/dX (rad/m)", "the drum's interface bend against its speed", "drum_bend"),
+    Signature("drum-size-rmax", "drum-size", "drum.diameter_d", "R_perp_max_d",
+              r"largest $\mathcal{R}$ / d", "the drum's layer against its size (same Fr)", "drum_rmax"),
+    Signature("drum-size-bend", "drum-size", "drum.diameter_d", "bend_dem",
+              "bend dθ/dX (rad/m)", "the drum's interface bend against its size", "drum_bend"),
+    Signature("drum-size-gamma0", "drum-size", "drum.diameter_d", "gamma0_dimensionless",
+              "Γ0 √(d/g)", "the drum's Γ0 against its size (same Fr)", "bands"),
+    Signature("drum-size-theta", "drum-size", "drum.diameter_d", "theta_dyn_deg",
+              "θ_dyn (°)", "the drum's θ_dyn against its size (same Fr)", "bands"),
+)
+
+
+# ----------------------------------------------------------------------------- inputs
+def load_sweep_rows(sweeps_dir, name):
+    """The rows of ``sweeps_dir/name/results.json`` (ValidationError when absent)."""
+    path = Path(sweeps_dir) / name / "results.json"
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ValidationError(f"{path}: no such file; run `avalanche sweep {name} "
+                              f"--publish {Path(sweeps_dir) / name}` first") from None
+    except (OSError, ValueError) as exc:
+        raise ValidationError(f"{path}: cannot read ({exc})") from None
+    rows = data.get("rows")
+    if not isinstance(rows, list) or not rows:
+        raise ValidationError(f"{path}: no finished task rows")
+    return rows
+
+
+def load_sources(validation_dir):
+    """{source: (Parameters, the validation's parameter entries)} of a validation dir."""
+    import continuum
+
+    vdir = Path(validation_dir)
+    try:
+        result = json.loads((vdir / "validation.json").read_text())
+    except FileNotFoundError:
+        raise ValidationError(f"{vdir / 'validation.json'}: no such file; run "
+                              "`avalanche validate` first") from None
+    out = {}
+    for src in SIG_SOURCES:
+        cal = vdir / "calibrations" / f"{src}.json"
+        if not cal.exists():
+            raise ValidationError(f"{cal}: no such file (a validation run writes one per source)")
+        out[src] = (continuum.load_calibration(cal), result["parameters"][src])
+    return out
+
+
+def dem_points(rows, x, y, factor=1.0):
+    """Per grid value: (x, mean, seed s.d., n) of the column ``y`` (None and NaN left out)."""
+    groups = {}
+    for r in rows:
+        v = r.get(y)
+        if isinstance(v, (int, float)) and math.isfinite(v):
+            groups.setdefault(float(r[x]), []).append(float(v) * factor)
+    pts = []
+    for xv in sorted(groups):
+        a = np.array(groups[xv])
+        pts.append(dict(x=xv, mean=float(a.mean()), sd=float(a.std(ddof=1)) if a.size > 1
+                        else None, n=int(a.size), values=a.tolist()))
+    return pts
+
+
+def power_exponent(xs, ys):
+    """(b, standard error of b or None) of the log-log least-squares line; None if < 2 x."""
+    xs, ys = np.asarray(xs, float), np.asarray(ys, float)
+    ok = np.isfinite(xs) & np.isfinite(ys) & (xs > 0) & (ys > 0)
+    if len(np.unique(xs[ok])) < 2:
+        return None, None
+    lx, ly = np.log(xs[ok]), np.log(ys[ok])
+    if ok.sum() > 2:
+        (b, _), cov = np.polyfit(lx, ly, 1, cov=True)
+        return float(b), float(math.sqrt(cov[0, 0]))
+    return float(np.polyfit(lx, ly, 1)[0]), None
+
+
+# ----------------------------------------------------------------------------- models
+def _scene_of(sweep_name, x, xv):
+    """The scene of the sweep's grid point x = xv (its [set] and the swept value)."""
+    from dem.scene import load_scene
+    from runs.sweep import _changes_to_tables, load_sweep
+
+    sweep = load_sweep(Path(__file__).resolve().parents[1] / "sweeps" / f"{sweep_name}.toml")
+    changes = dict(sweep.fixed)
+    changes[x] = xv
+    return load_scene(sweep.base).replace(**_changes_to_tables(changes))
+
+
+def _calibrated(model, params):
+    missing = [n for n in NEEDS.get(model, ()) if n in params.invented]
+    return (f"{', '.join(missing)} not fitted from the grains" if missing else None)
+
+
+def front_speed(model, params, ctx):
+    import continuum
+
+    if model == "bcre":
+        raise _NoCurve("BCRE cannot start from a layer at rest")
+    dth = ctx["theta0_deg"] - math.degrees(params.theta_n)
+    if dth <= 0:
+        raise _NoCurve("θ0 below θ_n: nothing flows")
+    c = continuum.build_case("avalanche", params, model=model, n_cells=8, L=ctx["L_eff"],
+                             dtheta_deg=dth).info["front_speed"]
+    return c / math.sqrt(params.g * params.d)
+
+
+def avalanche_rmax(model, params, ctx):
+    import continuum
+
+    if model == "bcre":
+        raise _NoCurve("BCRE cannot start from a layer at rest")
+    dth = ctx["theta0_deg"] - math.degrees(params.theta_n)
+    if dth <= 0:
+        raise _NoCurve("θ0 below θ_n: nothing flows")
+    rmax = continuum.build_case("avalanche", params, model=model, n_cells=8, L=ctx["L_eff"],
+                                dtheta_deg=dth).info["R_max"]
+    return rmax / params.d
+
+
+def heap_layer(model, params, ctx):
+    import continuum
+
+    R = continuum.build_case("heap", params, model=model, n_cells=8, L=ctx["L"],
+                             Q=ctx["Q"]).info["R_steady"]
+    return R * math.cos(params.theta_n) / params.d
+
+
+def _drum_steady(model, params, ctx):
+    import continuum
+
+    case = continuum.build_case("drum", params, model=model, n_cells=200, L=ctx["L"],
+                                omega=ctx["omega"], start="steady")
+    return case.grid.x, case.initial.h, case.initial.R
+
+
+def drum_rmax(model, params, ctx):
+    x, _, R = _drum_steady(model, params, ctx)
+    inside = np.abs(x) <= 0.8 * ctx["L"]
+    return float(R[inside].max()) * math.cos(params.theta_n) / params.d
+
+
+def drum_bend(model, params, ctx):
+    from runs.compare.drum import linear_slope
+
+    x, h, _ = _drum_steady(model, params, ctx)
+    inside = np.abs(x) <= 0.8 * ctx["L"]
+    theta = np.arctan(np.gradient(h, x))
+    return linear_slope(x[inside], theta[inside])
+
+
+class _NoCurve(Exception):
+    """A model that gives no value here, with the reason."""
+
+
+PREDICT = {f.__name__: f for f in (front_speed, avalanche_rmax, heap_layer, drum_rmax, drum_bend)}
+
+
+def _context(sig, xv, rows):
+    """What a model needs at the grid point: the scene's geometry, the DEM's θ0 and L_eff."""
+    from runs.pipeline import _continuum_geometry
+
+    ctx = dict(_continuum_geometry(_scene_of(sig.sweep, sig.x, xv)))
+    at = [r for r in rows if float(r[sig.x]) == xv]
+    for key in ("theta0_deg", "L_eff"):
+        vals = [r[key] for r in at if isinstance(r.get(key), (int, float))]
+        if vals:
+            ctx[key] = float(np.mean(vals))
+    return ctx
+
+
+def signature(sig, rows, sources):
+    """One signature's DEM points, the models' curves and the exponents (a dict)."""
+    g_d = None
+    factor = 1.0
+    if sig.scale == "gd":
+        p0 = next(iter(sources.values()))[0]
+        g_d = math.sqrt(p0.g * p0.d)
+        factor = 1.0 / g_d
+    pts = dem_points(rows, sig.x, sig.y, factor)
+    if not pts:
+        raise ValidationError(f"signature {sig.name}: sweep {sig.sweep} has no {sig.y} values")
+    b, b_err = power_exponent([r[sig.x] for r in rows if isinstance(r.get(sig.y), (int, float))],
+                              [r[sig.y] for r in rows if isinstance(r.get(sig.y), (int, float))])
+    res = dict(name=sig.name, title=sig.title, sweep=sig.sweep, x=sig.x, y=sig.y,
+               label=sig.label, dem=dict(points=pts, exponent=b, exponent_uncertainty=b_err,
+                                         seeds=sorted({r.get("scene.seed") for r in rows})),
+               models={}, bands={})
+    if sig.predict == "bands":
+        key = "gamma0" if "gamma0" in sig.y else "theta_dyn"
+        for src, (params, entries) in sources.items():
+            e = entries[key]
+            scale = math.sqrt(params.d / params.g) if key == "gamma0" else 1.0
+            res["bands"][src] = dict(value=e["value"] * scale, uncertainty=e["uncertainty"] * scale,
+                                     n=e["n"])
+        return res
+    fn = PREDICT[sig.predict]
+    xs = [p["x"] for p in pts]
+    ctxs = {xv: _context(sig, xv, rows) for xv in xs}
+    for model in MODELS:
+        for src, (params, _) in sources.items():
+            label = f"{model}/{src}"
+            why = _calibrated(model, params)
+            if why:
+                res["models"][label] = dict(status="not calibrated", message=why)
+                continue
+            try:
+                ys = [fn(model, params, ctxs[xv]) for xv in xs]
+            except _NoCurve as exc:
+                res["models"][label] = dict(status="no curve", message=str(exc))
+                continue
+            mb, _ = power_exponent(xs, ys)
+            res["models"][label] = dict(status="ok", x=xs, y=[float(v) for v in ys], exponent=mb)
+    return res
+
+
+def run_signatures(out, *, sweeps_dir, validation_dir, names=None):
+    """Every signature (or ``names``) into ``out``: signatures.json and one PNG each."""
+    from runs.stages import write_json_atomic
+
+    sources = load_sources(validation_dir)
+    wanted = [s for s in SIGNATURES if names is None or s.name in names]
+    unknown = set(names or ()) - {s.name for s in SIGNATURES}
+    if unknown:
+        raise ValidationError(f"unknown signature {sorted(unknown)[0]!r}; choose from "
+                              f"{', '.join(s.name for s in SIGNATURES)}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    results = []
+    for sig in wanted:
+        res = signature(sig, load_sweep_rows(sweeps_dir, sig.sweep), sources)
+        figure(res, out / f"{sig.name}.png")
+        results.append(res)
+    summary = dict(sweeps=str(sweeps_dir), validation=str(validation_dir),
+                   sources={s: {k: sources[s][1][k]["value"] for k in ("gamma0", "theta_dyn",
+                                                                      "v_d", "gamma")}
+                            for s in sources},
+                   signatures=results)
+    write_json_atomic(out / "signatures.json", summary)
+    return summary
+
+
+def curve_groups(models):
+    """[(source, [models], curve)]: the models whose curves coincide (to 1e-9) drawn once.
+
+    Several do by construction: modified BCRE and Saint-Venant share the quadratic
+    flux and Γ; every model's steady heap or drum with a linear flux is BCRE's and
+    saturated BCRE's; the front speed is v_up's for all of them."""
+    groups = []
+    for label, m in models.items():
+        if m["status"] != "ok":
+            continue
+        model, src = label.split("/")
+        for s, members, ref in groups:
+            if s == src and np.allclose(ref["y"], m["y"], rtol=1e-9, atol=0.0):
+                members.append(model)
+                break
+        else:
+            groups.append((src, [model], m))
+    return groups
+
+
+# ----------------------------------------------------------------------------- figures
+_COLORS = {"bcre": "tab:purple", "bcre_saturated": "tab:orange", "saint_venant": "tab:blue",
+           "bcre_modified": "tab:cyan"}
+_STYLES = {"drum": "-", "heap": "--"}
+XLABELS = {"avalanche.length_d": "L / d (avalanche.length_d)",
+           "heap.flux": "Q / (d √(g d)) (heap.flux)",
+           "drum.froude": "Fr = ω² (D/2) / g (drum.froude)",
+           "drum.diameter_d": "D / d (drum.diameter_d)"}
+
+
+def _fmt_b(b, err=None):
+    if b is None:
+        return "–"
+    return f"{b:.2f} ± {err:.2f}" if err is not None else f"{b:.2f}"
+
+
+def figure(res, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from runs.figures import save_figure_atomic
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    pts = res["dem"]["points"]
+    x = np.array([p["x"] for p in pts])
+    y = np.array([p["mean"] for p in pts])
+    e = np.array([p["sd"] if p["sd"] is not None else 0.0 for p in pts])
+    ax.errorbar(x, y, yerr=e, fmt="ko", capsize=3, zorder=5,
+                label=f"DEM (seeds {', '.join(map(str, res['dem']['seeds']))}; "
+                      f"b = {_fmt_b(res['dem']['exponent'], res['dem']['exponent_uncertainty'])})")
+    for src, band in res["bands"].items():
+        ax.axhspan(band["value"] - band["uncertainty"], band["value"] + band["uncertainty"],
+                   color="tab:blue" if src == "drum" else "tab:red", alpha=0.25,
+                   label=f"validation's {'40 d drum' if src == 'drum' else 'full heap'}: "
+                         f"{band['value']:.3g} ± {band['uncertainty']:.2g}")
+    for src, members, m in curve_groups(res["models"]):
+        name = " ≡ ".join(MODEL_LABELS[k] for k in members)
+        ax.plot(m["x"], m["y"], _STYLES[src], color=_COLORS[members[0]],
+                label=f"{name} ({src}): b = {_fmt_b(m['exponent'])}")
+    if res["models"] or res["name"] == "drum-size-rmax":
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+    ax.set_xlabel(XLABELS.get(res["x"], res["x"]))
+    ax.set_ylabel(res["label"])
+    ax.set_title(res["title"], fontsize=10)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    save_figure_atomic(fig, path)
+    plt.close(fig)
