@@ -361,6 +361,38 @@ def _pm(v, err):
     return _fmt_value(v) + (f" ± {_fmt_value(err)}" if err is not None else "")
 
 
+def _recommendation(data):
+    """Which calibration source predicts which scene, and the drum's trend with its size."""
+    scores = data.get("source_scores") or {}
+    if not scores:
+        return []
+    sources = sorted({s for v in scores.values() for s in v})
+    out = ["## Which calibration source", "",
+           "Observables within the DEM's seed scatter over the cells solved, every model "
+           "counted (the stored validation's matrix):", "",
+           "| scene | " + " | ".join(sources) + " | best |", "|---" * (len(sources) + 2) + "|"]
+    for scene, by_src in scores.items():
+        best = max(by_src, key=lambda s: (by_src[s][0] / by_src[s][1], -len(s)))
+        out.append(f"| {scene} | " + " | ".join(
+            f"{by_src[s][0]}/{by_src[s][1]}" if s in by_src else "—" for s in sources)
+            + f" | {best if by_src[best][0] else 'none'} |")
+    out.append("")
+    names = {"drum-size-gamma0": "Γ0·√(d/g)", "drum-size-theta": "θ_dyn (°)"}
+    for name, t in (data.get("size_trends") or {}).items():
+        if not t:
+            continue
+        reach = (f"; that power law would reach the heap's value at D ≈ {t['reaches_heap_at_D']:.3g} d"
+                 if t.get("reaches_heap_at_D") else "")
+        out.append(f"- the drum's {names.get(name, name)} goes from {_fmt_value(t['first']['value'])} "
+                   f"at D = {_fmt_value(t['first']['D'])} d to {_fmt_value(t['last']['value'])} at "
+                   f"D = {_fmt_value(t['last']['D'])} d (∝ D^{_pm(t['exponent'], t['exponent_uncertainty'])}), "
+                   + ("toward" if t["toward_heap"] else "away from")
+                   + f" the full heap's {_fmt_value(t['heap'])}{reach}.")
+    if data.get("size_trends"):
+        out.append("")
+    return out
+
+
 def signatures_page(stored=SIGNATURES):
     """The stored signatures (``docs/signatures/signatures.json``): for each, the DEM's
     exponent against every model's, the points, and the figure."""
@@ -383,6 +415,7 @@ def signatures_page(stored=SIGNATURES):
                                                                    "gamma")) + " |"
               for k, v in src.items()]
     lines.append("")
+    lines += _recommendation(data)
     for sig in data["signatures"]:
         dem = sig["dem"]
         b, eb = dem["exponent"], dem["exponent_uncertainty"]

@@ -286,6 +286,46 @@ def signature(sig, rows, sources):
     return res
 
 
+def source_scores(result):
+    """{scene: {source: [observables within the DEM's scatter, cells solved]}} of a
+    validation (every model counted; "not calibrated" and "cannot flow" cells left out)."""
+    scores = {}
+    for r in result["matrix"]:
+        if r["status"] != "ok":
+            continue
+        cell = scores.setdefault(r["scene"], {}).setdefault(r["source"], [0, 0])
+        cell[0] += bool(r["within"])
+        cell[1] += 1
+    return scores
+
+
+def size_trend(res):
+    """Whether the drum's calibration approaches the heap's as D grows: the DEM's
+    power-law exponent in D and the diameter at which that law reaches the heap's value
+    (None when it moves away from it or when there are fewer than 2 diameters)."""
+    pts, heap = res["dem"]["points"], res["bands"].get("heap")
+    if len(pts) < 2 or heap is None:
+        return None
+    x = np.array([p["x"] for p in pts])
+    y = np.array([p["mean"] for p in pts])
+    b, err = power_exponent(x, y)
+    (slope, icpt) = np.polyfit(np.log(x), np.log(y), 1)
+    gap_first, gap_last = y[0] - heap["value"], y[-1] - heap["value"]
+    toward = abs(gap_last) < abs(gap_first)
+    reach = (float(math.exp((math.log(heap["value"]) - icpt) / slope))
+             if toward and slope != 0 and heap["value"] > 0 else None)
+    return dict(exponent=b, exponent_uncertainty=err, first=dict(D=float(x[0]), value=float(y[0])),
+                last=dict(D=float(x[-1]), value=float(y[-1])), heap=heap["value"],
+                toward_heap=bool(toward), reaches_heap_at_D=reach)
+
+
+def _shown(path):
+    """``path`` relative to the repository when inside it (no machine's path in a stored file)."""
+    root = Path(__file__).resolve().parents[2]
+    p = Path(path).resolve()
+    return p.relative_to(root).as_posix() if p.is_relative_to(root) else str(path)
+
+
 def run_signatures(out, *, sweeps_dir, validation_dir, names=None):
     """Every signature (or ``names``) into ``out``: signatures.json and one PNG each."""
     from runs.stages import write_json_atomic
@@ -303,7 +343,11 @@ def run_signatures(out, *, sweeps_dir, validation_dir, names=None):
         res = signature(sig, load_sweep_rows(sweeps_dir, sig.sweep), sources)
         figure(res, out / f"{sig.name}.png")
         results.append(res)
-    summary = dict(sweeps=str(sweeps_dir), validation=str(validation_dir),
+    result = json.loads((Path(validation_dir) / "validation.json").read_text())
+    trends = {r["name"]: size_trend(r) for r in results
+              if r["name"] in ("drum-size-gamma0", "drum-size-theta")}
+    summary = dict(sweeps=_shown(sweeps_dir), validation=_shown(validation_dir),
+                   source_scores=source_scores(result), size_trends=trends,
                    sources={s: {k: sources[s][1][k]["value"] for k in ("gamma0", "theta_dyn",
                                                                       "v_d", "gamma")}
                             for s in sources},
