@@ -251,6 +251,13 @@ def rmax_straight_slope(*, L, dtheta, Gamma, v_up, c):
     return (math.sqrt(c * c + 2.0 * E * Gamma * L) - c) / Gamma
 
 
+def _final_angle(x, h, L):
+    """The slope angle (rad) of ``h`` (the last frame) as :func:`initial_angle`; NaN when
+    fewer than 3 columns are finite."""
+    ok = np.isfinite(h)
+    return initial_angle(x[ok], h[ok], L) if ok.sum() >= 3 else float("nan")
+
+
 def initial_angle(x, h, L):
     """Slope angle (rad) of the least-squares line through h(x) over REGION × L."""
     sel = (x >= REGION[0] * L) & (x <= REGION[1] * L) & np.isfinite(h)
@@ -357,10 +364,15 @@ def compare(cg_dir, cont_dir, cal_file, out_dir, *, scene=None):
     hs_dem, Rs_dem, hs_mod, Rs_mod = smooth(h_dem), smooth(R_dem), smooth(h_mod), smooth(R_mod)
     theta_n = float(info["theta_n"])
     theta0 = float(info["theta0"])
-    theta_mid = 0.5 * (theta0 + theta_n)
+    # each front is where its own slope has fallen halfway from θ0 to its own final
+    # slope: the DEM's pile stops below the calibration's θ_n (or above it), so a
+    # threshold from θ_n can sit at the DEM's θ0 and count its noise as a front
+    final_dem, final_mod = (_final_angle(x, f[-1], L) for f in (hs_dem, hs_mod))
+    theta_mid_dem = 0.5 * (theta0 + (final_dem if math.isfinite(final_dem) else theta_n))
+    theta_mid_mod = 0.5 * (theta0 + (final_mod if math.isfinite(final_mod) else theta_n))
     span = min(FRONT_SPAN_D * d, (hi - lo) / 3)
-    xf_dem, _ = front_positions(hs_dem, x, theta_mid, span)
-    xf_mod, _ = front_positions(hs_mod, x, theta_mid, span)
+    xf_dem, _ = front_positions(hs_dem, x, theta_mid_dem, span)
+    xf_mod, _ = front_positions(hs_mod, x, theta_mid_mod, span)
     c_dem, c_dem_err, n_dem = front_speed(t, xf_dem)
     c_mod, c_mod_err, n_mod = front_speed(t, xf_mod)
     Rmax_dem, tR_dem, xR_dem = _peak(Rs_dem, t, x)
@@ -404,7 +416,8 @@ def compare(cg_dir, cont_dir, cal_file, out_dir, *, scene=None):
             R_max="largest smoothed R over the region and times",
             front=f"x_lo + dx * (columns of the region whose slope, a difference of the "
                   f"smoothed h over {span / d:.3g} d, is below theta_mid), "
-                  "theta_mid = (theta0 + theta_n)/2",
+                  "theta_mid = (theta0 + the final slope)/2, the DEM's and the model's own "
+                  "final slope (at the last frame) for each",
             front_speed=f"slope of a line fitted to the running maximum x_f*(t) over the frames "
                         f"where it lies between {FRONT_FIT[0]:g} and {FRONT_FIT[1]:g} of its rise, "
                         "before it first reaches the upper bound",
@@ -426,7 +439,9 @@ def compare(cg_dir, cont_dir, cal_file, out_dir, *, scene=None):
         front_speed=dict(dem=speed_entry(c_dem, c_dem_err, n_dem),
                          model=speed_entry(c_mod, c_mod_err, n_mod),
                          straight_slope=info.get("front_speed"),
-                         v_up=v_up, unit="m s-1"),
+                         v_up=v_up, unit="m s-1",
+                         theta_mid_deg=dict(dem=math.degrees(theta_mid_dem),
+                                            model=math.degrees(theta_mid_mod))),
         theta0=dict(value=math.degrees(theta0), unit="deg",
                     description="initial slope fitted over the region"),
         theta_n=dict(value=math.degrees(theta_n), unit="deg"),

@@ -21,8 +21,8 @@ exact steady or similarity solutions (:mod:`continuum.analytic`, through
   ``drum-size-bend`` (drum-size): the steady drum's largest 𝓡 on the chord and the
   bend dθ/dX of its static interface, ω/v_up for every model, with L and ω of each
   grid point's scene.
-- ``drum-size-gamma0``, ``drum-size-theta`` (drum-size): the drum's own calibration
-  against its diameter, beside the values the drum and the heap of the validation give
+- ``drum-speed-gamma0`` (drum-speed), ``drum-size-gamma0``, ``drum-size-theta``
+  (drum-size): the drum's own calibration against its speed and its diameter, beside the values the drum and the heap of the validation give
   (horizontal bands: mean ± standard error over seeds).
 
 The exponent b of y ∝ x^b is fitted (log-log least squares) to the DEM's seeds and to
@@ -72,6 +72,8 @@ SIGNATURES = (
               r"largest $\mathcal{R}$ / d", "the drum's layer against its speed", "drum_rmax"),
     Signature("drum-speed-bend", "drum-speed", "drum.froude", "bend_dem",
               "bend dθ/dX (rad/m)", "the drum's interface bend against its speed", "drum_bend"),
+    Signature("drum-speed-gamma0", "drum-speed", "drum.froude", "gamma0_dimensionless",
+              "Γ0 √(d/g)", "the drum's Γ0 against its speed", "bands"),
     Signature("drum-size-rmax", "drum-size", "drum.diameter_d", "R_perp_max_d",
               r"largest $\mathcal{R}$ / d", "the drum's layer against its size (same Fr)", "drum_rmax"),
     Signature("drum-size-bend", "drum-size", "drum.diameter_d", "bend_dem",
@@ -417,8 +419,8 @@ def figure(res, path):
         name = " ≡ ".join(MODEL_LABELS[k] for k in members)
         ax.plot(m["x"], m["y"], _STYLES[src], color=_COLORS[members[0]],
                 label=f"{name} ({src}): b = {_fmt_b(m['exponent'])}")
-    if res["models"] or res["name"] == "drum-size-rmax":
-        ax.set_xscale("log")
+    ax.set_xscale("log")        # every grid is geometric
+    if res["models"]:            # power laws: straight lines
         ax.set_yscale("log")
     ax.set_xlabel(XLABELS.get(res["x"], res["x"]))
     ax.set_ylabel(res["label"])
