@@ -132,3 +132,38 @@ def test_avalanche_small_chain(tmp_path):
     assert (res.out / "report" / "comparison.png").stat().st_size > 0
     assert "R_max / d" in res.table
     json.dumps(c)
+
+
+def _relaxing_pile(theta0_deg, theta_end_deg, c, L, t, rng, noise_d):
+    """h(t, x) of a pile whose slope falls from θ0 to θ_end behind a front x_f = c·t."""
+    x = np.arange(0.0, L, 0.25 * D)
+    h = np.empty((t.size, x.size))
+    for k, tk in enumerate(t):
+        slope = np.where(x < c * tk, math.tan(math.radians(theta_end_deg)),
+                         math.tan(math.radians(theta0_deg)))
+        h[k] = np.concatenate([[0.0], np.cumsum(0.5 * (slope[1:] + slope[:-1]) * np.diff(x))])
+    return x, h + noise_d * D * rng.standard_normal(h.shape)
+
+
+def test_front_threshold_is_the_piles_own_final_slope():
+    """A DEM pile that relaxes from 22° to 17°, below the calibration's θ_n = 21.5°: the
+    front halfway to its own final slope runs at the speed it was made with; halfway to
+    θ_n (0.25° below θ0, within the smoothed slope's noise) the noise counts as relaxed
+    columns from the first frame on, and the front's rise, and its speed, come out
+    0.55-0.61 of the true one."""
+    rng = np.random.default_rng(7)
+    L, c = 100 * D, 0.4 * math.sqrt(G * D)
+    t = np.arange(0.0, 1.2 * L / c, 0.5 * TAU)   # avalanche.flow_record_interval
+    x, h = _relaxing_pile(22.0, 17.0, c, L, t, rng, noise_d=0.3)
+    hs = ca.running_median(h, t, x, ca.SMOOTH_TAU * TAU, ca.SMOOTH_X_D * D)
+    sel = (x >= 0.1 * L) & (x <= 0.9 * L)
+    xs, hs = x[sel], hs[:, sel]
+    span = ca.FRONT_SPAN_D * D
+    theta0 = ca.initial_angle(xs, hs[0], L)
+    mid = ca.front_threshold(xs, hs[-1], L, theta0, math.radians(21.5))
+    assert math.degrees(mid) == pytest.approx(19.5, abs=0.3)
+    speed, _, _ = ca.front_speed(t, ca.front_positions(hs, xs, mid, span)[0])
+    assert speed == pytest.approx(c, rel=0.05)   # 0.987-1.006 c over the seeds 0-7
+    old, _, _ = ca.front_speed(t, ca.front_positions(
+        hs, xs, 0.5 * (theta0 + math.radians(21.5)), span)[0])
+    assert old is None or abs(old / c - 1) > 0.3

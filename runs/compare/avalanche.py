@@ -251,11 +251,13 @@ def rmax_straight_slope(*, L, dtheta, Gamma, v_up, c):
     return (math.sqrt(c * c + 2.0 * E * Gamma * L) - c) / Gamma
 
 
-def _final_angle(x, h, L):
-    """The slope angle (rad) of ``h`` (the last frame) as :func:`initial_angle`; NaN when
-    fewer than 3 columns are finite."""
-    ok = np.isfinite(h)
-    return initial_angle(x[ok], h[ok], L) if ok.sum() >= 3 else float("nan")
+def front_threshold(x, h_last, L, theta0, theta_n):
+    """The slope (rad) below which a column counts as relaxed: halfway from θ0 to the
+    final slope, that of the least-squares line through the last frame ``h_last`` (as
+    :func:`initial_angle`); θ_n in its place when fewer than 3 columns are finite."""
+    ok = np.isfinite(h_last)
+    final = initial_angle(x[ok], h_last[ok], L) if ok.sum() >= 3 else theta_n
+    return 0.5 * (theta0 + final)
 
 
 def initial_angle(x, h, L):
@@ -367,9 +369,8 @@ def compare(cg_dir, cont_dir, cal_file, out_dir, *, scene=None):
     # each front is where its own slope has fallen halfway from θ0 to its own final
     # slope: the DEM's pile stops below the calibration's θ_n (or above it), so a
     # threshold from θ_n can sit at the DEM's θ0 and count its noise as a front
-    final_dem, final_mod = (_final_angle(x, f[-1], L) for f in (hs_dem, hs_mod))
-    theta_mid_dem = 0.5 * (theta0 + (final_dem if math.isfinite(final_dem) else theta_n))
-    theta_mid_mod = 0.5 * (theta0 + (final_mod if math.isfinite(final_mod) else theta_n))
+    theta_mid_dem, theta_mid_mod = (front_threshold(x, f[-1], L, theta0, theta_n)
+                                    for f in (hs_dem, hs_mod))
     span = min(FRONT_SPAN_D * d, (hi - lo) / 3)
     xf_dem, _ = front_positions(hs_dem, x, theta_mid_dem, span)
     xf_mod, _ = front_positions(hs_mod, x, theta_mid_mod, span)
