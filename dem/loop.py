@@ -512,6 +512,10 @@ def simulate(scene, out, *, force=False, progress=None, resume=False) -> Simulat
     """
     if not isinstance(scene, Scene):
         scene = load_scene(scene)
+    if scene.engine.name == "lammps":       # the second engine (dem.lammps_engine)
+        from dem import lammps_engine
+        return lammps_engine.simulate(scene, out, force=force, progress=progress, resume=resume,
+                                      versions=versions(), result=SimulationResult)
     out = Path(out)
     traj_path, ck_path = out / "trajectory.h5", out / checkpoint.FILENAME
     if resume and ck_path.exists():

@@ -194,7 +194,20 @@ class Skips:
 
 @dataclasses.dataclass(frozen=True)
 class Engine:
-    """``[engine]``: every Pymunk knob, in grain units (d, τ = √(d/g), √(g·d))."""
+    """``[engine]``: which DEM engine, and its knobs, in grain units (d, τ = √(d/g), √(g·d)).
+
+    ``name = "pymunk"`` (rigid contacts, Chipmunk's impulse solver) uses the keys
+    from ``dt`` on; ``name = "lammps"`` (soft spheres, LAMMPS' GRANULAR package,
+    ``pip install -e '.[lammps]'``; :mod:`dem.lammps_engine`) uses ``stiffness``,
+    ``contact_steps`` and ``damping`` and takes its time step from the contact time.
+    """
+    name: str = _f("pymunk", choices=("pymunk", "lammps"), doc="DEM engine")
+    stiffness: float = _f(
+        3000.0, lo=1.0, hi=1e9, doc="lammps: normal spring constant k_n (ρ·d²·g: force per "
+        "overlap in grain units; a bead of diameter d has mass π/6 ρ·d³); 3000 gives a mean "
+        "grain-grain overlap of 1.19e-3 d in drum-small, Pymunk's default knobs 1.27e-3 d")
+    contact_steps: int = _f(50, lo=10, hi=10000,
+                            doc="lammps: time steps per contact time of the lightest pair")
     dt: float = _f(0.02, lo=0.0, lo_open=True, hi=1.0, doc="time step (τ)")
     iterations: int = _f(10, lo=1, hi=1000, doc="solver iterations per step")
     collision_slop: float = _f(0.01, lo=0.0, hi=0.5, doc="allowed overlap (d)")

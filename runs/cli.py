@@ -19,6 +19,7 @@ from runs.argcheck import Parser, missing_dirs, remove_if_empty
 #: Modules that add a sub-command (each defines ``register(subparsers)``).
 COMMANDS = [
     "runs.cmd_simulate",
+    "runs.cmd_import",
     "runs.cmd_coarse_grain",
     "runs.cmd_continuum",
     "runs.cmd_export",

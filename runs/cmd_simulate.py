@@ -10,7 +10,7 @@ from runs.argcheck import check_out_dir
 def register(subparsers):
     p = subparsers.add_parser(
         "simulate", help="run a DEM scene (drum, heap, avalanche) and write DIR/trajectory.h5",
-        description="Run a DEM scene with Pymunk and write DIR/trajectory.h5 (H5MD 1.1) and "
+        description="Run a DEM scene with Pymunk (or LAMMPS: --engine lammps) and write DIR/trajectory.h5 (H5MD 1.1) and "
                     "DIR/summary.json. SCENE is a TOML file or the name of a bundled scene "
                     "(drum, heap, avalanche, and their -small variants). A run writes "
                     "DIR/checkpoint.pickle every run.checkpoint_interval; a killed run goes on "
@@ -27,6 +27,9 @@ def register(subparsers):
     p.add_argument("--force", action="store_true",
                    help="start again over an existing trajectory or checkpoint")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--engine", choices=("pymunk", "lammps"),
+                   help="the DEM engine, instead of the scene's engine.name: pymunk (rigid "
+                        "contacts) or lammps (soft spheres; pip install -e '.[lammps]')")
     p.set_defaults(func=run)
 
 
@@ -36,6 +39,7 @@ def run(args):
     import dem
     from dem.errors import SceneError
 
+    scene = None
     given = [x for x in (args.scene, args.from_trajectory, args.resume) if x is not None]
     if len(given) != 1:
         raise SceneError("give one of SCENE, --from TRAJECTORY or --resume DIR")
@@ -62,6 +66,17 @@ def run(args):
                   file=sys.stderr)
     elif args.scene is not None:
         scene = scene_path(args.scene)
+    if args.engine is not None:
+        if args.resume is not None:
+            raise SceneError("--resume DIR goes on with the engine of its run: leave out --engine")
+        if not isinstance(scene, dem.Scene):
+            scene = dem.load_scene(scene)
+        if scene.engine.name != args.engine:
+            scene = scene.replace(engine={"name": args.engine})
+    if scene is not None and getattr(getattr(scene, "engine", None), "name", None) == "lammps":
+        from dem.lammps_engine import require_lammps
+
+        require_lammps(scene.path or "<scene>")   # one line, before the output directory is made
     progress = False if args.no_progress else None
     try:
         if args.resume is not None:

@@ -1,0 +1,222 @@
+"""The LAMMPS engine (dem.lammps_engine): its contact law, and a drum through the coarse-graining.
+
+The head-on collision is compared with the exact damped linear spring: restitution
+e and contact time t_c = π / (ω₀ √(1 − ζ²)), ω₀ = √(k_n/m_eff), ζ = −ln e / √(π² +
+ln² e). LAMMPS' velocity Verlet evaluates the dashpot with the half-step velocity,
+a first-order error in the step: at 50 steps per contact it was measured at +1.4 %
+on e and −0.68 % on t_c, halved at 100 steps (+0.69 %, −0.33 %). The tests ask for
+that order: errors below 2 % and 1 % at the default 50 steps, a ratio of the errors
+at 50 and 100 steps between 1.8 and 2.2, and the Richardson extrapolation 2·x(100)
+− x(50) within 1e-3 of the exact value (the remaining second-order error of Verlet
+for a harmonic oscillator is (ω₀·dt)²/24 = 1.6e-4 at 50 steps).
+
+Tests that need LAMMPS are skipped when the extra is not installed
+(``pip install -e '.[lammps]'``; ``.ci/run`` installs it).
+"""
+from __future__ import annotations
+
+import ctypes
+import importlib.util
+import math
+
+import numpy as np
+import pytest
+
+from dem.errors import SceneError
+from dem.scene import load_scene, parse_scene
+from tests.conftest import SCENES
+
+HAVE_LAMMPS = all(importlib.util.find_spec(m) is not None for m in ("lammps", "mpi4py"))
+needs_lammps = pytest.mark.skipif(
+    not HAVE_LAMMPS, reason="the lammps extra is not installed (pip install -e '.[lammps]')")
+
+
+def collide(scene, steps, kinds=(1, 1), radii=(0.5, 0.5), v0=1.0):
+    """Two spheres touching at t = 0, approaching at 2·v0; returns (e, contact time, exact t_c, e)."""
+    from dem import lammps_engine as le
+
+    scene = scene.replace(engine={"name": "lammps", "contact_steps": steps})
+    m = le.bead_mass(np.array(radii))
+    if kinds[1] == 2:
+        m[1] *= le.WALL_MASS_FACTOR
+    meff = m[0] * m[1] / (m[0] + m[1])
+    e_exact = scene.grains.restitution if kinds[1] == 1 else scene.walls.restitution
+    tc = le.contact_time(scene.engine.stiffness, meff, e_exact)
+    dt = tc / steps
+    lmp = le.Lammps(scene, dt, ((-5.0, 5.0), (-5.0, 5.0)))
+    try:
+        lmp.create(np.array([[-radii[0], 0.0]]), np.array(radii[:1]), m[:1], kinds[0])
+        lmp.create(np.array([[radii[1], 0.0]]), np.array(radii[1:]), m[1:], kinds[1])
+        lmp.contacts()
+        if kinds[1] == 2:
+            lmp.commands("fix integrate_wall wall nve/sphere")   # a free (very heavy) sphere
+        lmp.lmp.scatter_atoms("v", 1, 3, (ctypes.c_double * 6)(v0, 0, 0, -v0, 0, 0))
+        prev = 0.0
+        for k in range(1, 10 * steps):
+            lmp.run(1)
+            x, _, _ = lmp.state()
+            ov = radii[0] + radii[1] - (x[1, 0] - x[0, 0])
+            if ov < 0:          # separated during this step: interpolate the crossing
+                t_end = (k - 1) * dt + dt * prev / (prev - ov)
+                break
+            prev = ov
+        else:
+            raise AssertionError("the spheres never separated")
+        _, v, w = lmp.state()
+    finally:
+        lmp.close()
+    assert np.allclose(w, 0.0) and np.allclose(v[:, 1], 0.0)   # head on: no spin, no shear
+    return (v[1, 0] - v[0, 0]) / (2 * v0), t_end, tc, e_exact
+
+
+@needs_lammps
+@pytest.mark.parametrize("kinds, radii", [((1, 1), (0.5, 0.5)), ((1, 1), (0.45, 0.55)),
+                                           ((1, 2), (0.5, 0.5))],
+                         ids=["equal grains", "unequal grains", "grain on wall grain"])
+def test_head_on_collision_gives_the_restitution_and_contact_time(kinds, radii):
+    scene = load_scene(SCENES / "drum-small.toml").replace(walls={"restitution": 0.8})
+    errs = {}
+    for steps in (50, 100):
+        e, t, tc, e_exact = collide(scene, steps, kinds, radii)
+        errs[steps] = (e / e_exact - 1, t / tc - 1)
+    (de50, dt50), (de100, dt100) = errs[50], errs[100]
+    assert abs(de50) < 0.02 and abs(dt50) < 0.01
+    assert 1.8 < de50 / de100 < 2.2 and 1.8 < dt50 / dt100 < 2.2
+    assert abs(2 * de100 - de50) < 1e-3 and abs(2 * dt100 - dt50) < 1e-3
+
+
+@needs_lammps
+def test_time_step_is_the_contact_time_over_contact_steps():
+    from dem import lammps_engine as le
+
+    scene = load_scene(SCENES / "drum-small.toml").replace(
+        engine={"name": "lammps", "stiffness": 1e4, "contact_steps": 40})
+    m = le.bead_mass(0.5 * scene.grains.size_min)
+    zeta = le.damping_ratio(0.5)
+    assert math.exp(-zeta * math.pi / math.sqrt(1 - zeta * zeta)) == pytest.approx(0.5, rel=1e-12)
+    tc = math.pi / math.sqrt(1e4 / (m / 2) * (1 - zeta * zeta))
+    dt = le.time_step(scene)
+    # the record interval (1 τ) is a whole number of steps, the step at most t_c / 40
+    steps = scene.run.record_interval / dt
+    assert steps == pytest.approx(round(steps), abs=1e-9)
+    assert tc / 40 * (1 - 1 / steps) <= dt <= tc / 40
+
+
+def test_missing_extra_is_one_line(monkeypatch, tmp_path, capsys):
+    import builtins
+
+    real_import = builtins.__import__
+
+    def no_lammps(name, *args, **kwargs):
+        if name in ("lammps", "mpi4py"):
+            raise ModuleNotFoundError(f"No module named {name!r}")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_lammps)
+    from dem import lammps_engine as le
+    from runs.cli import main
+
+    with pytest.raises(SceneError, match=r"pip install -e '\.\[lammps\]'"):
+        le.require_lammps("x.toml")
+    out = tmp_path / "run"
+    assert main(["simulate", "drum-small", "--engine", "lammps", "-o", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "engine.name = 'lammps'" in err
+    assert not out.exists()
+
+
+def test_lammps_refuses_what_it_cannot_build():
+    from dem import lammps_engine as le
+
+    heap = load_scene(SCENES / "heap-small.toml").replace(engine={"name": "lammps"})
+    with pytest.raises(SceneError, match=r"scene.kind = 'heap' is not built by engine.name"):
+        le.check_scene(heap)
+    drum = load_scene(SCENES / "drum-small.toml")
+    with pytest.raises(SceneError, match=r"grains.restitution = 0 with engine.name = 'lammps'"):
+        le.check_scene(drum.replace(grains={"restitution": 0.0}, walls={"restitution": 0.0}))
+    with pytest.raises(SceneError, match=r"engine.name = 'bullet' is out of range"):
+        parse_scene('[scene]\nkind = "drum"\n[engine]\nname = "bullet"\n', "e.toml")
+
+
+SHORT_DRUM = (SCENES / "drum-small.toml").read_text().replace(
+    "settle_time = 40.0", "settle_time = 8.0").replace(
+    "warmup_time = 150.0", "warmup_time = 4.0").replace(
+    "record_time = 300.0", "record_time = 10.0")
+
+
+@needs_lammps
+@pytest.mark.slow
+def test_lammps_drum_end_to_end_through_coarse_graining(tmp_path):
+    import xarray as xr
+
+    from dem import drum
+    from dem.h5md import TrajectoryReader
+    from runs.cli import main
+
+    path = tmp_path / "drum-short.toml"
+    path.write_text(SHORT_DRUM)
+    out, cg = tmp_path / "dem", tmp_path / "cg"
+    assert main(["simulate", str(path), "--engine", "lammps", "-o", str(out),
+                 "--no-progress"]) == 0
+    traj = out / "trajectory.h5"
+    scene = load_scene(path)
+    pym = drum.build(scene, np.random.default_rng(scene.scene.seed))   # the Pymunk drum
+    with TrajectoryReader(traj) as tr:
+        assert tr.geometry == pytest.approx(pym.geometry)
+        assert tr.parameters["engine"] == "lammps"
+        assert np.array_equal(tr.radius, pym.radius * scene.grains.diameter)  # same draws
+        assert len(tr) == 11
+        omega = tr.geometry["omega"]
+        R = tr.geometry["radius"]
+        speeds = []
+        for i in range(len(tr)):
+            fr = tr.frame(i)
+            x, z = fr.position.T
+            r = np.hypot(x, z)
+            # the bed near the wall, below the centre, turns with the drum (solid rotation)
+            bed = (r > R - 4 * scene.grains.diameter) & (z < -0.5 * R)
+            vt = (x * fr.velocity[:, 1] - z * fr.velocity[:, 0]) / r
+            speeds.append(np.mean(vt[bed] / (omega * r[bed])))
+            assert np.all(r < R)
+    assert np.mean(speeds) == pytest.approx(1.0, abs=0.1)
+    assert main(["coarse-grain", str(traj), "-o", str(cg), "--no-progress"]) == 0
+    with xr.open_dataset(cg / "fields.h5", engine="h5netcdf") as ds:
+        phi = ds["phi_mean"].values
+    # the bed's packing fraction (of disks of the beads' diameters): a dense 2D packing
+    assert 0.70 < np.nanmax(phi) < 0.92
+
+
+def test_import_round_trips_a_trajectory_exactly(tmp_path, capsys):
+    import dem
+    from dem.h5md import TrajectoryReader
+    from dem.lammps_dump import write_dump
+    from runs.cli import main
+    from tests.conftest import TINY_DRUM
+
+    scene_file = tmp_path / "tiny.toml"
+    scene_file.write_text(TINY_DRUM.format(seed=3))
+    dem.simulate(scene_file, tmp_path / "a", progress=False)
+    a = tmp_path / "a" / "trajectory.h5"
+    write_dump(a, tmp_path / "a.dump", units="si")
+    assert main(["import", str(tmp_path / "a.dump"), "--scene", str(scene_file), "--units", "si",
+                 "-o", str(tmp_path / "b")]) == 0
+    with TrajectoryReader(a) as ta, TrajectoryReader(tmp_path / "b" / "trajectory.h5") as tb:
+        assert len(ta) == len(tb) == 11
+        assert tb.geometry == ta.geometry
+        assert np.array_equal(ta.radius, tb.radius) and np.array_equal(ta.mass, tb.mass)
+        assert np.array_equal(ta.times, tb.times) and np.array_equal(ta.steps, tb.steps)
+        for i in range(len(ta)):
+            fa, fb = ta.frame(i), tb.frame(i)
+            for name in ("position", "velocity", "angular_velocity", "id"):
+                assert np.array_equal(getattr(fa, name), getattr(fb, name)), (i, name)
+    # a dump without a needed column: one line naming it, exit 2, nothing written
+    text = (tmp_path / "a.dump").read_text().replace(" omegaz\n", "\n")
+    text = "\n".join(" ".join(line.split()[:-1]) if line[:1].isdigit() and len(line.split()) == 8
+                     else line for line in text.splitlines())
+    (tmp_path / "c.dump").write_text(text)
+    capsys.readouterr()
+    assert main(["import", str(tmp_path / "c.dump"), "--scene", str(scene_file),
+                 "-o", str(tmp_path / "c")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "no column omegaz" in err
+    assert not (tmp_path / "c").exists()
