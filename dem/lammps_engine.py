@@ -41,7 +41,6 @@ The watchdogs check every ``watchdog.check_interval`` × 0.02 τ of simulated ti
 from __future__ import annotations
 
 import ctypes
-import dataclasses
 import math
 import time
 from pathlib import Path
@@ -164,22 +163,29 @@ class Lammps:
     """One LAMMPS instance in grain units, 2D, spheres of two types: grains (1) and wall grains (2).
 
     Atom ids are 1..N: the grains first (slot i has id i + 1), then the wall grains.
+    Made from a box (a new run) or from a LAMMPS restart file (``restart``: the
+    atoms, their contact histories, the groups and the state of ``fix move``);
+    the commands that a restart file does not keep are given again by the caller.
     """
 
-    def __init__(self, scene, dt, box, cmdargs=()):
+    def __init__(self, scene, dt, box=None, restart=None, cmdargs=()):
         lammps = require_lammps(scene.path or "<scene>")
         self.lmp = lammps.lammps(cmdargs=["-log", "none", "-screen", "none", "-nocite",
                                           *cmdargs])
         self.scene, self.dt = scene, dt
         self.n_grains = self.n_wall = 0
         self._fresh = True          # the next run must do its setup (something changed)
-        (xlo, xhi), (ylo, yhi) = box
-        self.commands(
-            "units lj", "dimension 2", "boundary f f p", "atom_style sphere",
-            "atom_modify map array", "comm_modify vel yes",
-            f"neighbor {SKIN!r} bin", "neigh_modify delay 0 every 1 check yes",
-            f"region box block {xlo!r} {xhi!r} {ylo!r} {yhi!r} -0.5 0.5 units box",
-            "create_box 2 box")
+        if restart is not None:
+            self.commands(f'read_restart "{restart}"')
+        else:
+            (xlo, xhi), (ylo, yhi) = box
+            self.commands(
+                "units lj", "dimension 2", "boundary f f p", "atom_style sphere",
+                "atom_modify map array",
+                f"region box block {xlo!r} {xhi!r} {ylo!r} {yhi!r} -0.5 0.5 units box",
+                "create_box 2 box")
+        self.commands("comm_modify vel yes", f"neighbor {SKIN!r} bin",
+                      "neigh_modify delay 0 every 1 check yes")
 
     def contacts(self):
         """The contact model of the scene, the grains' integrator and the plane (grain units)."""
@@ -223,9 +229,8 @@ class Lammps:
 
     def gather(self, name, count):
         N = self.n_grains + self.n_wall
-        data = self.lmp.gather_atoms(name, 1, count)
-        return np.ctypeslib.as_array(data).reshape(N, count) if count > 1 else \
-            np.ctypeslib.as_array(data).copy()
+        data = np.ctypeslib.as_array(self.lmp.gather_atoms(name, 1, count))
+        return data.reshape(N, count) if count > 1 else data.copy()
 
     def state(self):
         """``(position (N, 2), velocity (N, 2), omega_z (N,))`` of every atom, by id."""
@@ -241,9 +246,8 @@ class Lammps:
         self.lmp.command(f"run {int(steps)} pre {pre} post no")
         self._fresh = False
 
-    @property
-    def step(self):
-        return int(self.lmp.get_thermo("step"))
+    def write_restart(self, path):
+        self.lmp.command(f'write_restart "{path}"')
 
     def close(self):
         self.lmp.close()
@@ -277,16 +281,18 @@ class _Watchdog:
                                 f"grains tunnel through the wall; {self.knobs} or {self.stiff}")
 
 
-@dataclasses.dataclass
-class _Phase:
-    name: str
-    duration: float            # τ
-    record: bool = False
-    start: object = None       # callable() or None
-
-
 class _Drum:
-    """The drum of :mod:`dem.drum` in LAMMPS: the same grains, the same ring of wall grains."""
+    """The drum of :mod:`dem.drum` in LAMMPS: the same grains, the same ring of wall grains.
+
+    Everything but the LAMMPS instance is plain data (:meth:`state`), kept by a
+    checkpoint beside the LAMMPS restart file; :meth:`configure` gives the
+    commands a restart file does not keep, for the phase the run is in.
+    """
+
+    #: (name, duration key of [run], records, what starts it)
+    PHASES = (("settle", "settle_time", False, None),
+              ("warm-up", "warmup_time", False, "spin_up"),
+              ("record", "record_time", True, None))
 
     def __init__(self, scene, rng, dt):
         from dem import drum as pdrum
@@ -304,51 +310,67 @@ class _Drum:
         pos = pdrum.fill_positions(rng, R, n, g.size_max)       # the Pymunk drum's draws
         radius = draw_radii(rng, n, g.size_min, g.size_max)
         check_no_overlap(pos, radius)
+        self.scene, self.dt = scene, dt
         self.radius, self.mass = radius, bead_mass(radius)
+        self.all_radius = np.concatenate([radius, np.full(n_wall, rw)])
         self.omega = pdrum.omega(scene)
         self.limit = R + 2 * rw
-        half = R + 2 * w.wall_grain_d + 1.0
-        lmp = self.lmp = Lammps(scene, dt, ((-half, half), (-half, half)))
-        lmp.create(pos, radius, self.mass, 1)
-        wall_r = np.full(n_wall, rw)
-        lmp.create(wall_pos, wall_r, WALL_MASS_FACTOR * float(self.mass.max()) * np.ones(n_wall), 2)
-        self.all_radius = np.concatenate([radius, wall_r])
-        lmp.contacts()
-        lmp.commands("fix gravity grains gravity 1.0 vector 0.0 -1.0 0.0")
         self.damping = scene.engine.damping
-        self.pour_damping = min(self.damping, POUR_DAMPING)
-        self._set_damping(self.pour_damping)
-        phases = [_Phase("settle", r_run.settle_time),
-                  _Phase("warm-up", r_run.warmup_time, start=self.spin_up),
-                  _Phase("record", r_run.record_time, record=True)]
+        self.keep = min(self.damping, POUR_DAMPING)   # the pour's damping until the spin-up
+        self.spinning = False
+        self.phases = [(name, getattr(r_run, key), rec, start)
+                       for name, key, rec, start in self.PHASES]
         if r_run.warmup_time == 0:
-            phases[2].start = self.spin_up
-        self.phases = phases
+            self.phases[2] = ("record", r_run.record_time, True, "spin_up")
         d, tau = g.diameter, scene.tau
         self.geometry = dict(kind="drum", g=r_run.g, d=d, density=g.density, flow_direction=-1,
                              center_x=0.0, center_y=0.0, radius=R * d, omega=self.omega / tau,
                              froude=dr.froude, fill_fraction=dr.fill_fraction,
                              wall_grain_diameter=w.wall_grain_d * d, n_wall_grains=n_wall)
         self.max_speed = scene.watchdog.speed_factor * math.sqrt(2 * 2 * R)
+        half = R + 2 * w.wall_grain_d + 1.0
+        self.lmp = Lammps(scene, dt, box=((-half, half), (-half, half)))
+        self.lmp.create(pos, radius, self.mass, 1)
+        self.lmp.create(wall_pos, np.full(n_wall, rw),
+                        np.full(n_wall, WALL_MASS_FACTOR * float(self.mass.max())), 2)
+        self.configure()
 
-    def _set_damping(self, keep):
-        """Remove the fraction 1 − ``keep`` of each grain's velocity per τ (a force −λ·m·v)."""
+    def state(self):
+        return {k: v for k, v in self.__dict__.items() if k != "lmp"}
+
+    @classmethod
+    def restored(cls, state, restart):
+        self = cls.__new__(cls)
+        self.__dict__.update(state)
+        self.lmp = Lammps(self.scene, self.dt, restart=restart)
+        self.lmp.n_grains, self.lmp.n_wall = len(self.radius), len(self.all_radius) - len(self.radius)
+        self.configure()
+        return self
+
+    def configure(self):
+        self.lmp.contacts()
+        self.lmp.commands("fix gravity grains gravity 1.0 vector 0.0 -1.0 0.0")
+        self._motion()
+
+    def spin_up(self):
+        if self.keep < 1.0:
+            self.lmp.commands("unfix damping")
+        self.keep, self.spinning = self.damping, True
+        self._motion()
+
+    def _motion(self):
+        """The damping of the phase, and the wall's rotation once the drum turns."""
         lmp = self.lmp
-        if getattr(self, "_damped", False):
-            lmp.commands("unfix damping")
-            self._damped = False
-        if keep < 1.0:
-            lam = -math.log(keep)
+        if self.keep < 1.0:
+            # remove the fraction 1 - keep of each grain's velocity per τ: a force -λ·m·v
+            lam = -math.log(self.keep)
             lmp.commands(f"variable damp_x atom -{lam!r}*mass*vx",
                          f"variable damp_y atom -{lam!r}*mass*vy",
                          "fix damping grains addforce v_damp_x v_damp_y 0.0")
-            self._damped = True
-
-    def spin_up(self):
-        self._set_damping(self.damping)
-        period = 2 * math.pi / self.omega
-        self.lmp.commands(f"fix turn wall move rotate 0.0 0.0 0.0 0.0 0.0 1.0 {period!r} "
-                          "units box")
+        if self.spinning:
+            period = 2 * math.pi / self.omega
+            lmp.commands(f"fix turn wall move rotate 0.0 0.0 0.0 0.0 0.0 1.0 {period!r} "
+                         "units box")
 
     def inside(self, p):
         return p[:, 0] ** 2 + p[:, 1] ** 2 < self.limit * self.limit
@@ -367,113 +389,240 @@ def _parameters(scene, dt, geometry, versions, lmp):
                 geometry=geometry)
 
 
+class _Run:
+    """Steps a LAMMPS drum through its phases, writing frames and checkpoints into ``out``.
+
+    ``st`` is the run's plain state (counters, totals, the trajectory's
+    arguments, the drum's data): with the LAMMPS restart file it names, it is
+    the checkpoint. At each checkpoint the run goes on from LAMMPS restored from
+    the restart file just written, not from the live instance, as the Pymunk
+    engine does: a run resumed from its last checkpoint then retraces what the
+    killed run did.
+    """
+
+    def __init__(self, out, setup, st, versions, result):
+        self.out, self.setup, self.st = Path(out), setup, st
+        self.versions, self.result = versions, result
+        self.traj_path = self.out / "trajectory.h5"
+
+    @classmethod
+    def new(cls, scene, out, setup, versions, result):
+        from dem.h5md import TrajectoryWriter  # noqa: F401  (fail early if h5py is missing)
+
+        d, rho, dt = scene.grains.diameter, scene.grains.density, setup.dt
+        params = _parameters(scene, dt, setup.geometry, versions, setup.lmp)
+        writer_args = dict(
+            radius=setup.radius * d, mass=setup.mass * rho * d**3, fields=scene.run.fields,
+            observables={"kinetic_energy": "J", "grain_count": "1", "max_overlap": "m",
+                         "mean_overlap": "m"},
+            parameters=params, creator_version=params["suite_version"])
+        ci = scene.run.checkpoint_interval
+        st = dict(scene=scene, dt=dt, phase_index=0, in_phase=False, k=0, step=0, n_frames=0,
+                  last_rec=-1, worst=0.0, ov_sum=0.0, ov_n=0, wall_time=0.0, phase_log=[],
+                  phase_start_wall=0.0, writer_args=writer_args, n_checkpoints=0,
+                  checkpoint_steps=max(1, int(round(ci / dt))) if ci > 0 else None,
+                  next_checkpoint=0 if ci > 0 else None, restart=None, resumed=False)
+        return cls(out, setup, st, versions, result)
+
+    @classmethod
+    def restored(cls, out, st, versions, result):
+        from dem.errors import CheckpointError
+
+        restart = Path(out) / st["restart"]
+        if not restart.exists():
+            raise CheckpointError(f"{restart}: missing; the checkpoint of {out} needs this "
+                                  "LAMMPS restart file to go on")
+        st = dict(st, resumed=True)
+        return cls(out, _Drum.restored(st["drum"], restart), st, versions, result)
+
+    def wall(self):
+        return self.st["wall_time"] + time.perf_counter() - self.t_session
+
+    def look(self):
+        st, setup = self.st, self.setup
+        n = len(setup.radius)
+        x, v, w = setup.lmp.state()
+        ov = grain_overlaps(x, setup.all_radius, n)
+        big = float(ov.max()) if ov.size else 0.0
+        st["worst"] = max(st["worst"], big)
+        self.watchdog.check(x[:n], v[:n], big, st["step"] * st["dt"])
+        return x[:n], v[:n], w[:n], big, float(ov.mean()) if ov.size else 0.0
+
+    def write_frame(self):
+        st, setup = self.st, self.setup
+        scene = st["scene"]
+        d, tau, rho = scene.grains.diameter, scene.tau, scene.grains.density
+        V, M = math.sqrt(scene.run.g * d), rho * d**3
+        pos, vel, ang, big, mean = self.look()
+        st["ov_sum"] += mean
+        st["ov_n"] += 1
+        inertia = 0.4 * setup.mass * setup.radius**2          # (2/5)·m·r², as nve/sphere
+        ke = 0.5 * float(np.sum(setup.mass * np.sum(vel * vel, axis=1))
+                         + np.sum(inertia * ang * ang))
+        fields = dict(position=pos * d, velocity=vel * V, angular_velocity=ang / tau)
+        self.writer.write_frame(st["step"], st["step"] * st["dt"] * tau,
+                                **{f: fields[f] for f in scene.run.fields},
+                                observables=dict(kinetic_energy=ke * M * V * V,
+                                                 grain_count=float(len(setup.radius)),
+                                                 max_overlap=big * d, mean_overlap=mean * d))
+
+    def checkpoint(self):
+        import os
+
+        from dem import checkpoint
+
+        st = self.st
+        st["wall_time"] = self.wall()
+        self.t_session = time.perf_counter()
+        st["n_frames"] = self.writer.n_frames
+        self.writer.flush()
+        st["next_checkpoint"] = st["step"] + st["checkpoint_steps"]
+        st["n_checkpoints"] += 1
+        t0 = time.perf_counter()
+        old = st["restart"]
+        # a new name for each restart: the checkpoint on disk always names a complete one
+        st["restart"] = f"checkpoint-{st['step']}.lammps"
+        tmp = self.out / f".{st['restart']}.tmp"
+        self.setup.lmp.write_restart(tmp)
+        os.replace(tmp, self.out / st["restart"])
+        st["drum"] = self.setup.state()
+        payload = checkpoint.dumps(st)
+        checkpoint.save(self.out / checkpoint.FILENAME, payload, versions=self.versions,
+                        engine="lammps", lammps_version=str(self.setup.lmp.lmp.version()),
+                        scene_name=st["scene"].name, step=st["step"],
+                        time_tau=st["step"] * st["dt"], frames=st["n_frames"],
+                        restart=st["restart"])
+        if old is not None and old != st["restart"]:
+            (self.out / old).unlink(missing_ok=True)
+        self.setup.lmp.close()
+        self.setup = _Drum.restored(st["drum"], self.out / st["restart"])
+        self.checkpoint_seconds += time.perf_counter() - t0
+
+    def run(self):
+        from dem import checkpoint
+        from dem.atomic import write_json_atomic
+        from dem.h5md import TrajectoryWriter
+
+        st, scene = self.st, self.st["scene"]
+        dt = st["dt"]
+        self.watchdog = _Watchdog(scene, self.setup.max_speed, self.setup.inside, dt)
+        check_steps = max(1, int(round(scene.watchdog.check_interval * CHECK_DT / dt)))
+        rec = max(1, int(round(scene.run.record_interval / dt)))
+        self.t_session = time.perf_counter()
+        self.checkpoint_seconds = 0.0
+        if st["resumed"]:
+            self.writer = TrajectoryWriter.continue_from(self.traj_path, st["n_frames"],
+                                                         **st["writer_args"])
+        else:
+            self.writer = TrajectoryWriter(self.traj_path, **st["writer_args"])
+        interrupted = False
+        try:
+            while st["phase_index"] < len(self.setup.phases):
+                name, duration, record, start = self.setup.phases[st["phase_index"]]
+                if not st["in_phase"]:
+                    if start is not None:
+                        getattr(self.setup, start)()
+                    st.update(in_phase=True, k=0, last_rec=-1, phase_start_wall=self.wall(),
+                              phase_start_step=st["step"])
+                n_steps = int(round(duration / dt))
+                while True:
+                    nc = st["next_checkpoint"]
+                    if nc is not None and st["step"] >= nc:
+                        self.checkpoint()
+                    k = st["k"]
+                    if record and k % rec == 0 and st["last_rec"] != k:
+                        self.write_frame()
+                        st["last_rec"] = k
+                    if k == n_steps:
+                        break
+                    nxt = min(n_steps, k + check_steps)
+                    if record:
+                        nxt = min(nxt, (k // rec + 1) * rec)
+                    if nc is not None:
+                        nxt = min(nxt, k + max(1, st["next_checkpoint"] - st["step"]))
+                    self.setup.lmp.run(nxt - k)
+                    st["step"] += nxt - k
+                    st["k"] = nxt
+                    if not (record and nxt % rec == 0):
+                        self.look()
+                st["phase_log"].append(dict(
+                    name=name, steps=n_steps, time_tau=n_steps * dt, ended_early=False,
+                    wall_time_s=self.wall() - st["phase_start_wall"],
+                    grain_steps=(st["step"] - st["phase_start_step"]) * len(self.setup.radius)))
+                st["phase_index"] += 1
+                st["in_phase"] = False
+        except KeyboardInterrupt:
+            interrupted = True
+            raise
+        finally:
+            wall = self.wall()
+            n = len(self.setup.radius)
+            mean_ov = st["ov_sum"] / st["ov_n"] if st["ov_n"] else 0.0
+            done = st["phase_index"] == len(self.setup.phases)
+            self.writer.close(dict(
+                n_grains=n, steps=st["step"], frames=self.writer.n_frames, wall_time_s=wall,
+                simulated_time_s=st["step"] * dt * scene.tau, interrupted=interrupted,
+                completed=done, max_overlap_d=st["worst"], mean_overlap_d=mean_ov,
+                grain_steps_per_s=st["step"] * n / max(wall, 1e-9),
+                checkpoints=st["n_checkpoints"], engine="lammps"))
+            self.setup.lmp.close()
+        res = self.result(
+            trajectory=self.traj_path, n_grains=n, steps=st["step"], frames=self.writer.n_frames,
+            simulated_time=st["step"] * dt * scene.tau, simulated_time_tau=st["step"] * dt,
+            wall_time=wall, grain_steps_per_second=st["step"] * n / max(wall, 1e-9),
+            wall_time_per_simulated_second=wall / max(st["step"] * dt * scene.tau, 1e-300),
+            max_overlap_d=st["worst"], phases=tuple(st["phase_log"]), inserted=n, removed=0,
+            checkpoints=st["n_checkpoints"], checkpoint_seconds=self.checkpoint_seconds)
+        write_json_atomic(self.out / "summary.json",
+                          dict(res.as_dict(), mean_overlap_d=mean_ov, engine="lammps"))
+        # the run is complete: its checkpoint has nothing left to resume
+        (self.out / checkpoint.FILENAME).unlink(missing_ok=True)
+        if st["restart"] is not None:
+            (self.out / st["restart"]).unlink(missing_ok=True)
+        return res
+
+
 def simulate(scene, out, *, versions, result, force=False, progress=None, resume=False):
     """Run ``scene`` on LAMMPS and write ``out/trajectory.h5`` and ``out/summary.json``.
 
     Called by :func:`dem.loop.simulate` for ``engine.name = "lammps"``, with its
     arguments, the run's ``versions`` (:func:`dem.loop.versions`) and the
-    ``result`` class to return (:class:`dem.loop.SimulationResult`); ``resume``
-    starts again (no checkpoint is written yet by this engine).
+    ``result`` class to return (:class:`dem.loop.SimulationResult`). With
+    ``resume``, a checkpoint of this same scene in ``out`` is gone on from.
+    ``progress`` is accepted for the same signature (no progress bar yet).
     """
-    from dem.atomic import write_json_atomic
-    from dem.h5md import TrajectoryWriter
+    from dem import checkpoint
+    from dem.errors import CheckpointError
     from dem.scene import Scene, load_scene
-
-    SimulationResult = result
 
     if not isinstance(scene, Scene):
         scene = load_scene(scene)
     dt = check_scene(scene)
     require_lammps(scene.path or "<scene>")
     out = Path(out)
-    traj_path = out / "trajectory.h5"
-    if traj_path.exists() and not (force or resume):
-        raise FileExistsError(f"{traj_path} exists (a trajectory); pass --force (force=True) "
-                              "to start again")
-    rng = np.random.default_rng(scene.scene.seed)
-    setup = _Drum(scene, rng, dt)
-    lmp = setup.lmp
+    traj_path, ck_path = out / "trajectory.h5", out / checkpoint.FILENAME
+    if resume and ck_path.exists():
+        try:
+            head, payload = checkpoint.load(ck_path, versions)
+            state = checkpoint.loads(payload) if head.get("engine") == "lammps" else None
+        except CheckpointError:
+            state = None
+        if state is not None and state["scene"] == scene:
+            return _Run.restored(out, state, versions, result).run()
+    if not force:
+        for path, what in ((traj_path, "a trajectory"), (ck_path, "the checkpoint of a run")):
+            if path.exists():
+                raise FileExistsError(
+                    f"{path} exists ({what}); pass --force (force=True) to start again"
+                    + (f", or --resume {out} to continue it" if path == ck_path else ""))
+    setup = _Drum(scene, np.random.default_rng(scene.scene.seed), dt)
     out.mkdir(parents=True, exist_ok=True)
-    watchdog = _Watchdog(scene, setup.max_speed, setup.inside, dt)
-    n = lmp.n_grains
-    d, tau, rho = scene.grains.diameter, scene.tau, scene.grains.density
-    V, M = math.sqrt(scene.run.g * d), rho * d**3
-    params = _parameters(scene, dt, setup.geometry, versions, lmp)
-    writer = TrajectoryWriter(
-        traj_path, radius=setup.radius * d, mass=setup.mass * M, fields=scene.run.fields,
-        observables={"kinetic_energy": "J", "grain_count": "1", "max_overlap": "m",
-                     "mean_overlap": "m"},
-        parameters=params, creator_version=params["suite_version"])
-    inertia_factor = 0.4
-    check_steps = max(1, int(round(scene.watchdog.check_interval * CHECK_DT / dt)))
-    worst = [0.0]
-    overlap_sum = [0.0, 0]
+    ck_path.unlink(missing_ok=True)
+    return _Run.new(scene, out, setup, versions, result).run()
 
-    def look():
-        x, v, w = lmp.state()
-        ov = grain_overlaps(x, setup.all_radius, n)
-        big = float(ov.max()) if ov.size else 0.0
-        worst[0] = max(worst[0], big)
-        watchdog.check(x[:n], v[:n], big, step * dt)
-        return x[:n], v[:n], w[:n], big, float(ov.mean()) if ov.size else 0.0
 
-    t0 = time.perf_counter()
-    step = 0
-    phase_log = []
-    interrupted = False
-    try:
-        for phase in setup.phases:
-            if phase.start is not None:
-                phase.start()
-            n_steps = int(round(phase.duration / dt))
-            rec = max(1, int(round(scene.run.record_interval / dt))) if phase.record else None
-            tp, k = time.perf_counter(), 0
-            while True:
-                if rec is not None and k % rec == 0:
-                    pos, vel, ang, big, mean = look()
-                    overlap_sum[0] += mean
-                    overlap_sum[1] += 1
-                    ke = 0.5 * float(np.sum(setup.mass * np.sum(vel * vel, axis=1))
-                                     + np.sum(inertia_factor * setup.mass * setup.radius**2
-                                              * ang * ang))
-                    fields = dict(position=pos * d, velocity=vel * V, angular_velocity=ang / tau)
-                    writer.write_frame(step, step * dt * tau,
-                                       **{f: fields[f] for f in scene.run.fields},
-                                       observables=dict(kinetic_energy=ke * M * V * V,
-                                                        grain_count=float(n),
-                                                        max_overlap=big * d,
-                                                        mean_overlap=mean * d))
-                if k == n_steps:
-                    break
-                nxt = min(n_steps, k + check_steps)
-                if rec is not None:
-                    nxt = min(nxt, (k // rec + 1) * rec)
-                lmp.run(nxt - k)
-                step += nxt - k
-                k = nxt
-                if rec is None or k % rec != 0:
-                    look()
-            phase_log.append(dict(name=phase.name, steps=n_steps, time_tau=n_steps * dt,
-                                  ended_early=False, wall_time_s=time.perf_counter() - tp,
-                                  grain_steps=n_steps * n))
-    except KeyboardInterrupt:
-        interrupted = True
-        raise
-    finally:
-        wall = time.perf_counter() - t0
-        mean_ov = overlap_sum[0] / overlap_sum[1] if overlap_sum[1] else 0.0
-        writer.close(dict(n_grains=n, steps=step, frames=writer.n_frames, wall_time_s=wall,
-                          simulated_time_s=step * dt * tau, interrupted=interrupted,
-                          completed=len(phase_log) == len(setup.phases), max_overlap_d=worst[0],
-                          mean_overlap_d=mean_ov, grain_steps_per_s=step * n / max(wall, 1e-9),
-                          checkpoints=0, engine="lammps"))
-        lmp.close()
-    res = SimulationResult(
-        trajectory=traj_path, n_grains=n, steps=step, frames=writer.n_frames,
-        simulated_time=step * dt * tau, simulated_time_tau=step * dt, wall_time=wall,
-        grain_steps_per_second=step * n / max(wall, 1e-9),
-        wall_time_per_simulated_second=wall / max(step * dt * tau, 1e-300),
-        max_overlap_d=worst[0], phases=tuple(phase_log), inserted=n, removed=0)
-    write_json_atomic(out / "summary.json", dict(res.as_dict(), mean_overlap_d=mean_ov,
-                                                 engine="lammps"))
-    return res
+def resume(out, payload, *, versions, result):
+    """Go on with the LAMMPS run whose checkpoint (already read and checked) is ``payload``."""
+    from dem import checkpoint
+
+    return _Run.restored(out, checkpoint.loads(payload), versions, result).run()

@@ -553,5 +553,8 @@ def resume(out, *, progress=None) -> SimulationResult:
             raise CheckpointError(f"{out}: the run there is complete; nothing to resume")
         raise CheckpointError(f"{ck_path}: no checkpoint there (the scene has "
                               "run.checkpoint_interval = 0, or no run was started in it)")
-    _, payload = checkpoint.load(ck_path, versions())
+    head, payload = checkpoint.load(ck_path, versions())
+    if head.get("engine") == "lammps":      # a run of the second engine (dem.lammps_engine)
+        from dem import lammps_engine
+        return lammps_engine.resume(out, payload, versions=versions(), result=SimulationResult)
     return _Driver(checkpoint.loads(payload).restored(), out, progress).run()

@@ -220,3 +220,61 @@ def test_import_round_trips_a_trajectory_exactly(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "no column omegaz" in err
     assert not (tmp_path / "c").exists()
+
+
+CHECKPOINTED_DRUM = SHORT_DRUM.replace("settle_time = 8.0", "settle_time = 1.0").replace(
+    "warmup_time = 4.0", "warmup_time = 1.0").replace(
+    "record_time = 10.0", "record_time = 3.0").replace(
+    "checkpoint_interval = 0.0", "checkpoint_interval = 1.0").replace(
+    "[engine]\n", '[engine]\nname = "lammps"\n')
+
+
+@needs_lammps
+@pytest.mark.slow
+def test_killed_lammps_run_resumes_bit_identical(tmp_path):
+    import subprocess
+    import sys
+    import time
+
+    import dem
+    from dem import checkpoint
+    from dem.h5md import TrajectoryReader
+    from tests.conftest import ROOT
+
+    assert "checkpoint_interval = 1.0" in CHECKPOINTED_DRUM
+    scene_file = tmp_path / "drum-ck.toml"
+    scene_file.write_text(CHECKPOINTED_DRUM)
+    ref = tmp_path / "ref"
+    res = dem.simulate(scene_file, ref, progress=False)
+    assert res.checkpoints == 1 + int(res.simulated_time_tau // 1.0 + 1e-9) == 6
+    assert sorted(p.name for p in ref.iterdir()) == ["summary.json", "trajectory.h5"]
+    out = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, "-m", "runs.cli", "simulate", str(scene_file),
+                             "-o", str(out), "--no-progress"], cwd=ROOT,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        try:
+            if checkpoint.read_header(out / checkpoint.FILENAME)["time_tau"] >= 2.0:
+                break
+        except (OSError, ValueError, KeyError):
+            pass
+        time.sleep(0.05)
+    assert proc.poll() is None, "the run ended before the kill"
+    proc.kill()
+    proc.wait()
+    head = checkpoint.read_header(out / checkpoint.FILENAME)
+    assert head["engine"] == "lammps" and (out / head["restart"]).exists()
+    r = subprocess.run([sys.executable, "-m", "runs.cli", "simulate", "--resume", str(out),
+                        "--no-progress"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert sorted(p.name for p in out.iterdir()) == ["summary.json", "trajectory.h5"]
+    with TrajectoryReader(ref / "trajectory.h5") as a, TrajectoryReader(out / "trajectory.h5") as b:
+        assert a.n_frames == b.n_frames == 4
+        np.testing.assert_array_equal(a.steps, b.steps)
+        for name in ("position", "velocity", "angular_velocity"):
+            for i in range(a.n_frames):
+                np.testing.assert_array_equal(a.read(name, i, i + 1), b.read(name, i, i + 1))
+        for name in a.observable_names:
+            np.testing.assert_array_equal(a.observable(name)[1], b.observable(name)[1])
+        assert b.parameters["summary"]["completed"]
