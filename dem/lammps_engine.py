@@ -37,6 +37,13 @@ The model, in grain units (``units lj`` with d = 1, τ = √(d/g) = 1, ρ = 1, g
 
 The watchdogs check every ``watchdog.check_interval`` × 0.02 τ of simulated time
 (the interval of a Pymunk run at its default step) and at every frame.
+
+Checkpoints (``run.checkpoint_interval``) are a LAMMPS restart file
+``checkpoint-STEP.lammps`` (atoms, contact histories, the state of ``fix
+move``) and ``checkpoint.pickle`` (:mod:`dem.checkpoint`: the loop's counters,
+the drum's data, the trajectory's arguments; it names the restart file). The run
+goes on from the restored restart at every checkpoint, so a killed run resumed
+from its last checkpoint is bit-identical to the run that was not killed.
 """
 from __future__ import annotations
 
