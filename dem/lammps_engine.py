@@ -81,6 +81,35 @@ def require_lammps(where="<scene>"):
     return lammps
 
 
+def mpi_world():
+    """``(rank, size)`` of this process in MPI_COMM_WORLD (``(0, 1)`` outside ``mpiexec``)."""
+    from mpi4py import MPI
+
+    return MPI.COMM_WORLD.Get_rank(), MPI.COMM_WORLD.Get_size()
+
+
+def _barrier():
+    from mpi4py import MPI
+
+    MPI.COMM_WORLD.Barrier()
+
+
+class _NoWriter:
+    """What the ranks other than 0 have instead of the trajectory writer: a frame counter."""
+
+    def __init__(self, n_frames=0):
+        self.n_frames = n_frames
+
+    def write_frame(self, *args, **kwargs):
+        self.n_frames += 1
+
+    def flush(self):
+        pass
+
+    def close(self, summary=None):
+        pass
+
+
 def damping_ratio(e):
     """Damping ratio ζ of the linear spring-dashpot whose head-on restitution is ``e``."""
     if e >= 1.0:
@@ -391,6 +420,7 @@ def _parameters(scene, dt, geometry, versions, lmp):
                 scene_file=str(scene.path), scene_name=scene.name, seed=scene.scene.seed,
                 kind=scene.scene.kind, engine="lammps", lammps_version=str(lmp.lmp.version()),
                 stiffness=eng.stiffness, contact_steps=eng.contact_steps, threads=1,
+                ranks=mpi_world()[1],
                 solver="lammps", dt=dt * scene.tau, dt_tau=dt, tau=scene.tau,
                 checkpoint_interval=scene.run.checkpoint_interval, **versions,
                 geometry=geometry)
@@ -409,6 +439,7 @@ class _Run:
 
     def __init__(self, out, setup, st, versions, result):
         self.out, self.setup, self.st = Path(out), setup, st
+        self.root = mpi_world()[0] == 0     # under mpiexec, rank 0 alone writes files
         self.versions, self.result = versions, result
         self.traj_path = self.out / "trajectory.h5"
 
@@ -486,22 +517,25 @@ class _Run:
         st["next_checkpoint"] = st["step"] + st["checkpoint_steps"]
         st["n_checkpoints"] += 1
         t0 = time.perf_counter()
-        old = st["restart"]
         # a new name for each restart: the checkpoint on disk always names a complete one
         st["restart"] = f"checkpoint-{st['step']}.lammps"
         tmp = self.out / f".{st['restart']}.tmp"
-        self.setup.lmp.write_restart(tmp)
-        os.replace(tmp, self.out / st["restart"])
+        self.setup.lmp.write_restart(tmp)       # every rank: LAMMPS' rank 0 writes the file
         st["drum"] = self.setup.state()
-        payload = checkpoint.dumps(st)
-        checkpoint.save(self.out / checkpoint.FILENAME, payload, versions=self.versions,
-                        engine="lammps", lammps_version=str(self.setup.lmp.lmp.version()),
-                        scene_name=st["scene"].name, step=st["step"],
-                        time_tau=st["step"] * st["dt"], frames=st["n_frames"],
-                        restart=st["restart"])
-        if old is not None and old != st["restart"]:
-            (self.out / old).unlink(missing_ok=True)
+        if self.root:
+            os.replace(tmp, self.out / st["restart"])
+            payload = checkpoint.dumps(st)
+            checkpoint.save(self.out / checkpoint.FILENAME, payload, versions=self.versions,
+                            engine="lammps", lammps_version=str(self.setup.lmp.lmp.version()),
+                            scene_name=st["scene"].name, step=st["step"],
+                            time_tau=st["step"] * st["dt"], frames=st["n_frames"],
+                            restart=st["restart"])
+            # the older restarts (a run killed between the save and this cleanup leaves one)
+            for path in self.out.glob("checkpoint-*.lammps"):
+                if path.name != st["restart"]:
+                    path.unlink(missing_ok=True)
         self.setup.lmp.close()
+        _barrier()                              # the restart is in place for every rank
         self.setup = _Drum.restored(st["drum"], self.out / st["restart"])
         self.checkpoint_seconds += time.perf_counter() - t0
 
@@ -517,7 +551,9 @@ class _Run:
         rec = max(1, int(round(scene.run.record_interval / dt)))
         self.t_session = time.perf_counter()
         self.checkpoint_seconds = 0.0
-        if st["resumed"]:
+        if not self.root:
+            self.writer = _NoWriter(st["n_frames"])
+        elif st["resumed"]:
             self.writer = TrajectoryWriter.continue_from(self.traj_path, st["n_frames"],
                                                          **st["writer_args"])
         else:
@@ -580,12 +616,14 @@ class _Run:
             wall_time_per_simulated_second=wall / max(st["step"] * dt * scene.tau, 1e-300),
             max_overlap_d=st["worst"], phases=tuple(st["phase_log"]), inserted=n, removed=0,
             checkpoints=st["n_checkpoints"], checkpoint_seconds=self.checkpoint_seconds)
-        write_json_atomic(self.out / "summary.json",
-                          dict(res.as_dict(), mean_overlap_d=mean_ov, engine="lammps"))
-        # the run is complete: its checkpoint has nothing left to resume
-        (self.out / checkpoint.FILENAME).unlink(missing_ok=True)
-        if st["restart"] is not None:
-            (self.out / st["restart"]).unlink(missing_ok=True)
+        if self.root:
+            write_json_atomic(self.out / "summary.json",
+                              dict(res.as_dict(), mean_overlap_d=mean_ov, engine="lammps"))
+            # the run is complete: its checkpoint has nothing left to resume
+            (self.out / checkpoint.FILENAME).unlink(missing_ok=True)
+            for path in self.out.glob("checkpoint-*.lammps"):
+                path.unlink(missing_ok=True)
+        _barrier()
         return res
 
 
@@ -622,9 +660,14 @@ def simulate(scene, out, *, versions, result, force=False, progress=None, resume
                 raise FileExistsError(
                     f"{path} exists ({what}); pass --force (force=True) to start again"
                     + (f", or --resume {out} to continue it" if path == ck_path else ""))
+    _barrier()                  # every rank has looked before rank 0 writes anything
     setup = _Drum(scene, np.random.default_rng(scene.scene.seed), dt)
-    out.mkdir(parents=True, exist_ok=True)
-    ck_path.unlink(missing_ok=True)
+    if mpi_world()[0] == 0:
+        out.mkdir(parents=True, exist_ok=True)
+        ck_path.unlink(missing_ok=True)
+        for path in out.glob("checkpoint-*.lammps"):     # of the run started again
+            path.unlink()
+    _barrier()
     return _Run.new(scene, out, setup, versions, result).run()
 
 

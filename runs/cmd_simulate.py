@@ -1,10 +1,14 @@
 """``avalanche simulate SCENE -o DIR``: run a DEM scene and write its H5MD trajectory."""
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 from runs import scene_path
-from runs.argcheck import check_out_dir
+from runs.argcheck import check_out_dir, int_range
+
+#: set in the processes that ``--ranks N`` starts under mpiexec
+MPI_CHILD = "AVALANCHE_MPI_CHILD"
 
 
 def register(subparsers):
@@ -30,6 +34,10 @@ def register(subparsers):
     p.add_argument("--engine", choices=("pymunk", "lammps"),
                    help="the DEM engine, instead of the scene's engine.name: pymunk (rigid "
                         "contacts) or lammps (soft spheres; pip install -e '.[lammps]')")
+    p.add_argument("--ranks", type=int_range(1, 4096), default=1, metavar="N",
+                   help="run LAMMPS on N MPI ranks: the command starts itself again under "
+                        "mpiexec -n N (the mpiexec beside this Python, the mpich wheel's, or "
+                        "on PATH); engine lammps only (default: 1, no mpiexec)")
     p.set_defaults(func=run)
 
 
@@ -73,10 +81,19 @@ def run(args):
             scene = dem.load_scene(scene)
         if scene.engine.name != args.engine:
             scene = scene.replace(engine={"name": args.engine})
-    if scene is not None and getattr(getattr(scene, "engine", None), "name", None) == "lammps":
+    if scene is not None and not isinstance(scene, dem.Scene):
+        scene = dem.load_scene(scene)
+    lammps = (scene.engine.name == "lammps" if scene is not None
+              else _checkpoint_engine(out) == "lammps")
+    if lammps:
         from dem.lammps_engine import require_lammps
 
-        require_lammps(scene.path or "<scene>")   # one line, before the output directory is made
+        require_lammps(scene.path if scene is not None else str(out))  # before any output
+    if args.ranks > 1 and not os.environ.get(MPI_CHILD):
+        if not lammps:
+            raise SceneError(f"--ranks {args.ranks} runs LAMMPS under mpiexec: it needs "
+                             "engine.name = 'lammps' (or --engine lammps)")
+        return _under_mpiexec(args)
     progress = False if args.no_progress else None
     try:
         if args.resume is not None:
@@ -87,9 +104,49 @@ def run(args):
         print(f"avalanche simulate: interrupted; {out / 'trajectory.h5'} is closed and reads up "
               f"to its last frame. {_how_to_go_on(out)}", file=sys.stderr)
         return 130
+    if lammps:
+        from dem.lammps_engine import mpi_world
+
+        if mpi_world()[0] != 0:
+            return 0                    # under mpiexec, rank 0 speaks for all
     for line in result.summary_lines():
         print(line)
     return 0
+
+
+def _checkpoint_engine(out):
+    """The engine of the run whose checkpoint is in ``out`` (None when there is none)."""
+    from dem import checkpoint
+
+    try:
+        return checkpoint.read_header(Path(out) / checkpoint.FILENAME).get("engine", "pymunk")
+    except ValueError:
+        return None
+
+
+def _under_mpiexec(args):
+    """Start this command again under ``mpiexec -n N``; its exit status is the command's."""
+    import shutil
+    import subprocess
+    import sys
+
+    from dem.errors import SceneError
+
+    here = str(Path(sys.executable).parent)
+    launcher = shutil.which("mpiexec", path=here + os.pathsep + os.environ.get("PATH", ""))
+    if launcher is None:
+        raise SceneError(f"--ranks {args.ranks}: no mpiexec beside {sys.executable} or on PATH; "
+                         "install the extra: pip install -e '.[lammps]' (the mpich wheel)")
+    argv = [launcher, "-n", str(args.ranks), sys.executable, "-m", "runs.cli", "simulate"]
+    if args.resume is not None:
+        argv += ["--resume", str(args.resume)]
+    else:
+        argv += [args.scene] if args.scene is not None else ["--from", str(args.from_trajectory)]
+        argv += ["-o", str(args.out)]
+    argv += ["--force"] * args.force + ["--no-progress"] * args.no_progress
+    if args.engine is not None:
+        argv += ["--engine", args.engine]
+    return subprocess.call(argv, env=dict(os.environ, **{MPI_CHILD: "1"}))
 
 
 def _how_to_go_on(out):

@@ -278,3 +278,34 @@ def test_killed_lammps_run_resumes_bit_identical(tmp_path):
         for name in a.observable_names:
             np.testing.assert_array_equal(a.observable(name)[1], b.observable(name)[1])
         assert b.parameters["summary"]["completed"]
+
+
+@needs_lammps
+@pytest.mark.slow
+def test_two_ranks_give_the_one_rank_run_to_rounding(tmp_path, capsys):
+    import dem
+    from dem.h5md import TrajectoryReader
+    from runs.cli import main
+
+    path = tmp_path / "drum-2.toml"
+    path.write_text(CHECKPOINTED_DRUM.replace("record_time = 3.0", "record_time = 2.0")
+                    .replace("checkpoint_interval = 1.0", "checkpoint_interval = 0.0"))
+    dem.simulate(path, tmp_path / "one", progress=False)
+    capsys.readouterr()
+    assert main(["simulate", str(path), "--ranks", "2", "-o", str(tmp_path / "two"),
+                 "--no-progress"]) == 0
+    with TrajectoryReader(tmp_path / "one" / "trajectory.h5") as a, \
+            TrajectoryReader(tmp_path / "two" / "trajectory.h5") as b:
+        assert (a.parameters["ranks"], b.parameters["ranks"]) == (1, 2)
+        assert a.n_frames == b.n_frames == 3 and b.parameters["summary"]["completed"]
+        np.testing.assert_array_equal(a.steps, b.steps)
+        # two ranks sum the forces in another order: the runs part by rounding errors
+        # (3e-9 d after 22 τ of drum-small, measured); 1e-6 d leaves a wide margin
+        for i in range(a.n_frames):
+            diff = np.abs(a.read("position", i, i + 1) - b.read("position", i, i + 1)).max()
+            assert diff / a.geometry["d"] < 1e-6
+    with pytest.raises(SystemExit):
+        main(["simulate", str(path), "--ranks", "0", "-o", str(tmp_path / "x")])
+    assert main(["simulate", str(SCENES / "drum-small.toml"), "--ranks", "2",
+                 "-o", str(tmp_path / "p")]) == 2
+    assert "needs engine.name = 'lammps'" in capsys.readouterr().err
