@@ -49,6 +49,7 @@ from __future__ import annotations
 
 import ctypes
 import math
+import sys
 import time
 from pathlib import Path
 
@@ -539,7 +540,9 @@ class _Run:
         self.setup = _Drum.restored(st["drum"], self.out / st["restart"])
         self.checkpoint_seconds += time.perf_counter() - t0
 
-    def run(self):
+    def run(self, progress=None):
+        from tqdm import tqdm
+
         from dem import checkpoint
         from dem.atomic import write_json_atomic
         from dem.h5md import TrajectoryWriter
@@ -558,6 +561,13 @@ class _Run:
                                                          **st["writer_args"])
         else:
             self.writer = TrajectoryWriter(self.traj_path, **st["writer_args"])
+        durations = [duration for _, duration, _, _ in self.setup.phases]
+        total = sum(int(round(t / dt)) for t in durations)
+        done_before = sum(int(round(t / dt)) for t in durations[:st["phase_index"]]) + st["k"]
+        bar = tqdm(total=total, initial=done_before, unit="step", desc=scene.name,
+                   dynamic_ncols=True, mininterval=0.5,
+                   disable=not self.root or ((not sys.stderr.isatty()) if progress is None
+                                             else not progress))
         interrupted = False
         try:
             while st["phase_index"] < len(self.setup.phases):
@@ -584,6 +594,7 @@ class _Run:
                     if nc is not None:
                         nxt = min(nxt, k + max(1, st["next_checkpoint"] - st["step"]))
                     self.setup.lmp.run(nxt - k)
+                    bar.update(nxt - k)
                     st["step"] += nxt - k
                     st["k"] = nxt
                     if not (record and nxt % rec == 0):
@@ -598,6 +609,7 @@ class _Run:
             interrupted = True
             raise
         finally:
+            bar.close()
             wall = self.wall()
             n = len(self.setup.radius)
             mean_ov = st["ov_sum"] / st["ov_n"] if st["ov_n"] else 0.0
@@ -634,7 +646,7 @@ def simulate(scene, out, *, versions, result, force=False, progress=None, resume
     arguments, the run's ``versions`` (:func:`dem.loop.versions`) and the
     ``result`` class to return (:class:`dem.loop.SimulationResult`). With
     ``resume``, a checkpoint of this same scene in ``out`` is gone on from.
-    ``progress`` is accepted for the same signature (no progress bar yet).
+    ``progress``: a progress bar (None: only on a terminal).
     """
     from dem import checkpoint
     from dem.errors import CheckpointError
@@ -653,7 +665,7 @@ def simulate(scene, out, *, versions, result, force=False, progress=None, resume
         except CheckpointError:
             state = None
         if state is not None and state["scene"] == scene:
-            return _Run.restored(out, state, versions, result).run()
+            return _Run.restored(out, state, versions, result).run(progress)
     if not force:
         for path, what in ((traj_path, "a trajectory"), (ck_path, "the checkpoint of a run")):
             if path.exists():
@@ -668,11 +680,11 @@ def simulate(scene, out, *, versions, result, force=False, progress=None, resume
         for path in out.glob("checkpoint-*.lammps"):     # of the run started again
             path.unlink()
     _barrier()
-    return _Run.new(scene, out, setup, versions, result).run()
+    return _Run.new(scene, out, setup, versions, result).run(progress)
 
 
-def resume(out, payload, *, versions, result):
+def resume(out, payload, *, versions, result, progress=None):
     """Go on with the LAMMPS run whose checkpoint (already read and checked) is ``payload``."""
     from dem import checkpoint
 
-    return _Run.restored(out, checkpoint.loads(payload), versions, result).run()
+    return _Run.restored(out, checkpoint.loads(payload), versions, result).run(progress)

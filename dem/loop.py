@@ -556,5 +556,6 @@ def resume(out, *, progress=None) -> SimulationResult:
     head, payload = checkpoint.load(ck_path, versions())
     if head.get("engine") == "lammps":      # a run of the second engine (dem.lammps_engine)
         from dem import lammps_engine
-        return lammps_engine.resume(out, payload, versions=versions(), result=SimulationResult)
+        return lammps_engine.resume(out, payload, versions=versions(), result=SimulationResult,
+                                    progress=progress)
     return _Driver(checkpoint.loads(payload).restored(), out, progress).run()
