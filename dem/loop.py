@@ -512,6 +512,10 @@ def simulate(scene, out, *, force=False, progress=None, resume=False) -> Simulat
     """
     if not isinstance(scene, Scene):
         scene = load_scene(scene)
+    if scene.engine.name == "lammps":       # the second engine (dem.lammps_engine)
+        from dem import lammps_engine
+        return lammps_engine.simulate(scene, out, force=force, progress=progress, resume=resume,
+                                      versions=versions(), result=SimulationResult)
     out = Path(out)
     traj_path, ck_path = out / "trajectory.h5", out / checkpoint.FILENAME
     if resume and ck_path.exists():
@@ -549,5 +553,9 @@ def resume(out, *, progress=None) -> SimulationResult:
             raise CheckpointError(f"{out}: the run there is complete; nothing to resume")
         raise CheckpointError(f"{ck_path}: no checkpoint there (the scene has "
                               "run.checkpoint_interval = 0, or no run was started in it)")
-    _, payload = checkpoint.load(ck_path, versions())
+    head, payload = checkpoint.load(ck_path, versions())
+    if head.get("engine") == "lammps":      # a run of the second engine (dem.lammps_engine)
+        from dem import lammps_engine
+        return lammps_engine.resume(out, payload, versions=versions(), result=SimulationResult,
+                                    progress=progress)
     return _Driver(checkpoint.loads(payload).restored(), out, progress).run()

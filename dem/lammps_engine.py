@@ -1,0 +1,690 @@
+"""The LAMMPS engine: the suite's scenes on soft spheres (LAMMPS' GRANULAR package).
+
+A second DEM engine beside Pymunk's rigid contacts, selected by ``[engine] name =
+"lammps"`` and installed with the extra ``pip install -e '.[lammps]'`` (the
+``lammps``, ``mpi4py`` and ``mpich`` wheels). The scene builds the same grains as
+the Pymunk scene (the same random draws: positions, then radii), steps them in
+LAMMPS through its Python module and writes the same ``trajectory.h5`` through
+:class:`dem.h5md.TrajectoryWriter` (same groups, same ``/parameters/geometry``),
+so the coarse-graining, calibration, continuum and comparison stages read it
+unchanged. Only the drum is built so far; the other kinds are refused with a
+one-line error.
+
+The model, in grain units (``units lj`` with d = 1, τ = √(d/g) = 1, ρ = 1, g = 1):
+
+* beads of mass (4/3)π r³ and moment of inertia (2/5)·m·r² (``fix nve/sphere``,
+  as :data:`dem.engine.BEAD_MASS_FACTOR` and :data:`~dem.engine.BEAD_MOMENT_FACTOR`),
+  kept in the plane by ``fix enforce2d`` (``dimension 2``);
+* ``pair_style granular`` with a Hooke normal spring k_n = ``engine.stiffness``
+  (ρ·d²·g), a dashpot set per pair by ``damping coeff_restitution`` to give the
+  scene's restitution e exactly for a head-on collision (damping ratio
+  ζ = −ln e / √(π² + ln² e) of the damped oscillator of reduced mass m_eff), and
+  a tangential spring with history, k_t = (2/7)·k_n, tangential dashpot half the
+  normal one, capped at the Coulomb limit μ·|F_n|; grain-grain pairs get
+  ``grains.friction`` and ``grains.restitution``, grain-wall pairs
+  ``walls.friction`` and ``walls.restitution`` as given (not multiplied as in
+  Pymunk);
+* the contact time of a pair is t_c = π / (ω₀ √(1 − ζ²)), ω₀ = √(k_n/m_eff); the
+  time step is t_c / ``engine.contact_steps`` for the lightest pair (two grains of
+  ``grains.size_min``);
+* the drum's wall is the Pymunk drum's ring of wall grains (type 2), held still
+  while the bed is poured and turned at ω with ``fix move rotate`` from the
+  spin-up on; they are given a mass 10¹² times a grain's, so that a grain-wall
+  pair has the grain's own mass as its reduced mass (to 1e-12);
+* the pour's damping (:data:`dem.engine.POUR_DAMPING`) and ``engine.damping``
+  remove the same fraction of each grain's velocity per τ as Pymunk's space
+  damping, as a force −λ·m·v (λ = −ln damping; spins are not damped).
+
+The watchdogs check every ``watchdog.check_interval`` × 0.02 τ of simulated time
+(the interval of a Pymunk run at its default step) and at every frame.
+
+Checkpoints (``run.checkpoint_interval``) are a LAMMPS restart file
+``checkpoint-STEP.lammps`` (atoms, contact histories, the state of ``fix
+move``) and ``checkpoint.pickle`` (:mod:`dem.checkpoint`: the loop's counters,
+the drum's data, the trajectory's arguments; it names the restart file). The run
+goes on from the restored restart at every checkpoint, so a killed run resumed
+from its last checkpoint is bit-identical to the run that was not killed.
+"""
+from __future__ import annotations
+
+import ctypes
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from dem.errors import SceneError, WatchdogError
+
+#: the wall grains' mass over a grain's: a grain-wall pair's reduced mass is the grain's
+WALL_MASS_FACTOR = 1e12
+#: k_t / k_n of the tangential spring (the ratio of a sphere's tangential and normal
+#: frequencies, 2/7, for no-slip rolling)
+KT_OVER_KN = 2.0 / 7.0
+#: tangential dashpot / normal dashpot (the default ratio of LAMMPS' gran/hooke/history)
+XGAMMA_T = 0.5
+#: simulated time between two watchdog checks, per watchdog.check_interval (τ)
+CHECK_DT = 0.02
+#: neighbour-list skin (d)
+SKIN = 0.1
+KINDS = ("drum",)
+
+
+def require_lammps(where="<scene>"):
+    """Import LAMMPS (MPI first, so that its MPI library is found); one line if it is missing."""
+    try:
+        from mpi4py import MPI  # noqa: F401  (loads libmpi before liblammps)
+        import lammps
+    except ImportError as exc:
+        raise SceneError(f"{where}: engine.name = 'lammps' needs LAMMPS, which is not installed "
+                         f"({exc}); install the extra: pip install -e '.[lammps]'") from None
+    return lammps
+
+
+def mpi_world():
+    """``(rank, size)`` of this process in MPI_COMM_WORLD (``(0, 1)`` outside ``mpiexec``)."""
+    from mpi4py import MPI
+
+    return MPI.COMM_WORLD.Get_rank(), MPI.COMM_WORLD.Get_size()
+
+
+def _barrier():
+    from mpi4py import MPI
+
+    MPI.COMM_WORLD.Barrier()
+
+
+class _NoWriter:
+    """What the ranks other than 0 have instead of the trajectory writer: a frame counter."""
+
+    def __init__(self, n_frames=0):
+        self.n_frames = n_frames
+
+    def write_frame(self, *args, **kwargs):
+        self.n_frames += 1
+
+    def flush(self):
+        pass
+
+    def close(self, summary=None):
+        pass
+
+
+def damping_ratio(e):
+    """Damping ratio ζ of the linear spring-dashpot whose head-on restitution is ``e``."""
+    if e >= 1.0:
+        return 0.0
+    le = math.log(e)
+    return -le / math.sqrt(math.pi**2 + le * le)
+
+
+def contact_time(kn, meff, e):
+    """Duration of a head-on collision of the damped linear spring (τ): π / (ω₀ √(1 − ζ²))."""
+    zeta = damping_ratio(e)
+    return math.pi / (math.sqrt(kn / meff) * math.sqrt(1.0 - zeta * zeta))
+
+
+def bead_mass(radius):
+    from dem.engine import BEAD_MASS_FACTOR
+    return BEAD_MASS_FACTOR * np.asarray(radius, dtype=float) ** 3
+
+
+def time_step(scene):
+    """The time step (τ): the contact time of the lightest pair over ``engine.contact_steps``.
+
+    The lightest pair is two grains of ``grains.size_min`` (reduced mass m/2); a
+    grain against the wall has the grain's own mass, hence a longer contact. The
+    less damped of the two restitutions gives the shorter contact. The step is
+    then shortened (by less than one step per ``run.record_interval``) so that the
+    record interval is a whole number of steps, as in a Pymunk run: the frames
+    fall on the same times.
+    """
+    g, w = scene.grains, scene.walls
+    m = float(bead_mass(0.5 * g.size_min))
+    tc = min(contact_time(scene.engine.stiffness, m / 2, g.restitution),
+             contact_time(scene.engine.stiffness, m, w.restitution))
+    dt = tc / scene.engine.contact_steps
+    interval = scene.run.record_interval
+    return interval / math.ceil(interval / dt * (1 - 1e-12))
+
+
+def check_scene(scene):
+    """Refuse what this engine cannot run, in one line, before any work."""
+    where = scene.path or "<scene>"
+    if scene.scene.kind not in KINDS:
+        raise SceneError(f"{where}: scene.kind = {scene.scene.kind!r} is not built by "
+                         f"engine.name = 'lammps' yet; allowed: {', '.join(map(repr, KINDS))} "
+                         "(or engine.name = 'pymunk')")
+    for key, e in (("grains.restitution", scene.grains.restitution),
+                   ("walls.restitution", scene.walls.restitution)):
+        if e <= 0.0:
+            raise SceneError(f"{where}: {key} = {e:g} with engine.name = 'lammps'; allowed: > 0 "
+                             "(the dashpot of a restitution of 0 is infinite)")
+    if scene.run.stresses:
+        raise SceneError(f"{where}: run.stresses = true is not recorded by engine.name = "
+                         "'lammps' yet; set it to false (or engine.name = 'pymunk')")
+    return time_step(scene)
+
+
+def pair_coeff(kn, e, mu):
+    """The ``pair_coeff`` model of one pair of types (grain units)."""
+    return (f"hooke {kn!r} {e!r} tangential linear_history {KT_OVER_KN * kn!r} {XGAMMA_T!r} "
+            f"{mu!r} damping coeff_restitution")
+
+
+def grain_overlaps(pos, radius, n_grains):
+    """Overlaps (d) of the touching pairs of disks, wall-wall pairs left out.
+
+    ``pos`` (N, 2) and ``radius`` (N,) hold the grains first (``n_grains`` rows)
+    and then the wall grains; rows of NaN are skipped.
+    """
+    from scipy.spatial import cKDTree
+
+    ok = np.isfinite(pos[:, 0])
+    idx = np.flatnonzero(ok)
+    if len(idx) < 2:
+        return np.empty(0)
+    tree = cKDTree(pos[idx])
+    pairs = tree.query_pairs(2.0 * float(np.max(radius[idx])), output_type="ndarray")
+    if not len(pairs):
+        return np.empty(0)
+    a, b = idx[pairs[:, 0]], idx[pairs[:, 1]]
+    keep = (a < n_grains) | (b < n_grains)
+    a, b = a[keep], b[keep]
+    ov = radius[a] + radius[b] - np.linalg.norm(pos[a] - pos[b], axis=1)
+    return ov[ov > 0]
+
+
+class Lammps:
+    """One LAMMPS instance in grain units, 2D, spheres of two types: grains (1) and wall grains (2).
+
+    Atom ids are 1..N: the grains first (slot i has id i + 1), then the wall grains.
+    Made from a box (a new run) or from a LAMMPS restart file (``restart``: the
+    atoms, their contact histories, the groups and the state of ``fix move``);
+    the commands that a restart file does not keep are given again by the caller.
+    """
+
+    def __init__(self, scene, dt, box=None, restart=None, cmdargs=()):
+        lammps = require_lammps(scene.path or "<scene>")
+        self.lmp = lammps.lammps(cmdargs=["-log", "none", "-screen", "none", "-nocite",
+                                          *cmdargs])
+        self.scene, self.dt = scene, dt
+        self.n_grains = self.n_wall = 0
+        self._fresh = True          # the next run must do its setup (something changed)
+        if restart is not None:
+            self.commands(f'read_restart "{restart}"')
+        else:
+            (xlo, xhi), (ylo, yhi) = box
+            self.commands(
+                "units lj", "dimension 2", "boundary f f p", "atom_style sphere",
+                "atom_modify map array",
+                f"region box block {xlo!r} {xhi!r} {ylo!r} {yhi!r} -0.5 0.5 units box",
+                "create_box 2 box")
+        self.commands("comm_modify vel yes", f"neighbor {SKIN!r} bin",
+                      "neigh_modify delay 0 every 1 check yes")
+
+    def contacts(self):
+        """The contact model of the scene, the grains' integrator and the plane (grain units)."""
+        g, w, kn = self.scene.grains, self.scene.walls, self.scene.engine.stiffness
+        self.commands(
+            "pair_style granular",
+            f"pair_coeff 1 1 {pair_coeff(kn, g.restitution, g.friction)}",
+            f"pair_coeff 1 2 {pair_coeff(kn, w.restitution, w.friction)}",
+            f"pair_coeff 2 2 {pair_coeff(kn, w.restitution, w.friction)}",
+            "neigh_modify exclude type 2 2",
+            "group grains type 1", "group wall type 2",
+            "fix integrate grains nve/sphere",
+            "fix plane all enforce2d",
+            f"timestep {self.dt!r}")
+
+    def commands(self, *lines):
+        for line in lines:
+            self.lmp.command(line)
+        self._fresh = True
+
+    def create(self, pos, radius, mass, kind):
+        """Add atoms of type ``kind`` (1 grains, 2 wall grains) at rest; grains must come first."""
+        n0 = self.n_grains + self.n_wall
+        n = len(radius)
+        ids = list(range(n0 + 1, n0 + n + 1))
+        x = np.zeros((n, 3))
+        x[:, :2] = pos
+        made = self.lmp.create_atoms(n, ids, [kind] * n, x.ravel().tolist())
+        if made != n:
+            raise RuntimeError(f"LAMMPS created {made} of {n} atoms")
+        if kind == 1:
+            self.n_grains += n
+        else:
+            self.n_wall += n
+        self._radius = np.concatenate([getattr(self, "_radius", np.empty(0)), radius])
+        self._mass = np.concatenate([getattr(self, "_mass", np.empty(0)), mass])
+        N = len(self._radius)
+        self.lmp.scatter_atoms("radius", 1, 1, (ctypes.c_double * N)(*self._radius))
+        self.lmp.scatter_atoms("rmass", 1, 1, (ctypes.c_double * N)(*self._mass))
+        self._fresh = True
+
+    def gather(self, name, count):
+        N = self.n_grains + self.n_wall
+        data = np.ctypeslib.as_array(self.lmp.gather_atoms(name, 1, count))
+        return data.reshape(N, count) if count > 1 else data.copy()
+
+    def state(self):
+        """``(position (N, 2), velocity (N, 2), omega_z (N,))`` of every atom, by id."""
+        x = self.gather("x", 3)[:, :2].copy()
+        v = self.gather("v", 3)[:, :2].copy()
+        w = self.gather("omega", 3)[:, 2].copy()
+        return x, v, w
+
+    def run(self, steps):
+        if steps <= 0:
+            return
+        pre = "yes" if self._fresh else "no"
+        self.lmp.command(f"run {int(steps)} pre {pre} post no")
+        self._fresh = False
+
+    def write_restart(self, path):
+        self.lmp.command(f'write_restart "{path}"')
+
+    def close(self):
+        self.lmp.close()
+
+
+class _Watchdog:
+    """The Pymunk engine's watchdogs with the knobs of this one (one line each)."""
+
+    def __init__(self, scene, max_speed, inside, dt):
+        self.max_overlap, self.max_speed, self.inside = scene.watchdog.max_overlap, max_speed, inside
+        self.knobs = (f"raise engine.contact_steps (now {scene.engine.contact_steps}; "
+                      f"dt = {dt:.3g} τ)")
+        self.stiff = f"raise engine.stiffness (now {scene.engine.stiffness:g} ρ·d²·g)"
+
+    def check(self, pos, vel, overlap, t):
+        if not np.all(np.isfinite(pos)) or not np.all(np.isfinite(vel)):
+            raise WatchdogError(f"t = {t:.4g} τ: grain positions are not finite: the integration "
+                                f"blew up; {self.knobs}")
+        vmax = float(np.sqrt((vel * vel).sum(axis=1)).max()) if len(vel) else 0.0
+        if vmax > self.max_speed:
+            raise WatchdogError(f"t = {t:.4g} τ: a grain moves at {vmax:.3g} √(gd), faster than "
+                                f"free fall allows ({self.max_speed:.3g}): the kinetic energy "
+                                f"exploded; {self.knobs}")
+        if overlap > self.max_overlap:
+            raise WatchdogError(f"t = {t:.4g} τ: grains overlap by {overlap:.3g} d (> "
+                                f"watchdog.max_overlap = {self.max_overlap:g} d): the contacts "
+                                f"are too soft; {self.stiff}")
+        out = ~self.inside(pos)
+        if out.any():
+            raise WatchdogError(f"t = {t:.4g} τ: {int(out.sum())} grain(s) left the container: "
+                                f"grains tunnel through the wall; {self.knobs} or {self.stiff}")
+
+
+class _Drum:
+    """The drum of :mod:`dem.drum` in LAMMPS: the same grains, the same ring of wall grains.
+
+    Everything but the LAMMPS instance is plain data (:meth:`state`), kept by a
+    checkpoint beside the LAMMPS restart file; :meth:`configure` gives the
+    commands a restart file does not keep, for the phase the run is in.
+    """
+
+    #: (name, duration key of [run], records, what starts it)
+    PHASES = (("settle", "settle_time", False, None),
+              ("warm-up", "warmup_time", False, "spin_up"),
+              ("record", "record_time", True, None))
+
+    def __init__(self, scene, rng, dt):
+        from dem import drum as pdrum
+        from dem.engine import POUR_DAMPING, check_no_overlap, draw_radii
+        from dem.scene import check_drum_holds, estimate_grain_count
+
+        g, dr, w, r_run = scene.grains, scene.drum, scene.walls, scene.run
+        R = dr.diameter_d / 2
+        rw = w.wall_grain_d / 2
+        n_wall = int(math.floor(2 * math.pi * (R + rw) / (2 * rw)))
+        a = 2 * math.pi * np.arange(n_wall) / n_wall
+        wall_pos = (R + rw) * np.column_stack([np.cos(a), np.sin(a)])
+        check_drum_holds(scene, scene.path)
+        n = estimate_grain_count(scene)
+        pos = pdrum.fill_positions(rng, R, n, g.size_max)       # the Pymunk drum's draws
+        radius = draw_radii(rng, n, g.size_min, g.size_max)
+        check_no_overlap(pos, radius)
+        self.scene, self.dt = scene, dt
+        self.radius, self.mass = radius, bead_mass(radius)
+        self.all_radius = np.concatenate([radius, np.full(n_wall, rw)])
+        self.omega = pdrum.omega(scene)
+        self.limit = R + 2 * rw
+        self.damping = scene.engine.damping
+        self.keep = min(self.damping, POUR_DAMPING)   # the pour's damping until the spin-up
+        self.spinning = False
+        self.phases = [(name, getattr(r_run, key), rec, start)
+                       for name, key, rec, start in self.PHASES]
+        if r_run.warmup_time == 0:
+            self.phases[2] = ("record", r_run.record_time, True, "spin_up")
+        d, tau = g.diameter, scene.tau
+        self.geometry = dict(kind="drum", g=r_run.g, d=d, density=g.density, flow_direction=-1,
+                             center_x=0.0, center_y=0.0, radius=R * d, omega=self.omega / tau,
+                             froude=dr.froude, fill_fraction=dr.fill_fraction,
+                             wall_grain_diameter=w.wall_grain_d * d, n_wall_grains=n_wall)
+        self.max_speed = scene.watchdog.speed_factor * math.sqrt(2 * 2 * R)
+        half = R + 2 * w.wall_grain_d + 1.0
+        self.lmp = Lammps(scene, dt, box=((-half, half), (-half, half)))
+        self.lmp.create(pos, radius, self.mass, 1)
+        self.lmp.create(wall_pos, np.full(n_wall, rw),
+                        np.full(n_wall, WALL_MASS_FACTOR * float(self.mass.max())), 2)
+        self.configure()
+
+    def state(self):
+        return {k: v for k, v in self.__dict__.items() if k != "lmp"}
+
+    @classmethod
+    def restored(cls, state, restart):
+        self = cls.__new__(cls)
+        self.__dict__.update(state)
+        self.lmp = Lammps(self.scene, self.dt, restart=restart)
+        self.lmp.n_grains, self.lmp.n_wall = len(self.radius), len(self.all_radius) - len(self.radius)
+        self.configure()
+        return self
+
+    def configure(self):
+        self.lmp.contacts()
+        self.lmp.commands("fix gravity grains gravity 1.0 vector 0.0 -1.0 0.0")
+        self._motion()
+
+    def spin_up(self):
+        if self.keep < 1.0:
+            self.lmp.commands("unfix damping")
+        self.keep, self.spinning = self.damping, True
+        self._motion()
+
+    def _motion(self):
+        """The damping of the phase, and the wall's rotation once the drum turns."""
+        lmp = self.lmp
+        if self.keep < 1.0:
+            # remove the fraction 1 - keep of each grain's velocity per τ: a force -λ·m·v
+            lam = -math.log(self.keep)
+            lmp.commands(f"variable damp_x atom -{lam!r}*mass*vx",
+                         f"variable damp_y atom -{lam!r}*mass*vy",
+                         "fix damping grains addforce v_damp_x v_damp_y 0.0")
+        if self.spinning:
+            period = 2 * math.pi / self.omega
+            lmp.commands(f"fix turn wall move rotate 0.0 0.0 0.0 0.0 0.0 1.0 {period!r} "
+                         "units box")
+
+    def inside(self, p):
+        return p[:, 0] ** 2 + p[:, 1] ** 2 < self.limit * self.limit
+
+
+def _parameters(scene, dt, geometry, versions, lmp):
+    from dem.atomic import dumps_json
+
+    eng = scene.engine
+    return dict(scene_text=scene.text, scene_changes=dumps_json(scene.changes),
+                scene_file=str(scene.path), scene_name=scene.name, seed=scene.scene.seed,
+                kind=scene.scene.kind, engine="lammps", lammps_version=str(lmp.lmp.version()),
+                stiffness=eng.stiffness, contact_steps=eng.contact_steps, threads=1,
+                ranks=mpi_world()[1],
+                solver="lammps", dt=dt * scene.tau, dt_tau=dt, tau=scene.tau,
+                checkpoint_interval=scene.run.checkpoint_interval, **versions,
+                geometry=geometry)
+
+
+class _Run:
+    """Steps a LAMMPS drum through its phases, writing frames and checkpoints into ``out``.
+
+    ``st`` is the run's plain state (counters, totals, the trajectory's
+    arguments, the drum's data): with the LAMMPS restart file it names, it is
+    the checkpoint. At each checkpoint the run goes on from LAMMPS restored from
+    the restart file just written, not from the live instance, as the Pymunk
+    engine does: a run resumed from its last checkpoint then retraces what the
+    killed run did.
+    """
+
+    def __init__(self, out, setup, st, versions, result):
+        self.out, self.setup, self.st = Path(out), setup, st
+        self.root = mpi_world()[0] == 0     # under mpiexec, rank 0 alone writes files
+        self.versions, self.result = versions, result
+        self.traj_path = self.out / "trajectory.h5"
+
+    @classmethod
+    def new(cls, scene, out, setup, versions, result):
+        from dem.h5md import TrajectoryWriter  # noqa: F401  (fail early if h5py is missing)
+
+        d, rho, dt = scene.grains.diameter, scene.grains.density, setup.dt
+        params = _parameters(scene, dt, setup.geometry, versions, setup.lmp)
+        writer_args = dict(
+            radius=setup.radius * d, mass=setup.mass * rho * d**3, fields=scene.run.fields,
+            observables={"kinetic_energy": "J", "grain_count": "1", "max_overlap": "m",
+                         "mean_overlap": "m"},
+            parameters=params, creator_version=params["suite_version"])
+        ci = scene.run.checkpoint_interval
+        st = dict(scene=scene, dt=dt, phase_index=0, in_phase=False, k=0, step=0, n_frames=0,
+                  last_rec=-1, worst=0.0, ov_sum=0.0, ov_n=0, wall_time=0.0, phase_log=[],
+                  phase_start_wall=0.0, writer_args=writer_args, n_checkpoints=0,
+                  checkpoint_steps=max(1, int(round(ci / dt))) if ci > 0 else None,
+                  next_checkpoint=0 if ci > 0 else None, restart=None, resumed=False)
+        return cls(out, setup, st, versions, result)
+
+    @classmethod
+    def restored(cls, out, st, versions, result):
+        from dem.errors import CheckpointError
+
+        restart = Path(out) / st["restart"]
+        if not restart.exists():
+            raise CheckpointError(f"{restart}: missing; the checkpoint of {out} needs this "
+                                  "LAMMPS restart file to go on")
+        st = dict(st, resumed=True)
+        return cls(out, _Drum.restored(st["drum"], restart), st, versions, result)
+
+    def wall(self):
+        return self.st["wall_time"] + time.perf_counter() - self.t_session
+
+    def look(self):
+        st, setup = self.st, self.setup
+        n = len(setup.radius)
+        x, v, w = setup.lmp.state()
+        ov = grain_overlaps(x, setup.all_radius, n)
+        big = float(ov.max()) if ov.size else 0.0
+        st["worst"] = max(st["worst"], big)
+        self.watchdog.check(x[:n], v[:n], big, st["step"] * st["dt"])
+        return x[:n], v[:n], w[:n], big, float(ov.mean()) if ov.size else 0.0
+
+    def write_frame(self):
+        st, setup = self.st, self.setup
+        scene = st["scene"]
+        d, tau, rho = scene.grains.diameter, scene.tau, scene.grains.density
+        V, M = math.sqrt(scene.run.g * d), rho * d**3
+        pos, vel, ang, big, mean = self.look()
+        st["ov_sum"] += mean
+        st["ov_n"] += 1
+        inertia = 0.4 * setup.mass * setup.radius**2          # (2/5)·m·r², as nve/sphere
+        ke = 0.5 * float(np.sum(setup.mass * np.sum(vel * vel, axis=1))
+                         + np.sum(inertia * ang * ang))
+        fields = dict(position=pos * d, velocity=vel * V, angular_velocity=ang / tau)
+        self.writer.write_frame(st["step"], st["step"] * st["dt"] * tau,
+                                **{f: fields[f] for f in scene.run.fields},
+                                observables=dict(kinetic_energy=ke * M * V * V,
+                                                 grain_count=float(len(setup.radius)),
+                                                 max_overlap=big * d, mean_overlap=mean * d))
+
+    def checkpoint(self):
+        import os
+
+        from dem import checkpoint
+
+        st = self.st
+        st["wall_time"] = self.wall()
+        self.t_session = time.perf_counter()
+        st["n_frames"] = self.writer.n_frames
+        self.writer.flush()
+        st["next_checkpoint"] = st["step"] + st["checkpoint_steps"]
+        st["n_checkpoints"] += 1
+        t0 = time.perf_counter()
+        # a new name for each restart: the checkpoint on disk always names a complete one
+        st["restart"] = f"checkpoint-{st['step']}.lammps"
+        tmp = self.out / f".{st['restart']}.tmp"
+        self.setup.lmp.write_restart(tmp)       # every rank: LAMMPS' rank 0 writes the file
+        st["drum"] = self.setup.state()
+        if self.root:
+            os.replace(tmp, self.out / st["restart"])
+            payload = checkpoint.dumps(st)
+            checkpoint.save(self.out / checkpoint.FILENAME, payload, versions=self.versions,
+                            engine="lammps", lammps_version=str(self.setup.lmp.lmp.version()),
+                            scene_name=st["scene"].name, step=st["step"],
+                            time_tau=st["step"] * st["dt"], frames=st["n_frames"],
+                            restart=st["restart"])
+            # the older restarts (a run killed between the save and this cleanup leaves one)
+            for path in self.out.glob("checkpoint-*.lammps"):
+                if path.name != st["restart"]:
+                    path.unlink(missing_ok=True)
+        self.setup.lmp.close()
+        _barrier()                              # the restart is in place for every rank
+        self.setup = _Drum.restored(st["drum"], self.out / st["restart"])
+        self.checkpoint_seconds += time.perf_counter() - t0
+
+    def run(self, progress=None):
+        from tqdm import tqdm
+
+        from dem import checkpoint
+        from dem.atomic import write_json_atomic
+        from dem.h5md import TrajectoryWriter
+
+        st, scene = self.st, self.st["scene"]
+        dt = st["dt"]
+        self.watchdog = _Watchdog(scene, self.setup.max_speed, self.setup.inside, dt)
+        check_steps = max(1, int(round(scene.watchdog.check_interval * CHECK_DT / dt)))
+        rec = max(1, int(round(scene.run.record_interval / dt)))
+        self.t_session = time.perf_counter()
+        self.checkpoint_seconds = 0.0
+        if not self.root:
+            self.writer = _NoWriter(st["n_frames"])
+        elif st["resumed"]:
+            self.writer = TrajectoryWriter.continue_from(self.traj_path, st["n_frames"],
+                                                         **st["writer_args"])
+        else:
+            self.writer = TrajectoryWriter(self.traj_path, **st["writer_args"])
+        durations = [duration for _, duration, _, _ in self.setup.phases]
+        total = sum(int(round(t / dt)) for t in durations)
+        done_before = sum(int(round(t / dt)) for t in durations[:st["phase_index"]]) + st["k"]
+        bar = tqdm(total=total, initial=done_before, unit="step", desc=scene.name,
+                   dynamic_ncols=True, mininterval=0.5,
+                   disable=not self.root or ((not sys.stderr.isatty()) if progress is None
+                                             else not progress))
+        interrupted = False
+        try:
+            while st["phase_index"] < len(self.setup.phases):
+                name, duration, record, start = self.setup.phases[st["phase_index"]]
+                if not st["in_phase"]:
+                    if start is not None:
+                        getattr(self.setup, start)()
+                    st.update(in_phase=True, k=0, last_rec=-1, phase_start_wall=self.wall(),
+                              phase_start_step=st["step"])
+                n_steps = int(round(duration / dt))
+                while True:
+                    nc = st["next_checkpoint"]
+                    if nc is not None and st["step"] >= nc:
+                        self.checkpoint()
+                    k = st["k"]
+                    if record and k % rec == 0 and st["last_rec"] != k:
+                        self.write_frame()
+                        st["last_rec"] = k
+                    if k == n_steps:
+                        break
+                    nxt = min(n_steps, k + check_steps)
+                    if record:
+                        nxt = min(nxt, (k // rec + 1) * rec)
+                    if nc is not None:
+                        nxt = min(nxt, k + max(1, st["next_checkpoint"] - st["step"]))
+                    self.setup.lmp.run(nxt - k)
+                    bar.update(nxt - k)
+                    st["step"] += nxt - k
+                    st["k"] = nxt
+                    if not (record and nxt % rec == 0):
+                        self.look()
+                st["phase_log"].append(dict(
+                    name=name, steps=n_steps, time_tau=n_steps * dt, ended_early=False,
+                    wall_time_s=self.wall() - st["phase_start_wall"],
+                    grain_steps=(st["step"] - st["phase_start_step"]) * len(self.setup.radius)))
+                st["phase_index"] += 1
+                st["in_phase"] = False
+        except KeyboardInterrupt:
+            interrupted = True
+            raise
+        finally:
+            bar.close()
+            wall = self.wall()
+            n = len(self.setup.radius)
+            mean_ov = st["ov_sum"] / st["ov_n"] if st["ov_n"] else 0.0
+            done = st["phase_index"] == len(self.setup.phases)
+            self.writer.close(dict(
+                n_grains=n, steps=st["step"], frames=self.writer.n_frames, wall_time_s=wall,
+                simulated_time_s=st["step"] * dt * scene.tau, interrupted=interrupted,
+                completed=done, max_overlap_d=st["worst"], mean_overlap_d=mean_ov,
+                grain_steps_per_s=st["step"] * n / max(wall, 1e-9),
+                checkpoints=st["n_checkpoints"], engine="lammps"))
+            self.setup.lmp.close()
+        res = self.result(
+            trajectory=self.traj_path, n_grains=n, steps=st["step"], frames=self.writer.n_frames,
+            simulated_time=st["step"] * dt * scene.tau, simulated_time_tau=st["step"] * dt,
+            wall_time=wall, grain_steps_per_second=st["step"] * n / max(wall, 1e-9),
+            wall_time_per_simulated_second=wall / max(st["step"] * dt * scene.tau, 1e-300),
+            max_overlap_d=st["worst"], phases=tuple(st["phase_log"]), inserted=n, removed=0,
+            checkpoints=st["n_checkpoints"], checkpoint_seconds=self.checkpoint_seconds)
+        if self.root:
+            write_json_atomic(self.out / "summary.json",
+                              dict(res.as_dict(), mean_overlap_d=mean_ov, engine="lammps"))
+            # the run is complete: its checkpoint has nothing left to resume
+            (self.out / checkpoint.FILENAME).unlink(missing_ok=True)
+            for path in self.out.glob("checkpoint-*.lammps"):
+                path.unlink(missing_ok=True)
+        _barrier()
+        return res
+
+
+def simulate(scene, out, *, versions, result, force=False, progress=None, resume=False):
+    """Run ``scene`` on LAMMPS and write ``out/trajectory.h5`` and ``out/summary.json``.
+
+    Called by :func:`dem.loop.simulate` for ``engine.name = "lammps"``, with its
+    arguments, the run's ``versions`` (:func:`dem.loop.versions`) and the
+    ``result`` class to return (:class:`dem.loop.SimulationResult`). With
+    ``resume``, a checkpoint of this same scene in ``out`` is gone on from.
+    ``progress``: a progress bar (None: only on a terminal).
+    """
+    from dem import checkpoint
+    from dem.errors import CheckpointError
+    from dem.scene import Scene, load_scene
+
+    if not isinstance(scene, Scene):
+        scene = load_scene(scene)
+    dt = check_scene(scene)
+    require_lammps(scene.path or "<scene>")
+    out = Path(out)
+    traj_path, ck_path = out / "trajectory.h5", out / checkpoint.FILENAME
+    if resume and ck_path.exists():
+        try:
+            head, payload = checkpoint.load(ck_path, versions)
+            state = checkpoint.loads(payload) if head.get("engine") == "lammps" else None
+        except CheckpointError:
+            state = None
+        if state is not None and state["scene"] == scene:
+            return _Run.restored(out, state, versions, result).run(progress)
+    if not force:
+        for path, what in ((traj_path, "a trajectory"), (ck_path, "the checkpoint of a run")):
+            if path.exists():
+                raise FileExistsError(
+                    f"{path} exists ({what}); pass --force (force=True) to start again"
+                    + (f", or --resume {out} to continue it" if path == ck_path else ""))
+    _barrier()                  # every rank has looked before rank 0 writes anything
+    setup = _Drum(scene, np.random.default_rng(scene.scene.seed), dt)
+    if mpi_world()[0] == 0:
+        out.mkdir(parents=True, exist_ok=True)
+        ck_path.unlink(missing_ok=True)
+        for path in out.glob("checkpoint-*.lammps"):     # of the run started again
+            path.unlink()
+    _barrier()
+    return _Run.new(scene, out, setup, versions, result).run(progress)
+
+
+def resume(out, payload, *, versions, result, progress=None):
+    """Go on with the LAMMPS run whose checkpoint (already read and checked) is ``payload``."""
+    from dem import checkpoint
+
+    return _Run.restored(out, checkpoint.loads(payload), versions, result).run(progress)
