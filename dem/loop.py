@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import pymunk
 
-from dem import avalanche, checkpoint, drum, heap
+from dem import avalanche, checkpoint, drum, heap, incline
 from dem.atomic import dumps_json, write_json_atomic
 from dem.engine import (BEAD_MASS_FACTOR, BodyReader, ContactReader, GrainSlots, Watchdog,
                         kinetic_energy, max_overlap)
@@ -35,7 +35,8 @@ from dem.errors import CheckpointError
 from dem.h5md import TrajectoryWriter
 from dem.scene import Scene, load_scene
 
-BUILDERS = {"drum": drum.build, "heap": heap.build, "avalanche": avalanche.build}
+BUILDERS = {"drum": drum.build, "heap": heap.build, "avalanche": avalanche.build,
+            "incline": incline.build}
 
 
 @dataclasses.dataclass(frozen=True)

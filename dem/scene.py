@@ -1,9 +1,9 @@
 """Scene files: TOML read with :mod:`tomllib` into frozen dataclasses.
 
-A scene is data; the builders in :mod:`dem.drum`, :mod:`dem.heap` and
-:mod:`dem.avalanche` are functions of it. The tables: ``[scene]`` (kind:
-drum, heap or avalanche), ``[grains]``, ``[walls]``, the kind's own table
-(``[drum]``, ``[heap]`` or ``[avalanche]``; another kind's table is an error),
+A scene is data; the builders in :mod:`dem.drum`, :mod:`dem.heap`,
+:mod:`dem.avalanche` and :mod:`dem.incline` are functions of it. The tables: ``[scene]`` (kind:
+drum, heap, avalanche or incline), ``[grains]``, ``[walls]``, the kind's own table
+(``[drum]``, ``[heap]``, ``[avalanche]`` or ``[incline]``; another kind's table is an error),
 ``[skips]`` (heap and avalanche: freezing and sleeping, :mod:`dem.skips`),
 ``[engine]``, ``[run]``, ``[watchdog]``. Every key is validated: an unknown key (with the closest known
 one), a wrong type, a value out of range or a missing file gives one
@@ -42,7 +42,7 @@ import numpy as np
 
 from dem.errors import SceneError
 
-KINDS = ("drum", "heap", "avalanche")
+KINDS = ("drum", "heap", "avalanche", "incline")
 
 
 def _f(default, *, lo=None, hi=None, lo_open=False, hi_open=False, choices=None, doc=""):
@@ -156,6 +156,41 @@ class Avalanche:
 
 
 @dataclasses.dataclass(frozen=True)
+class Incline:
+    """``[incline]``: a layer of thickness H on a rough base, periodic in x, gravity turned by θ.
+
+    The base of glued wall grains runs along x over the period L (a multiple
+    of ``walls.wall_grain_d``); a grain crossing x = L re-enters at x = 0 (and
+    back), and the grains within ``seam_margin_d`` of x = L act across the seam
+    through ghost copies (:mod:`dem.incline`). Lengths in d, times in τ, speeds
+    in √(g·d).
+    """
+    thickness_d: float = _f(20.0, lo=1.0, hi=500.0,
+                            doc="layer thickness H (d): packing_fraction·H·L of grain area")
+    angle_deg: float = _f(22.0, lo=0.0, hi=60.0, hi_open=True,
+                          doc="inclination θ (degrees): gravity turned by θ toward −x")
+    length_d: float = _f(40.0, lo=5.0, hi=2000.0,
+                         doc="period L along the slope (d; a multiple of walls.wall_grain_d)")
+    packing_fraction: float = _f(0.82, lo=0.3, hi=0.91,
+                                 doc="packing fraction that turns H into a grain count")
+    seam_margin_d: float = _f(1.5, lo=1.0, hi=10.0,
+                              doc="grains this close to x = L get a ghost at x − L (d; at least "
+                                  "grains.size_max + 0.25)")
+    max_flow_time: float = _f(1000.0, lo=0.0, hi=1e7,
+                              doc="longest flow after the tilt before recording (τ); recording "
+                                  "starts anyway")
+    steady_window: float = _f(100.0, lo=1.0, hi=1e6,
+                              doc="window over which the kinetic energy must be flat (τ)")
+    steady_tolerance: float = _f(0.05, lo=0.0, lo_open=True, hi=1.0,
+                                 doc="allowed change of the kinetic energy's linear trend over the "
+                                     "window, relative to its mean")
+    flow_speed: float = _f(0.05, lo=0.0, lo_open=True, hi=100.0,
+                           doc="grains faster than this flow (√(g·d))")
+    stop_time: float = _f(10.0, lo=0.0, lo_open=True, hi=1e6,
+                          doc="the layer has stopped when no grain has flowed for this long (τ)")
+
+
+@dataclasses.dataclass(frozen=True)
 class Skips:
     """``[skips]``: what the open-pile scenes (heap, avalanche) skip; speeds in √(g·d), times in τ.
 
@@ -253,6 +288,7 @@ class Scene:
     drum: Drum = dataclasses.field(default_factory=Drum)
     heap: Heap = dataclasses.field(default_factory=Heap)
     avalanche: Avalanche = dataclasses.field(default_factory=Avalanche)
+    incline: Incline = dataclasses.field(default_factory=Incline)
     skips: Skips = dataclasses.field(default_factory=Skips)
     engine: Engine = dataclasses.field(default_factory=Engine)
     run: Run = dataclasses.field(default_factory=Run)
@@ -295,7 +331,7 @@ class Scene:
 
 TABLES = {f.name: f.type for f in dataclasses.fields(Scene) if f.name not in ("text", "path")}
 _TABLE_TYPES = {"scene": SceneInfo, "grains": Grains, "walls": Walls, "drum": Drum,
-                "heap": Heap, "avalanche": Avalanche, "skips": Skips,
+                "heap": Heap, "avalanche": Avalanche, "incline": Incline, "skips": Skips,
                 "engine": Engine, "run": Run, "watchdog": Watchdog}
 
 
@@ -306,6 +342,9 @@ def _unused_table(table, kind):
     if table == "skips" and kind == "drum":
         return ("table [skips] is not used by scene.kind = 'drum' (its bed rotates: nothing "
                 "freezes or sleeps)")
+    if table == "skips" and kind == "incline":
+        return ("table [skips] is not used by scene.kind = 'incline' (its layer flows "
+                "everywhere: nothing freezes or sleeps)")
     return None
 
 
@@ -449,6 +488,39 @@ def _check_scene(scene, path):
 
     if scene.scene.kind in ("heap", "avalanche"):
         _check_open_pile(scene, path)
+    if scene.scene.kind == "incline":
+        _check_incline(scene, path)
+
+
+def _check_incline(scene, path):
+    """Checks of the incline scene."""
+    inc, r, eng, wall_d = scene.incline, scene.run, scene.engine, scene.walls.wall_grain_d
+    n_base = inc.length_d / wall_d
+    if abs(n_base - round(n_base)) > 1e-9 or round(n_base) < 4:
+        raise SceneError(f"{path}: incline.length_d = {inc.length_d:g} is not a multiple of "
+                         f"walls.wall_grain_d = {wall_d:g} d of at least 4 base grains (the base "
+                         "must repeat across the seam); allowed: incline.length_d = k·"
+                         f"{wall_d:g} with k >= 4")
+    reach = scene.grains.size_max + 0.25     # a grain, and dem.incline.WRAP_HYSTERESIS
+    if inc.seam_margin_d < reach:
+        raise SceneError(f"{path}: incline.seam_margin_d = {inc.seam_margin_d:g} is narrower than "
+                         f"a grain ({scene.grains.size_max:g} d) and the wrap's 0.25 d: contacts "
+                         f"across the seam would be missed; allowed: >= {reach:g}")
+    if inc.length_d < 4 * inc.seam_margin_d:
+        raise SceneError(f"{path}: incline.length_d = {inc.length_d:g} is shorter than 4 × "
+                         f"incline.seam_margin_d = {4 * inc.seam_margin_d:g} d")
+    if math.isfinite(eng.sleep_time_threshold):
+        raise SceneError(f"{path}: engine.sleep_time_threshold = {eng.sleep_time_threshold:g}: an "
+                         "incline must not sleep (its ghosts copy grains across the seam); "
+                         "allowed: inf")
+    n = estimate_grain_count(scene)
+    if n > 200_000:
+        raise SceneError(f"{path}: the incline would hold about {n:.3g} grains; allowed: at most "
+                         "200000 (incline.thickness_d, incline.length_d)")
+    total = r.settle_time + inc.max_flow_time + r.warmup_time + r.record_time
+    if total / eng.dt * max(n, 1) > 1e13:
+        raise SceneError(f"{path}: {total / eng.dt:.3g} steps of {n} grains would run for years; "
+                         "shorten run.*_time or raise engine.dt")
 
 
 def _check_open_pile(scene, path):
@@ -527,6 +599,10 @@ def estimate_grain_count(scene):
     frictional packings settle a little looser).
     """
     g = scene.grains
+    if scene.scene.kind == "incline":
+        inc = scene.incline
+        return max(1, int(round(inc.packing_fraction * inc.thickness_d * inc.length_d
+                                / mean_disk_area(g))))
     if scene.scene.kind == "heap" or (scene.scene.kind == "avalanche"
                                       and scene.avalanche.build == "heap"):
         # a steady 2D heap below 30° (wider than any measured band)

@@ -1,0 +1,338 @@
+"""The rough incline: a layer of grains on a base of glued grains, periodic along the slope.
+
+Frame (docs/design.md, as the avalanche): the engine's x runs along the base,
+z normal to it, and gravity is turned by the inclination θ toward −x:
+``gravity = g·(sin a, −cos a)`` with ``a = gravity_angle = −θ``. Grains flow
+toward −x (``flow_direction = -1``); the coarse-graining rotates by a to get
+the frame where gravity is vertical, and :mod:`coarse_grain.rheology` reads the
+layer in the engine's own slope-aligned frame.
+
+The base is a row of wall grains (diameter ``walls.wall_grain_d``, touching,
+tops at z = 0, as :func:`dem.heap.build_base`) over one period L = k·wall_grain_d,
+with one image grain beyond each end, so that its pattern repeats across the
+seam at x = 0 ≡ L.
+
+Periodicity (Pymunk has none). After every step (:class:`Seam`):
+
+1. *Ghosts.* Each grain j within ``seam_margin_d`` of x = L is split into
+   three bodies of a third of its mass each: itself, a shapeless carrier that
+   cannot rotate, pinned to j's centre, and a ghost disk of j's radius pinned to
+   the carrier at offset (−L, 0); a gear joint makes the ghost spin with j, and
+   j and the ghost each keep half of j's moment. The ghost collides with the
+   real grains only (a collision filter: not with the base, which j already
+   touches, nor with other ghosts, whose grains already touch each other), so
+   each pair of grains across the seam has exactly one contact, real grain i
+   near x = 0 with ghost j. Chipmunk solves these contacts and the joints
+   together, in the same iterations as every other contact: the seam carries
+   forces as the bulk does. (A ghost set to j's velocity before each step and
+   whose velocity change was given to j after it was tried first: the contact
+   solver then sees the two halves of j apart within the step, and a settled
+   pile on the seam overlapped by 0.06-0.16 d and never came to rest, against
+   0.01 d and at rest for the pinned ghosts; measured on incline-small.)
+2. *Wrap.* A grain whose centre is ``WRAP_HYSTERESIS`` beyond x = L is moved
+   to x − L (one as far below x = 0 to x + L), keeping its velocity and spin
+   (its ghost, if any, is removed first, its momentum kept). Grains live in
+   [−¼, L + ¼) d; the ghosts of those above L − margin cover every pair across
+   the seam as long as the margin exceeds a grain plus ¼ d.
+
+Contacts with a ghost are recorded as wall contacts at their contact point
+(``run.stresses``), so the coarse-grained contact stress within a grain of the
+seam misses the ghost's half of the branch vector; :mod:`coarse_grain.rheology`
+measures away from the seam, and compares the flow near the seam with the flow
+far from it.
+
+Schedule: the grains are poured from a loose lattice onto the base with
+gravity normal to it, through a viscous medium (as the heap), for
+``run.settle_time``; gravity is then turned by θ and the layer flows for up to
+``incline.max_flow_time``, until its kinetic energy is steady or it has stopped
+(:class:`SteadyFlow`); ``run.warmup_time`` more, then ``run.record_time``
+recorded (a stopped layer records two frames and ends: it is a result, h_stop).
+
+``/parameters/geometry`` (SI, radians): ``kind``, ``g``, ``d``, ``density``,
+``flow_direction`` (−1), ``gravity_angle`` (−θ), ``incline_angle`` (θ),
+``thickness`` (H asked), ``period`` (L), ``base_z`` (0), ``base_length`` (L),
+``seam_x`` (L: the seam is at x = 0 ≡ L), ``seam_margin``,
+``wall_grain_diameter``, ``n_base_grains``, ``n_grains``,
+``grain_mass_per_area`` (mean bead mass over mean disk area, kg/m²: the
+ρ_grain of the inertial number in 2D), ``tilt_time`` (s), ``steady_reached``,
+``steady_time`` (s), ``stopped``, ``stop_time`` (s), ``steady_drift`` (the
+kinetic energy's trend over the window relative to its mean),
+``steady_fluctuation`` (its standard deviation about the trend, relative).
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+import pymunk
+
+from dem.engine import (BEAD_MASS_FACTOR, BEAD_MOMENT_FACTOR, POUR_DAMPING, Hook, Phase, Setup,
+                        GrainSlots, ShapeCoefficients, check_no_overlap, draw_radii, kinetic_energy,
+                        make_space)
+from dem.errors import SceneError
+from dem.heap import LATTICE_SPACING
+
+#: collision categories: grains keep Pymunk's default filter (every category, every mask)
+BASE_CATEGORY = 0b01
+GHOST_CATEGORY = 0b10
+#: what a ghost touches: anything in a category other than its own and the base's (the grains)
+GHOST_FILTER = pymunk.ShapeFilter(categories=GHOST_CATEGORY,
+                                  mask=pymunk.ShapeFilter.ALL_MASKS() ^ (BASE_CATEGORY | GHOST_CATEGORY))
+BASE_FILTER = pymunk.ShapeFilter(categories=BASE_CATEGORY)
+#: a grain is moved across the seam once it is this far beyond it (d): a grain
+#: sitting on the seam would otherwise jump back and forth, and every jump starts
+#: its contacts afresh (no warm start: measured overlaps of 0.06 d instead of 0.01 d)
+WRAP_HYSTERESIS = 0.25
+
+
+def build_periodic_base(space, coeffs, L, wall_grain_d):
+    """The rough base over one period: grains on a static body, tops at z = 0, k = L/d_w of them.
+
+    Grain k sits at x = (k + ½)·d_w; an image of the last grain at x = −½·d_w and of
+    the first at x = L + ½·d_w continue the pattern across the seam. Returns the
+    static body and the number of grains in one period.
+    """
+    base = pymunk.Body(body_type=pymunk.Body.STATIC)
+    space.add(base)
+    rw = wall_grain_d / 2
+    n = int(round(L / wall_grain_d))
+    for k in range(-1, n + 1):
+        c = pymunk.Circle(base, rw, (rw + k * wall_grain_d, -rw))
+        c.friction, c.elasticity = coeffs.wall_friction, coeffs.wall_elasticity
+        c.filter = BASE_FILTER
+        space.add(c)
+    return base, n
+
+
+def layer_positions(rng, L, n, size_max):
+    """``n`` sites of a jittered loose lattice over 0 < x < L, lowest rows first (d).
+
+    The lattice spacing ``LATTICE_SPACING·size_max`` leaves a gap of at least
+    0.3·size_max between grains (and across the seam); a quarter of the gap of
+    jitter cannot create an overlap.
+    """
+    s = LATTICE_SPACING * size_max
+    gap = s - size_max
+    per_row = int(math.floor(L / s))
+    if per_row < 1:
+        return None
+    n_rows = int(math.ceil(n / per_row))
+    pts = []
+    for k in range(n_rows):
+        xs = (np.arange(per_row) + (0.5 if k % 2 else 0.25)) * (L / per_row)
+        pts.append(np.column_stack([xs, np.full(per_row, 0.5 * s + 0.1 + k * s * math.sqrt(3) / 2)]))
+    pts = np.concatenate(pts)[:n]
+    return pts + rng.uniform(-gap / 4, gap / 4, size=pts.shape)
+
+
+class Seam:
+    """The periodic seam at x = 0 ≡ L: ghosts tied to their grains, wrapping (module docstring)."""
+
+    def __init__(self, space, slots, coeffs, L, margin):
+        self.space, self.slots = space, slots
+        self.coeffs, self.L, self.margin = coeffs, L, margin
+        self.ghosts = {}        # slot -> (ghost, carrier, constraints)
+        self.wraps = 0          # grains moved across the seam
+        self.max_ghosts = 0
+
+    def hook(self):
+        return Hook(1, self)
+
+    def _tie(self, j, x, z):
+        """Split grain j into itself, a carrier and a ghost at (x − L, z), a third of its mass each."""
+        b, r = self.slots.bodies[j], float(self.slots.radius[j])
+        m = BEAD_MASS_FACTOR * r**3
+        I = BEAD_MOMENT_FACTOR * m * r * r
+        v, w = b.velocity, b.angular_velocity
+        b.mass, b.moment = m / 3, I / 2
+        ghost = pymunk.Body(m / 3, I / 2)
+        carrier = pymunk.Body(m / 3, math.inf)
+        ghost.position, carrier.position = (x - self.L, z), (x, z)
+        for body in (ghost, carrier):
+            body.velocity = v
+        ghost.angular_velocity = w
+        shape = pymunk.Circle(ghost, r)
+        shape.friction, shape.elasticity = self.coeffs.grain_friction, self.coeffs.grain_elasticity
+        shape.filter = GHOST_FILTER
+        joints = (pymunk.PivotJoint(b, carrier, (0, 0), (0, 0)),
+                  pymunk.PivotJoint(carrier, ghost, (-self.L, 0), (0, 0)),
+                  pymunk.GearJoint(b, ghost, ghost.angle - b.angle, 1.0))
+        for c in joints:
+            c.collide_bodies = False
+        self.space.add(ghost, shape, carrier, *joints)
+        self.ghosts[j] = (ghost, carrier, joints)
+
+    def _untie(self, j):
+        ghost, carrier, joints = self.ghosts.pop(j)
+        b, r = self.slots.bodies[j], float(self.slots.radius[j])
+        m = BEAD_MASS_FACTOR * r**3
+        # the three parts move together (to the joints' tolerance): keep the momentum
+        p = b.mass * b.velocity + ghost.mass * ghost.velocity + carrier.mass * carrier.velocity
+        L_ang = b.moment * b.angular_velocity + ghost.moment * ghost.angular_velocity
+        self.space.remove(*joints, ghost, *ghost.shapes, carrier)
+        b.mass, b.moment = m, BEAD_MOMENT_FACTOR * m * r * r
+        b.velocity = p / m
+        b.angular_velocity = L_ang / b.moment
+
+    def __call__(self, loop):
+        pos, _, _ = loop.read()
+        x, h, L = pos[:, 0], WRAP_HYSTERESIS, self.L
+        jump = np.flatnonzero((x >= L + h) | (x < -h))
+        near = x > L - self.margin
+        changed = False
+        for j in [j for j in self.ghosts if not near[j] or j in jump]:
+            self._untie(j)
+            changed = True
+        for j in jump:                                          # wrap
+            b = self.slots.bodies[j]
+            b.position = (x[j] - L if x[j] >= L + h else x[j] + L, pos[j, 1])
+            # its contacts at the old place would be read (overlaps, stresses) before the
+            # next step drops them: removing and adding the shape drops them now
+            shapes = list(b.shapes)
+            self.space.remove(*shapes)
+            self.space.add(*shapes)
+            self.wraps += 1
+            changed = True
+        for j in np.flatnonzero(near):
+            if j not in self.ghosts and j not in jump:
+                self._tie(j, x[j], pos[j, 1])
+                changed = True
+        self.max_ghosts = max(self.max_ghosts, len(self.ghosts))
+        if changed:
+            loop.invalidate()
+
+
+class SteadyFlow:
+    """Whether the tilted layer flows steadily, or has stopped (the flow phase's ``until``).
+
+    The kinetic energy E(t) is sampled at every watchdog check. Once the layer
+    has flowed for ``window`` τ, a straight line is fitted to E over the last
+    ``window``: the flow is steady when the line's change over the window is
+    below ``tolerance`` × the mean of E and below twice E's standard deviation
+    about the line (flat within its own fluctuations). The layer has stopped
+    when no grain has been faster than ``flow_speed`` for ``stop_time``.
+    """
+
+    def __init__(self, mass, radius, window, tolerance, flow_speed, stop_time, geometry, tau):
+        self.mass, self.radius = mass, radius
+        self.window, self.tolerance = window, tolerance
+        self.flow_speed, self.stop_time = flow_speed, stop_time
+        self.geometry, self.tau = geometry, tau
+        self.history = deque()
+        self.last_flow = None
+        self.stopped = False
+
+    def _sample(self, loop):
+        _, vel, ang = loop.read()
+        t = loop.t
+        if self.last_flow is None:
+            self.last_flow = t
+        if float(np.nanmax(np.hypot(vel[:, 0], vel[:, 1]), initial=0.0)) > self.flow_speed:
+            self.last_flow = t
+        self.history.append((t, kinetic_energy(vel, ang, self.mass, self.radius)))
+        while self.history and self.history[0][0] < t - self.window - 1e-9:
+            self.history.popleft()
+        return t
+
+    def __call__(self, loop):
+        t = self._sample(loop)
+        if t - self.last_flow >= self.stop_time and loop.phase_time >= self.stop_time:
+            self.stopped = True
+            self.geometry.update(stopped=True, stop_time=t * self.tau)
+            return True
+        if loop.phase_time < self.window or len(self.history) < 8:
+            return False
+        tt, E = np.array(self.history).T
+        slope, icpt = np.polyfit(tt - tt.mean(), E, 1)
+        drift = abs(slope) * self.window
+        mean = float(E.mean())
+        fluct = float(np.std(E - (icpt + slope * (tt - tt.mean()))))
+        if mean > 0 and drift <= self.tolerance * mean and drift <= 2.0 * fluct:
+            self.geometry.update(steady_reached=True, steady_time=t * self.tau,
+                                 steady_drift=drift / mean, steady_fluctuation=fluct / mean)
+            return True
+        return False
+
+
+class _Schedule:
+    """What the incline's phases do (picklable, for checkpoints)."""
+
+    def __init__(self, space, damping, theta, L, top, steady, geometry, tau):
+        self.space, self.damping, self.theta = space, damping, theta
+        self.L, self.top, self.steady, self.geometry, self.tau = L, top, steady, geometry, tau
+        self.t = 0.0
+
+    def pour(self):
+        self.space.damping = min(self.damping, POUR_DAMPING)
+
+    def tilt(self):
+        self.space.damping = self.damping
+        a = -self.theta
+        self.space.gravity = (math.sin(a), -math.cos(a))
+        self.geometry.update(tilt_time=self.t * self.tau)
+
+    def clock(self, loop):
+        self.t = loop.t
+
+    def record_done(self, loop):
+        """A layer that stopped before recording ends the record at once (two frames)."""
+        return self.steady.stopped
+
+    def inside(self, p):
+        """Which grains are within the domain (the watchdog's test)."""
+        return (p[:, 0] > -2.0) & (p[:, 0] < self.L + 2.0) & (p[:, 1] > -2.0) & (p[:, 1] < self.top)
+
+
+def build(scene, rng) -> Setup:
+    """Build the incline scene (grain units): pour the layer, tilt, flow to steady, record."""
+    from dem.scene import estimate_grain_count, mean_disk_area
+
+    g, inc, w, r_run = scene.grains, scene.incline, scene.walls, scene.run
+    L, H = inc.length_d, inc.thickness_d
+    theta = math.radians(inc.angle_deg)
+    coeffs = ShapeCoefficients.from_scene(g, w)
+    space = make_space(scene.engine)
+    base, n_base = build_periodic_base(space, coeffs, L, w.wall_grain_d)
+    n = estimate_grain_count(scene)
+    pos = layer_positions(rng, L, n, g.size_max)
+    if pos is None:
+        raise SceneError(f"{scene.path}: incline.length_d = {L:g} holds no grain of "
+                         f"{g.size_max:g} d")
+    radius = draw_radii(rng, n, g.size_min, g.size_max)
+    check_no_overlap(pos, radius)
+    # grain slots (a fixed set) so that the trajectory opens at its first frame, once the
+    # phases have completed the geometry (tilt, steady or stopped)
+    slots = GrainSlots(space, coeffs)
+    slots.add(pos, radius)
+    bodies = slots.bodies
+    mass = BEAD_MASS_FACTOR * radius**3
+    top = float(pos[:, 1].max()) + 10.0 + 2 * H
+
+    d, tau = g.diameter, scene.tau
+    geometry = dict(kind="incline", g=r_run.g, d=d, density=g.density, flow_direction=-1,
+                    gravity_angle=-theta, incline_angle=theta, thickness=H * d, period=L * d,
+                    base_z=0.0, base_length=L * d, seam_x=L * d, seam_margin=inc.seam_margin_d * d,
+                    wall_grain_diameter=w.wall_grain_d * d, n_base_grains=n_base, n_grains=n,
+                    grain_mass_per_area=float(g.density * d * BEAD_MASS_FACTOR * np.mean(radius**3)
+                                              / (math.pi * np.mean(radius**2))),
+                    packing_fraction=inc.packing_fraction, mean_disk_area=mean_disk_area(g) * d * d,
+                    tilt_time=math.nan, steady_reached=False, steady_time=math.nan,
+                    stopped=False, stop_time=math.nan, steady_drift=math.nan,
+                    steady_fluctuation=math.nan, steady_window=inc.steady_window * tau,
+                    steady_tolerance=inc.steady_tolerance)
+    seam = Seam(space, slots, coeffs, L, inc.seam_margin_d)
+    steady = SteadyFlow(mass, radius, inc.steady_window, inc.steady_tolerance, inc.flow_speed,
+                        inc.stop_time, geometry, tau)
+    schedule = _Schedule(space, scene.engine.damping, theta, L, top, steady, geometry, tau)
+    phases = [Phase("settle", r_run.settle_time, start=schedule.pour),
+              Phase("flow", inc.max_flow_time, start=schedule.tilt, until=steady),
+              Phase("warm-up", r_run.warmup_time),
+              Phase("record", r_run.record_time, record=True, until=schedule.record_done)]
+    if r_run.settle_time == 0:
+        schedule.pour()
+    return Setup(space=space, bodies=bodies, radius=radius, mass=mass, phases=phases,
+                 slots=slots, extra_capacity=0, inside=schedule.inside,
+                 max_speed=scene.watchdog.speed_factor * math.sqrt(2 * top),
+                 geometry=geometry, hooks=[seam.hook(), Hook(1, schedule.clock)],
+                 wall_bodies=(base, space.static_body))

@@ -1,0 +1,94 @@
+"""The rough incline (dem/incline.py): its scene checks, the periodic seam, steady flow and h_stop."""
+from __future__ import annotations
+
+import math
+import types
+
+import numpy as np
+import pytest
+
+from conftest import SCENES
+from dem.errors import SceneError
+from dem.scene import load_scene, parse_scene
+
+SMALL = (SCENES / "incline-small.toml").read_text()
+
+
+@pytest.mark.parametrize("changes, expected", [
+    ({"incline": {"length_d": 20.5}}, "incline.length_d = 20.5 is not a multiple of walls.wall_grain_d"),
+    ({"incline": {"seam_margin_d": 1.2}}, "incline.seam_margin_d = 1.2 is narrower than a grain"),
+    ({"incline": {"angle_deg": 60.0}}, "incline.angle_deg = 60.0 is out of range"),
+    ({"incline": {"thickness_d": 0.5}}, "incline.thickness_d = 0.5 is out of range"),
+    ({"engine": {"sleep_time_threshold": 5.0}}, "an incline must not sleep"),
+])
+def test_bad_incline_scene(changes, expected):
+    scene = load_scene(SCENES / "incline-small.toml")
+    with pytest.raises(SceneError, match=expected.replace("(", r"\(").replace(".", r"\.")):
+        scene.replace(**changes)
+
+
+def test_skips_table_is_refused():
+    with pytest.raises(SceneError, match=r"table \[skips\] is not used by scene.kind = 'incline'"):
+        parse_scene(SMALL + "\n[skips]\nfreeze = false\n", "s.toml")
+
+
+def _two_grains(L=20.0):
+    """Two grains in zero gravity, A moving at +1 toward the seam, B just beyond it."""
+    from dem.engine import GrainSlots, ShapeCoefficients, make_space
+    from dem.incline import Seam
+    from dem.loop import _Loop
+    from dem.scene import Engine, Grains, Walls
+
+    eng = Engine()
+    coeffs = ShapeCoefficients.from_scene(Grains(), Walls())
+    space = make_space(eng, gravity=(0.0, 0.0))
+    slots = GrainSlots(space, coeffs)
+    slots.add([[L - 2.0, 5.0], [1.0, 5.2]], [0.5, 0.5], velocities=[[1.0, 0.0], [0.0, 0.0]])
+    loop = _Loop(space, slots, eng.dt)
+    loop.attach()
+    return space, slots, loop, Seam(space, slots, coeffs, L, 1.5), eng.dt
+
+
+def test_collision_across_the_seam_conserves_momentum():
+    """A grain meets another across x = 0 ≡ L through its ghost: momentum kept, restitution 0.5."""
+    space, slots, loop, seam, dt = _two_grains()
+    p0 = np.sum([b.mass * np.array(b.velocity) for b in slots.bodies], axis=0)
+    ghosts_seen = 0
+    for _ in range(300):
+        space.step(dt)
+        loop.step += 1
+        seam(loop)
+        ghosts_seen = max(ghosts_seen, len(seam.ghosts))
+    pos, vel, _ = loop.read()
+    assert ghosts_seen == 1 and seam.wraps == 1       # A got a ghost, then crossed the seam
+    assert not seam.ghosts
+    masses = np.array([b.mass for b in slots.bodies])
+    p1 = (masses[:, None] * vel).sum(axis=0)
+    assert np.allclose(p1, p0, atol=1e-6)
+    # B was hit (a head-on-ish collision of equal masses): it moves on toward +x
+    assert vel[1, 0] > 0.3 and 0.0 <= pos[0, 0] < 20.0
+
+
+def test_settled_layer_on_the_seam_rests_without_overlap():
+    """A layer poured across the seam comes to rest, overlapping no more than the bulk does."""
+    from dem.engine import max_overlap
+    from dem.loop import RunState
+
+    st = RunState(load_scene(SCENES / "incline-small.toml"))
+    st.loop.attach()
+    st.setup.phases[0].start()
+    for _ in range(1500):           # 30 τ of pouring and settling, gravity normal to the base
+        st.space.step(st.dt)
+        st.loop.step += 1
+        for h in st.hooks:
+            h.func(st.loop)
+    pos, vel, _ = st.loop.read()
+    assert float(np.nanmax(np.hypot(vel[:, 0], vel[:, 1]))) < 0.02
+    # measured 0.009 d (the same pour without the seam: 0.010 d); an unpinned ghost gave 0.06-0.16 d
+    assert max_overlap(st.space) < 0.02
+    seam = st.setup.hooks[0].func
+    assert seam.ghosts                                        # grains sit on the seam
+    assert np.all((pos[:, 0] >= -0.25) & (pos[:, 0] < 20.25))
+    # every ghost is where its grain's image is (the pinning joints hold)
+    for j, (ghost, carrier, _) in seam.ghosts.items():
+        assert math.dist(ghost.position, (pos[j, 0] - 20.0, pos[j, 1])) < 1e-3
