@@ -43,13 +43,18 @@ far from it.
 
 Schedule: the grains are poured from a loose lattice onto the base with
 gravity normal to it, through a viscous medium (as the heap), for
-``run.settle_time``; gravity is then turned by θ and the layer flows for up to
+``run.settle_time``; gravity is then turned by ``incline.start_angle_deg`` for
+``incline.start_time`` (if set: a layer at rest starts flowing only above an
+angle θ_start(H) higher than the θ_stop(H) at which a flow stops, Pouliquen
+1999, so the h_stop of a flow is measured from a flowing layer), then by θ, and
+the layer flows for up to
 ``incline.max_flow_time``, until its kinetic energy is steady or it has stopped
 (:class:`SteadyFlow`); ``run.warmup_time`` more, then ``run.record_time``
 recorded (a stopped layer records two frames and ends: it is a result, h_stop).
 
 ``/parameters/geometry`` (SI, radians): ``kind``, ``g``, ``d``, ``density``,
 ``flow_direction`` (−1), ``gravity_angle`` (−θ), ``incline_angle`` (θ),
+``start_angle`` and ``start_duration`` (s),
 ``thickness`` (H asked), ``period`` (L), ``base_z`` (0), ``base_length`` (L),
 ``seam_x`` (L: the seam is at x = 0 ≡ L), ``seam_margin``,
 ``wall_grain_diameter``, ``n_base_grains``, ``n_grains``,
@@ -258,18 +263,23 @@ class SteadyFlow:
 class _Schedule:
     """What the incline's phases do (picklable, for checkpoints)."""
 
-    def __init__(self, space, damping, theta, L, top, steady, geometry, tau):
-        self.space, self.damping, self.theta = space, damping, theta
+    def __init__(self, space, damping, theta, start_theta, L, top, steady, geometry, tau):
+        self.space, self.damping, self.theta, self.start_theta = space, damping, theta, start_theta
         self.L, self.top, self.steady, self.geometry, self.tau = L, top, steady, geometry, tau
         self.t = 0.0
 
     def pour(self):
         self.space.damping = min(self.damping, POUR_DAMPING)
 
-    def tilt(self):
+    def _turn(self, theta):
         self.space.damping = self.damping
-        a = -self.theta
-        self.space.gravity = (math.sin(a), -math.cos(a))
+        self.space.gravity = (math.sin(-theta), -math.cos(-theta))
+
+    def start(self):
+        self._turn(self.start_theta)
+
+    def tilt(self):
+        self._turn(self.theta)
         self.geometry.update(tilt_time=self.t * self.tau)
 
     def clock(self, loop):
@@ -317,6 +327,7 @@ def build(scene, rng) -> Setup:
                     grain_mass_per_area=float(g.density * d * BEAD_MASS_FACTOR * np.mean(radius**3)
                                               / (math.pi * np.mean(radius**2))),
                     packing_fraction=inc.packing_fraction, mean_disk_area=mean_disk_area(g) * d * d,
+                    start_angle=math.radians(inc.start_angle_deg), start_duration=inc.start_time * tau,
                     tilt_time=math.nan, steady_reached=False, steady_time=math.nan,
                     stopped=False, stop_time=math.nan, steady_drift=math.nan,
                     steady_fluctuation=math.nan, steady_window=inc.steady_window * tau,
@@ -324,8 +335,10 @@ def build(scene, rng) -> Setup:
     seam = Seam(space, slots, coeffs, L, inc.seam_margin_d)
     steady = SteadyFlow(mass, radius, inc.steady_window, inc.steady_tolerance, inc.flow_speed,
                         inc.stop_time, geometry, tau)
-    schedule = _Schedule(space, scene.engine.damping, theta, L, top, steady, geometry, tau)
+    schedule = _Schedule(space, scene.engine.damping, theta, math.radians(inc.start_angle_deg),
+                         L, top, steady, geometry, tau)
     phases = [Phase("settle", r_run.settle_time, start=schedule.pour),
+              Phase("start", inc.start_time, start=schedule.start),
               Phase("flow", inc.max_flow_time, start=schedule.tilt, until=steady),
               Phase("warm-up", r_run.warmup_time),
               Phase("record", r_run.record_time, record=True, until=schedule.record_done)]

@@ -176,6 +176,12 @@ class Incline:
     seam_margin_d: float = _f(1.5, lo=1.0, hi=10.0,
                               doc="grains this close to x = L get a ghost at x − L (d; at least "
                                   "grains.size_max + 0.25)")
+    start_angle_deg: float = _f(0.0, lo=0.0, hi=60.0, hi_open=True,
+                                doc="the settled layer is first tilted to this angle for "
+                                    "start_time, to set it flowing (degrees; 0 = straight to θ): "
+                                    "θ_stop is the angle at which a flow stops, below the angle at "
+                                    "which a layer at rest starts")
+    start_time: float = _f(0.0, lo=0.0, hi=1e6, doc="how long the start angle is held (τ)")
     max_flow_time: float = _f(1000.0, lo=0.0, hi=1e7,
                               doc="longest flow after the tilt before recording (τ); recording "
                                   "starts anyway")
@@ -517,7 +523,11 @@ def _check_incline(scene, path):
     if n > 200_000:
         raise SceneError(f"{path}: the incline would hold about {n:.3g} grains; allowed: at most "
                          "200000 (incline.thickness_d, incline.length_d)")
-    total = r.settle_time + inc.max_flow_time + r.warmup_time + r.record_time
+    if (inc.start_time > 0) != (inc.start_angle_deg > 0):
+        raise SceneError(f"{path}: incline.start_angle_deg = {inc.start_angle_deg:g} and "
+                         f"incline.start_time = {inc.start_time:g}: set both (a start) or neither")
+    total = (r.settle_time + inc.start_time + inc.max_flow_time + r.warmup_time
+             + r.record_time)
     if total / eng.dt * max(n, 1) > 1e13:
         raise SceneError(f"{path}: {total / eng.dt:.3g} steps of {n} grains would run for years; "
                          "shorten run.*_time or raise engine.dt")

@@ -27,6 +27,7 @@ COMMANDS = [
     "runs.cmd_sweep",
     "runs.cmd_validate",
     "runs.cmd_bench",
+    "runs.cmd_rheology",
 ]
 
 EXIT_USAGE = 2

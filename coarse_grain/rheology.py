@@ -1,0 +1,391 @@
+"""The grains' rheology from steady uniform flows down the rough incline (:mod:`dem.incline`).
+
+Frame: the incline's own, x along the base (flow toward −x), z normal to it
+from the base's top. The trajectory is coarse-grained by
+:class:`~coarse_grain.fields.KernelFields` through :class:`SlopeReader`, which
+keeps that frame (no rotation by the gravity angle) and moves the seam from
+x = 0 ≡ L to the middle of the period (x → (x + L/2) mod L, contacts across the
+wrap joined by their shortest image), so that the kernel's support is cut only
+at the grid's ends, far from the seam in the flow: the columns within
+``SEAM_BAND_D`` of the middle are the flow near the seam, those farther than
+``FAR_BAND_D`` (and a kernel cutoff from the grid's ends) the flow far from it.
+
+Profiles, far from the seam, averaged along x, per time block (uncertainty:
+standard error over the blocks): φ(z); v(z) = −u_x (downslope speed); the
+shear rate γ̇ = dv/dz; the stresses τ = −σ_xz and P = −σ_zz (normal stress on
+planes parallel to the base; σ tension-positive, Pa·m in 2D); the inertial
+number I = γ̇·d/√(P/ρ_g) with ρ_g the grain mass per unit disk area (kg/m², the
+geometry's ``grain_mass_per_area``: P/ρ_g is then m²/s² in 2D as in 3D);
+μ(z) = τ/P.
+
+Exact momentum balance of a steady uniform flow (GDR MiDi, Eur. Phys. J. E
+14, 341, 2004, eq. 3): ∂_z σ_xz = −ρ g_x and ∂_z σ_zz = −ρ g_z, so with
+gravity g·(−sin θ, −cos θ)
+
+    P_exact(z) = g cos θ ∫_z^∞ ρ dz',   τ_exact(z) = g sin θ ∫_z^∞ ρ dz',
+
+ρ the coarse-grained mass density (= ρ_g·φ), and τ/P = tan θ at every depth.
+The measured P and τ against these check the stress coarse-graining itself.
+
+Velocity profile shapes, over 0 ≤ z ≤ h (h where φ falls to half its bulk
+value): Bagnold's v = v_b + A·(h^{3/2} − (h − z)^{3/2}) (Silbert et al., PRE 64,
+051302, 2001) and the linear v = v_b + B·z, each with its rms residual relative
+to the surface speed.
+
+Fits over many runs (:func:`fit_mu_I`, :func:`fit_linear_mu`, :func:`fit_phi_I`,
+:func:`fit_h_stop`), with ``scipy.optimize.least_squares`` and the covariance
+(JᵀJ)⁻¹·χ²/(n − p): μ(I) = μ_s + (μ_2 − μ_s)/(1 + I_0/I) (Jop, Forterre &
+Pouliquen, Nature 441, 727, 2006), μ = μ_min + b·I (da Cruz et al., PRE 72,
+021309, 2005), φ = φ_max − a·I (ibid.), and Pouliquen's h_stop law
+tan θ_stop(h) = tan θ_1 + (tan θ_2 − tan θ_1)/(1 + h/(ℓ·d)) (Pouliquen, Phys.
+Fluids 11, 542, 1999; Jop et al. 2006). μ = tan θ is exact for a steady flow;
+the error is in I, so each point's weight is its effective variance
+σ_I²·(dμ/dI)² (iterated once from the first fit).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from coarse_grain.errors import CoarseGrainError
+
+#: columns within this distance of the seam are "near" it (d)
+SEAM_BAND_D = 2.0
+#: columns farther than this from the seam are "far" from it (d)
+FAR_BAND_D = 5.0
+#: the bulk of a layer, where I and μ are averaged: this fraction of h, from the base
+BULK = (0.25, 0.75)
+
+
+def _min_image(dx, L):
+    return dx - L * np.round(dx / L)
+
+
+class SlopeReader:
+    """A trajectory reader seen in the incline's own frame, the seam moved to x = L/2.
+
+    Wraps a :class:`dem.h5md.TrajectoryReader` of an incline run: the geometry
+    has no gravity angle (no rotation), positions are x → (x + L/2) mod L, and
+    every contact is given to the coarse-graining as a contact of grain a with
+    the point r_b (the nearest image of grain b, or the contact point for the
+    base or a ghost, nearest to a): its branch vector never spans the period.
+    """
+
+    variable = True
+
+    def __init__(self, tr):
+        g = tr.geometry
+        if g.get("kind") != "incline":
+            raise CoarseGrainError(f"{tr.path}: not an incline trajectory (geometry kind "
+                                   f"{g.get('kind')!r})")
+        self.tr = tr
+        self.L = float(g["period"])
+        self.shift = 0.5 * self.L
+        self.geometry = dict(g, gravity_angle=0.0, flow_direction=-1)
+
+    def __getattr__(self, name):
+        return getattr(self.tr, name)
+
+    def _x(self, p):
+        p = np.array(p, dtype=float, copy=True)
+        p[:, 0] = np.mod(p[:, 0] + self.shift, self.L)
+        return p
+
+    def frame(self, i):
+        fr = self.tr.frame(i)
+        return dataclasses.replace(fr, position=self._x(fr.position))
+
+    def contacts(self, i):
+        a, b, force, point = self.tr.contacts(i)
+        pos = self.tr.frame(i).position
+        ra = pos[a]
+        other = np.where((b >= 0)[:, None], pos[np.maximum(b, 0)], point)
+        d = ra - other
+        d[:, 0] = _min_image(d[:, 0], self.L)
+        ra_new = self._x(ra)
+        return a, np.full(len(a), -1), force, ra_new - d
+
+
+def _block_profiles(fields, x_keep):
+    """Per-block profiles along z averaged over the columns ``x_keep`` (bool, nx)."""
+    out = {}
+    nb = fields.n_blocks
+    phi = np.nanmean(fields.phi_block[:, :, x_keep], axis=2)
+    ux = np.nanmean(fields.u_rel_x_block[:, :, x_keep], axis=2)
+    out["phi"], out["v"] = phi, -ux
+    if fields.stress_block is not None:
+        out["sxz"] = np.nanmean(fields.stress_block["xz"][:, :, x_keep], axis=2)
+        out["szz"] = np.nanmean(fields.stress_block["zz"][:, :, x_keep], axis=2)
+    out["n_blocks"] = nb
+    return out
+
+
+def _mean_err(a):
+    """Mean and standard error over the first axis (the time blocks)."""
+    a = np.asarray(a, dtype=float)
+    n = a.shape[0]
+    m = np.nanmean(a, axis=0)
+    e = np.nanstd(a, axis=0, ddof=1) / math.sqrt(n) if n > 1 else np.full_like(m, np.nan)
+    return m, e
+
+
+def surface_height(z, phi):
+    """Height (z, m) where φ(z) falls below half its bulk value (the median of its upper half)."""
+    filled = phi > 0.2
+    if not filled.any():
+        return math.nan
+    bulk = float(np.median(phi[filled]))
+    above = np.flatnonzero(phi >= 0.5 * bulk)
+    k = above[-1]
+    if k + 1 >= len(z):
+        return float(z[-1])
+    # linear interpolation between k (above half) and k + 1 (below)
+    f0, f1 = phi[k] - 0.5 * bulk, phi[k + 1] - 0.5 * bulk
+    return float(z[k] + (z[k + 1] - z[k]) * f0 / (f0 - f1))
+
+
+def fit_shapes(z, v, h):
+    """Bagnold and linear fits of v(z) on 0 ≤ z ≤ h; returns parameters and rms residuals."""
+    from scipy.optimize import least_squares
+
+    ok = (z >= 0) & (z <= h) & np.isfinite(v)
+    zz, vv = z[ok], v[ok]
+    vs = float(np.nanmax(vv)) if len(vv) else math.nan
+    shapes = {"bagnold": lambda p, z: p[0] + p[1] * (h**1.5 - (h - z) ** 1.5),
+              "linear": lambda p, z: p[0] + p[1] * z}
+    out = {}
+    for name, f in shapes.items():
+        if len(zz) < 3 or not vs > 0:
+            out[name] = dict(v_base=math.nan, coefficient=math.nan, rms_relative=math.nan)
+            continue
+        res = least_squares(lambda p: f(p, zz) - vv, x0=[0.0, vs / max(h, 1e-12) ** (1.5 if name == "bagnold" else 1.0)])
+        r = res.fun
+        out[name] = dict(v_base=float(res.x[0]), coefficient=float(res.x[1]),
+                         rms_relative=float(np.sqrt(np.mean(r * r)) / vs))
+    return out
+
+
+class InclineFlow:
+    """Profiles, momentum balance and bulk μ, I, φ of one incline run (freud pattern).
+
+    Parameters
+    ----------
+    width_d, spacing_d : float
+        Gaussian kernel width and grid spacing (d).
+    n_blocks : int
+        Time blocks for the uncertainties.
+    """
+
+    def __init__(self, width_d=0.5, spacing_d=0.25, n_blocks=4):
+        self.width_d, self.spacing_d, self.n_blocks = width_d, spacing_d, int(n_blocks)
+        self._res = None
+
+    @property
+    def results(self):
+        if self._res is None:
+            raise AttributeError("no result yet: call compute() first")
+        return self._res
+
+    def compute(self, trajectory):
+        """Coarse-grain an incline ``trajectory`` (path); returns self."""
+        from coarse_grain.fields import KernelFields
+        from coarse_grain.kernels import cutoff
+        from dem.h5md import TrajectoryReader
+
+        with TrajectoryReader(trajectory) as tr:
+            g = tr.geometry
+            if g.get("kind") != "incline":
+                raise CoarseGrainError(f"{trajectory}: not an incline trajectory")
+            if bool(g.get("stopped", False)):
+                self._res = dict(stopped=True, steady=False, geometry=dict(g))
+                return self
+            sr = SlopeReader(tr)
+            d, L = float(g["d"]), float(g["period"])
+            zmax = float(np.nanmax(tr.frame(-1).position[:, 1])) + 3 * d
+            extent = (0.0, L, -1.0 * d, zmax)
+            cg = KernelFields("gaussian", width_d=self.width_d, spacing_d=self.spacing_d,
+                              n_blocks=self.n_blocks, extent=extent,
+                              max_snapshots=1).compute(sr)
+        self._res = self._conclude(cg.fields, g, cutoff("gaussian", self.width_d * d))
+        return self
+
+    def _conclude(self, f, g, c):
+        d, L = float(g["d"]), float(g["period"])
+        theta = float(g["incline_angle"])
+        grav = float(g["g"])
+        rho_g = float(g["grain_mass_per_area"])
+        x, z = f.x, f.z
+        seam = np.abs(x - 0.5 * L) <= SEAM_BAND_D * d
+        far = (np.abs(x - 0.5 * L) >= FAR_BAND_D * d) & (x >= c) & (x <= L - c)
+        pf, pn = _block_profiles(f, far), _block_profiles(f, seam)
+        phi, phi_e = _mean_err(pf["phi"])
+        v, v_e = _mean_err(pf["v"])
+        h = surface_height(z, phi)
+        dz = z[1] - z[0]
+        gd = np.gradient(pf["v"], dz, axis=1)
+        res = dict(stopped=False, steady=bool(g.get("steady_reached", False)), geometry=dict(g),
+                   z=z, h=h, theta=theta, phi=phi, phi_err=phi_e, v=v, v_err=v_e)
+        res["gamma_dot"], res["gamma_dot_err"] = _mean_err(gd)
+        # near the seam against far from it, in the bulk
+        bulk = (z >= BULK[0] * h) & (z <= BULK[1] * h)
+        vs = float(np.nanmax(v))
+        vn, _ = _mean_err(pn["v"])
+        phin, _ = _mean_err(pn["phi"])
+        dv_b = np.nanmean(pn["v"][:, bulk] - pf["v"][:, bulk], axis=1)
+        dphi_b = np.nanmean(pn["phi"][:, bulk] - pf["phi"][:, bulk], axis=1)
+        res["seam"] = dict(v_near=vn, phi_near=phin,
+                           dv_rel=_mean_err(dv_b / vs), dphi=_mean_err(dphi_b))
+        if "sxz" in pf:
+            self._stresses(res, pf, pn, f, far, z, theta, grav, rho_g, d, bulk)
+        res["shapes"] = fit_shapes(z, v, h)
+        res["phi_bulk"] = _mean_err(np.nanmean(pf["phi"][:, bulk], axis=1))
+        return res
+
+    def _stresses(self, res, pf, pn, f, far, z, theta, grav, rho_g, d, bulk):
+        dz = z[1] - z[0]
+        P_b, tau_b = -pf["szz"], -pf["sxz"]
+        # exact: g cos θ ∫_z^∞ ρ dz' from each block's density (the reverse cumulative sum)
+        rho_b = np.nanmean(f.phi_block[:, :, far], axis=2) * rho_g
+        col = np.cumsum(rho_b[:, ::-1], axis=1)[:, ::-1] * dz
+        P_ex, tau_ex = grav * math.cos(theta) * col, grav * math.sin(theta) * col
+        res["P"], res["P_err"] = _mean_err(P_b)
+        res["tau"], res["tau_err"] = _mean_err(tau_b)
+        res["P_exact"], _ = _mean_err(P_ex)
+        res["tau_exact"], _ = _mean_err(tau_ex)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mu_b = tau_b / P_b
+            I_b = np.gradient(pf["v"], dz, axis=1) * d / np.sqrt(np.maximum(P_b, 0) / rho_g)
+        res["mu"], res["mu_err"] = _mean_err(mu_b)
+        res["I"], res["I_err"] = _mean_err(I_b)
+        res["mu_bulk"] = _mean_err(np.nanmean(mu_b[:, bulk], axis=1))
+        res["I_bulk"] = _mean_err(np.nanmean(I_b[:, bulk], axis=1))
+        res["P_ratio_bulk"] = _mean_err(np.nanmean(P_b[:, bulk] / P_ex[:, bulk], axis=1))
+        res["tau_ratio_bulk"] = _mean_err(np.nanmean(tau_b[:, bulk] / tau_ex[:, bulk], axis=1))
+        Pn = -pn["szz"]
+        res["seam"]["P_ratio"] = _mean_err(np.nanmean(Pn[:, bulk] / P_b[:, bulk], axis=1))
+
+    def summary(self):
+        """The run's scalar results as {name: {value, uncertainty, unit}} (JSON-ready)."""
+        r = self.results
+        g = r["geometry"]
+        d = float(g["d"])
+        out = dict(theta_deg=_v(math.degrees(float(g["incline_angle"])), 0.0, "deg"),
+                   thickness_asked_d=_v(float(g["thickness"]) / d, 0.0, "d"),
+                   stopped=bool(r["stopped"]), steady=bool(r["steady"]))
+        if r["stopped"]:
+            return out
+        V = math.sqrt(float(g["g"]) * d)
+        out["h_d"] = _v(r["h"] / d, 0.5 * self.spacing_d, "d")
+        out["v_surface"] = _v(float(np.nanmax(r["v"])) / V, float(np.nanmax(r["v_err"])) / V,
+                              "sqrt(g d)")
+        out["phi_bulk"] = _v(*r["phi_bulk"], "1")
+        for k in ("I_bulk", "mu_bulk", "P_ratio_bulk", "tau_ratio_bulk"):
+            if k in r:
+                out[k] = _v(*r[k], "1")
+        out["tan_theta"] = _v(math.tan(float(g["incline_angle"])), 0.0, "1")
+        out["seam_dv_relative"] = _v(*r["seam"]["dv_rel"], "1")
+        out["seam_dphi"] = _v(*r["seam"]["dphi"], "1")
+        if "P_ratio" in r["seam"]:
+            out["seam_P_ratio"] = _v(*r["seam"]["P_ratio"], "1")
+        for name, s in r["shapes"].items():
+            out[f"{name}_rms_relative"] = _v(s["rms_relative"], None, "1")
+        return out
+
+
+def _v(value, unc, unit):
+    def clean(a):
+        return None if a is None or not np.isfinite(a) else float(a)
+    return dict(value=clean(float(value)), uncertainty=clean(None if unc is None else float(unc)),
+                unit=unit)
+
+
+# -------------------------------------------------------------------------- the fits
+
+
+def _lsq(fun, x0, bounds=(-np.inf, np.inf)):
+    """least_squares with the covariance (JᵀJ)⁻¹·χ²_red; returns (p, errors, chi2_red)."""
+    from scipy.optimize import least_squares
+
+    res = least_squares(fun, x0, bounds=bounds)
+    n, p = len(res.fun), len(res.x)
+    dof = max(n - p, 1)
+    chi2 = float(res.fun @ res.fun) / dof
+    try:
+        cov = np.linalg.inv(res.jac.T @ res.jac) * chi2
+        err = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    except np.linalg.LinAlgError:
+        err = np.full(p, np.nan)
+    return res.x, err, chi2
+
+
+def mu_I(I, mu_s, mu_2, I_0):
+    """μ(I) = μ_s + (μ_2 − μ_s)/(1 + I_0/I) (Jop et al. 2006)."""
+    I = np.asarray(I, dtype=float)
+    return mu_s + (mu_2 - mu_s) / (1.0 + I_0 / I)
+
+
+def fit_mu_I(I, mu, I_err=None):
+    """Fit μ_s, μ_2, I_0 to points (I, μ = tan θ); returns {name: (value, error)} and χ²_red.
+
+    The error is in I (``I_err``; none: unweighted): each residual is divided by
+    σ_I·|dμ/dI| at the previous fit (effective variance), floored at 1e-3 of μ.
+    """
+    I, mu = np.asarray(I, float), np.asarray(mu, float)
+    if len(I) < 4:
+        raise CoarseGrainError(f"μ(I) needs at least 4 flowing points, got {len(I)}")
+    p0 = [float(mu.min()) - 0.02, float(mu.max()) + 0.1, float(np.median(I))]
+    bounds = ([0.0, 0.0, 1e-6], [5.0, 10.0, 10.0])
+    sig = np.ones_like(I)
+    p = np.array(p0)
+    for _ in range(2 if I_err is not None else 1):
+        p, err, chi2 = _lsq(lambda q: (mu_I(I, *q) - mu) / sig, p, bounds)
+        if I_err is not None:
+            slope = (p[1] - p[0]) * p[2] / (I + p[2]) ** 2
+            sig = np.maximum(np.abs(slope) * np.asarray(I_err, float), 1e-3 * mu)
+    return dict(mu_s=(p[0], err[0]), mu_2=(p[1], err[1]), I_0=(p[2], err[2])), chi2
+
+
+def fit_linear_mu(I, mu, I_err=None):
+    """Fit μ = μ_min + b·I (da Cruz et al. 2005); returns {name: (value, error)} and χ²_red."""
+    I, mu = np.asarray(I, float), np.asarray(mu, float)
+    if len(I) < 3:
+        raise CoarseGrainError(f"the linear μ(I) needs at least 3 flowing points, got {len(I)}")
+    sig = np.ones_like(I)
+    p = np.array([float(mu.min()), 1.0])
+    for _ in range(2 if I_err is not None else 1):
+        p, err, chi2 = _lsq(lambda q: (q[0] + q[1] * I - mu) / sig, p)
+        if I_err is not None:
+            sig = np.maximum(abs(p[1]) * np.asarray(I_err, float), 1e-3 * mu)
+    return dict(mu_min=(p[0], err[0]), b=(p[1], err[1])), chi2
+
+
+def fit_phi_I(I, phi, phi_err=None):
+    """Fit φ = φ_max − a·I (da Cruz et al. 2005); returns {name: (value, error)} and χ²_red."""
+    I, phi = np.asarray(I, float), np.asarray(phi, float)
+    if len(I) < 3:
+        raise CoarseGrainError(f"φ(I) needs at least 3 flowing points, got {len(I)}")
+    sig = np.ones_like(I) if phi_err is None else np.maximum(np.asarray(phi_err, float), 1e-4)
+    p, err, chi2 = _lsq(lambda q: (q[0] - q[1] * I - phi) / sig, [float(phi.max()), 0.1])
+    return dict(phi_max=(p[0], err[0]), a=(p[1], err[1])), chi2
+
+
+def tan_theta_stop(h, tan1, tan2, ell):
+    """Pouliquen's tan θ_stop(h) = tan θ_1 + (tan θ_2 − tan θ_1)/(1 + h/ℓ) (h, ℓ in d)."""
+    return tan1 + (tan2 - tan1) / (1.0 + np.asarray(h, float) / ell)
+
+
+def fit_h_stop(h, theta_stop, theta_err):
+    """Fit θ_1, θ_2 (rad) and ℓ (d) to θ_stop(h) brackets; returns {name: (value, error)}, χ²_red."""
+    h, th = np.asarray(h, float), np.asarray(theta_stop, float)
+    if len(h) < 3:
+        raise CoarseGrainError(f"Pouliquen's h_stop law needs at least 3 thicknesses, got {len(h)}")
+    sig = np.maximum(np.asarray(theta_err, float) / np.cos(th) ** 2, 1e-4)
+    t = np.tan(th)
+    p, err, chi2 = _lsq(lambda q: (tan_theta_stop(h, *q) - t) / sig,
+                        [float(t.min()) - 0.02, float(t.max()) + 0.1, 2.0],
+                        ([0.0, 0.0, 1e-3], [3.0, 10.0, 1e3]))
+    th1, th2 = math.atan(p[0]), math.atan(p[1])
+    return dict(theta_1=(th1, err[0] * math.cos(th1) ** 2), theta_2=(th2, err[1] * math.cos(th2) ** 2),
+                ell=(p[2], err[2])), chi2

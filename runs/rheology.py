@@ -1,0 +1,369 @@
+"""``avalanche rheology``: the grains' μ(I), φ(I) and h_stop(θ) from a sweep of rough inclines.
+
+Every (θ, H, seed) of the grid is a task of :mod:`runs.sweep` (stages
+``"simulate"``: the incline scene with ``incline.angle_deg`` and
+``incline.thickness_d`` changed) run on the pool or Dask
+(:mod:`runs.executors`); each task then measures its run with
+:class:`coarse_grain.rheology.InclineFlow` into ``flow.json`` beside it. A rerun
+skips the tasks already done (their ``task.json`` and ``flow.json``).
+
+The products, in DIR: ``rheology.json`` (every value ``{value, uncertainty,
+unit}``, and ``method``), ``mu_I.png``, ``phi_I.png``, ``h_stop.png``,
+``profiles.png``. Per grid point the seeds are combined: the mean, and as its
+uncertainty the larger of the seed scatter's standard error and the mean
+block uncertainty over √(seeds). Points whose flow never became steady (it
+accelerated to ``incline.max_flow_time``) are kept in the table and left out
+of the fits. θ_stop(H) is bracketed by the steepest angle at which a layer of
+thickness H stopped and the gentlest at which it flowed (the midpoint, half
+the gap as its uncertainty), for the thicknesses where both happened.
+"""
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+
+from runs.stages import digest, write_json_atomic
+
+#: the grids: angles (degrees) and thicknesses (d); full uses incline.toml, quick incline-small
+GRIDS = {
+    "full": dict(scene="incline", angles=(20.0, 21.0, 22.0, 23.0, 24.0, 25.0),
+                 thicknesses=(4.0, 8.0, 12.0, 16.0), seeds=1),
+    "quick": dict(scene="incline-small", angles=(18.0, 20.0, 22.0, 23.0, 24.0),
+                  thicknesses=(4.0, 6.0, 8.0), seeds=1),
+}
+FLOW_FILE = "flow.json"
+#: what ``--publish`` copies
+PRODUCTS = ("rheology.json", "*.png")
+
+
+def make_sweep(quick=False, seeds=None, out=Path("out/rheology")):
+    """The :class:`runs.sweep.Sweep` of the grid (checked as every sweep is)."""
+    from runs import scene_path
+    from runs.sweep import Sweep, check_sweep
+
+    grid = GRIDS["quick" if quick else "full"]
+    n = grid["seeds"] if seeds is None else int(seeds)
+    sweep = Sweep(name="rheology-quick" if quick else "rheology", path=Path(out) / "sweep",
+                  base=scene_path(grid["scene"]), stages="simulate", seeds=list(range(1, n + 1)),
+                  fixed={}, grid={"incline.angle_deg": list(grid["angles"]),
+                                  "incline.thickness_d": list(grid["thicknesses"])},
+                  collect={}, fit=None)
+    check_sweep(sweep)
+    return sweep
+
+
+def measure_task(task):
+    """Simulate one task (:func:`runs.sweep.run_task`) and measure its flow; returns flow.json's dict."""
+    from coarse_grain.rheology import InclineFlow
+    from runs.sweep import run_task
+
+    out = Path(task.out)
+    key = digest(dict(scene=task.scene_text, changes=task.changes, measure="incline-flow-1"))
+    done = out / FLOW_FILE
+    if done.exists():
+        rec = json.loads(done.read_text())
+        if rec.get("key") == key:
+            return rec
+    t0 = time.perf_counter()
+    run_task(task)
+    t1 = time.perf_counter()
+    flow = InclineFlow().compute(out / "dem" / "trajectory.h5")
+    geo = flow.results["geometry"]
+    rec = dict(key=key, task=task.name, changes=task.changes, summary=flow.summary(),
+               d=float(geo["d"]), g=float(geo["g"]),
+               profiles=_profiles(flow.results),
+               seconds=dict(simulate=t1 - t0, measure=time.perf_counter() - t1))
+    write_json_atomic(done, rec)
+    return rec
+
+
+def _profiles(res):
+    """The depth profiles (SI) of a flowing run, as lists (None for NaN)."""
+    if res.get("stopped"):
+        return None
+    names = ("z", "phi", "phi_err", "v", "v_err", "gamma_dot", "gamma_dot_err", "P", "P_err",
+             "P_exact", "tau", "tau_exact", "mu", "mu_err", "I", "I_err")
+    return {n: [None if not math.isfinite(float(v)) else float(v) for v in res[n]]
+            for n in names if n in res}
+
+
+def run_rheology(out=None, *, quick=False, seeds=None, workers=2, scheduler=None,
+                 progress=None):
+    """Run the sweep, measure every run, fit the laws; write rheology.json and the figures."""
+    import concurrent.futures as cf
+    import sys
+    import traceback
+
+    from tqdm import tqdm
+
+    from runs.executors import open_executor
+    from runs.sweep import tasks_of
+
+    out = Path(out) if out is not None else Path("out") / ("rheology-quick" if quick else "rheology")
+    sweep = make_sweep(quick, seeds, out)
+    out.mkdir(parents=True, exist_ok=True)
+    tasks = tasks_of(sweep, out / "runs")
+    t0 = time.perf_counter()
+    records, failures = [], {}
+    show = sys.stderr.isatty() if progress is None else progress
+    with open_executor(workers, scheduler) as executor:
+        futures = {executor.submit(measure_task, t): t for t in tasks}
+        with tqdm(total=len(tasks), unit="run", desc=sweep.name, disable=not show) as bar:
+            for fut in cf.as_completed(futures):
+                t = futures[fut]
+                try:
+                    records.append(fut.result())
+                except Exception as exc:  # reported by name; the others are kept
+                    failures[t.name] = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+                    Path(t.out).mkdir(parents=True, exist_ok=True)
+                    (Path(t.out) / "error.txt").write_text("".join(traceback.format_exception(exc)))
+                bar.update(1)
+    records.sort(key=lambda r: (r["changes"]["incline.thickness_d"],
+                                r["changes"]["incline.angle_deg"], r["changes"].get("scene.seed", 0)))
+    result = analyse(records)
+    result["method"].update(sweep=sweep.name, base_scene=str(sweep.base), seeds=sweep.seeds,
+                            angles_deg=sweep.grid["incline.angle_deg"],
+                            thicknesses_d=sweep.grid["incline.thickness_d"],
+                            wall_time_s=time.perf_counter() - t0, workers=workers)
+    result["failures"] = failures
+    write_json_atomic(out / "rheology.json", result)
+    figures(result, records, out)
+    return result
+
+
+def _v(value, unc, unit):
+    ok = value is not None and math.isfinite(value)
+    return dict(value=float(value) if ok else None,
+                uncertainty=float(unc) if ok and unc is not None and math.isfinite(unc) else None,
+                unit=unit)
+
+
+def _combine(vals, errs):
+    """Mean over seeds; uncertainty: the larger of the seed standard error and the mean block one."""
+    import numpy as np
+
+    v = np.array([x for x in vals if x is not None], dtype=float)
+    e = np.array([x for x in errs if x is not None], dtype=float)
+    if len(v) == 0:
+        return math.nan, math.nan
+    seed = float(np.std(v, ddof=1) / math.sqrt(len(v))) if len(v) > 1 else 0.0
+    block = float(np.mean(e) / math.sqrt(len(v))) if len(e) else math.nan
+    return float(v.mean()), max(seed, block)
+
+
+def points(records):
+    """One row per (θ, H): the seeds combined."""
+    rows = {}
+    for r in records:
+        c = r["changes"]
+        rows.setdefault((c["incline.angle_deg"], c["incline.thickness_d"]), []).append(r["summary"])
+    out = []
+    for (theta, H), sums in sorted(rows.items(), key=lambda kv: (kv[0][1], kv[0][0])):
+        row = dict(theta_deg=theta, thickness_d=H, seeds=len(sums),
+                   stopped=sum(bool(s["stopped"]) for s in sums),
+                   steady=sum(bool(s["steady"]) for s in sums))
+        flowing = [s for s in sums if not s["stopped"]]
+        for k in ("I_bulk", "mu_bulk", "phi_bulk", "h_d", "v_surface", "P_ratio_bulk",
+                  "tau_ratio_bulk", "seam_dv_relative", "seam_dphi", "seam_P_ratio",
+                  "bagnold_rms_relative", "linear_rms_relative"):
+            have = [s[k] for s in flowing if k in s and s[k]["value"] is not None]
+            if have:
+                m, e = _combine([h["value"] for h in have], [h["uncertainty"] for h in have])
+                row[k] = _v(m, e, have[0]["unit"])
+        out.append(row)
+    return out
+
+
+def theta_stop(rows):
+    """θ_stop(H) brackets: [(H, θ_stop, half gap)] for thicknesses that both stopped and flowed."""
+    out = []
+    for H in sorted({r["thickness_d"] for r in rows}):
+        at = [r for r in rows if r["thickness_d"] == H]
+        stop = [r["theta_deg"] for r in at if r["stopped"] == r["seeds"]]
+        flow = [r["theta_deg"] for r in at if r["stopped"] == 0]
+        if stop and flow and max(stop) < min(flow):
+            lo, hi = max(stop), min(flow)
+            out.append((H, 0.5 * (lo + hi), 0.5 * (hi - lo)))
+    return out
+
+
+def analyse(records):
+    """The fits and checks of rheology.json from the tasks' flow.json records."""
+    import numpy as np
+
+    from coarse_grain.errors import CoarseGrainError
+    from coarse_grain.rheology import fit_h_stop, fit_linear_mu, fit_mu_I, fit_phi_I
+
+    rows = points(records)
+    use = [r for r in rows if r["stopped"] == 0 and r["steady"] == r["seeds"] and "I_bulk" in r]
+    I = np.array([r["I_bulk"]["value"] for r in use])
+    I_e = np.array([r["I_bulk"]["uncertainty"] or 0.0 for r in use])
+    mu = np.tan(np.radians([r["theta_deg"] for r in use]))
+    phi = np.array([r["phi_bulk"]["value"] for r in use])
+    phi_e = np.array([r["phi_bulk"]["uncertainty"] or 0.0 for r in use])
+    fits = {}
+
+    def record(name, fn, units, *args):
+        try:
+            p, chi2 = fn(*args)
+        except CoarseGrainError as exc:
+            fits[name] = dict(error=str(exc))
+            return
+        fits[name] = {k: _v(v, e, units[k]) for k, (v, e) in p.items()}
+        fits[name]["chi2_reduced"] = chi2
+        fits[name]["points"] = len(args[0])
+
+    record("mu_I", fit_mu_I, dict(mu_s="1", mu_2="1", I_0="1"), I, mu, I_e)
+    record("mu_linear", fit_linear_mu, dict(mu_min="1", b="1"), I, mu, I_e)
+    record("phi_I", fit_phi_I, dict(phi_max="1", a="1"), I, phi, phi_e)
+    stops = theta_stop(rows)
+    if stops:
+        H, th, e = (np.array(v, dtype=float) for v in zip(*stops))
+        record("h_stop", fit_h_stop, dict(theta_1="rad", theta_2="rad", ell="d"), H,
+               np.radians(th), np.radians(e))
+        if "theta_1" in fits["h_stop"]:
+            for k in ("theta_1", "theta_2"):
+                v = fits["h_stop"][k]
+                fits["h_stop"][k + "_deg"] = _v(math.degrees(v["value"]),
+                                                math.degrees(v["uncertainty"] or math.nan), "deg")
+    fits["theta_stop"] = [dict(thickness_d=h, theta_stop=_v(t, e, "deg")) for h, t, e in stops]
+
+    def mean_of(key):
+        vals = [r[key]["value"] for r in use if key in r and r[key]["value"] is not None]
+        if not vals:
+            return _v(math.nan, None, "1")
+        return _v(float(np.mean(vals)), float(np.std(vals, ddof=1) / math.sqrt(len(vals)))
+                  if len(vals) > 1 else None, "1")
+
+    checks = dict(
+        mu_fields_over_tan_theta=_v(*_ratio([r for r in use if "mu_bulk" in r]), "1"),
+        P_over_exact=mean_of("P_ratio_bulk"), tau_over_exact=mean_of("tau_ratio_bulk"),
+        seam_dv_relative=mean_of("seam_dv_relative"), seam_dphi=mean_of("seam_dphi"),
+        seam_P_ratio=mean_of("seam_P_ratio"),
+        bagnold_rms_relative=mean_of("bagnold_rms_relative"),
+        linear_rms_relative=mean_of("linear_rms_relative"))
+    method = dict(
+        measure="coarse_grain.rheology.InclineFlow: Gaussian kernel w = 0.5 d on a 0.25 d grid, "
+                "4 time blocks, columns more than 5 d from the seam; bulk = 0.25-0.75 h",
+        mu="tan θ (exact for a steady uniform flow); I = γ̇ d / sqrt(P/ρ_g), P = -σ_zz, averaged "
+           "over the bulk",
+        fits="scipy.optimize.least_squares, errors in I by effective variance, covariance "
+             "(JᵀJ)⁻¹ χ²_red",
+        h_stop="θ_stop(H) bracketed by the steepest stopped and the gentlest flowing angle",
+        points_used_in_fits=len(use))
+    return dict(method=method, points=rows, fits=fits, checks=checks)
+
+
+def _ratio(rows):
+    """Mean of μ_fields/tan θ over the points and its standard error."""
+    import numpy as np
+
+    if not rows:
+        return math.nan, None
+    r = np.array([row["mu_bulk"]["value"] / math.tan(math.radians(row["theta_deg"]))
+                  for row in rows])
+    return float(r.mean()), (float(r.std(ddof=1) / math.sqrt(len(r))) if len(r) > 1 else None)
+
+
+# ------------------------------------------------------------------------------ figures
+
+
+def figures(result, records, out):
+    """mu_I.png, phi_I.png, h_stop.png and profiles.png into ``out``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from coarse_grain.rheology import mu_I, tan_theta_stop
+    from runs.figures import save_figure_atomic
+
+    rows = [r for r in result["points"] if r["stopped"] == 0 and "I_bulk" in r]
+    fits = result["fits"]
+    for name, ykey, label in (("mu_I", None, "μ = tan θ"), ("phi_I", "phi_bulk", "φ (bulk)")):
+        fig, ax = plt.subplots(figsize=(5.5, 4))
+        for H in sorted({r["thickness_d"] for r in rows}):
+            at = [r for r in rows if r["thickness_d"] == H]
+            x = [r["I_bulk"]["value"] for r in at]
+            xe = [r["I_bulk"]["uncertainty"] or 0.0 for r in at]
+            y = [math.tan(math.radians(r["theta_deg"])) if ykey is None else r[ykey]["value"]
+                 for r in at]
+            ye = None if ykey is None else [r[ykey]["uncertainty"] or 0.0 for r in at]
+            mk = "o" if all(r["steady"] == r["seeds"] for r in at) else "s"
+            ax.errorbar(x, y, xerr=xe, yerr=ye, fmt=mk, label=f"H = {H:g} d", capsize=2)
+        xs = np.linspace(1e-3, max([r["I_bulk"]["value"] for r in rows] + [0.1]) * 1.2, 200)
+        if name == "mu_I":
+            f = fits.get("mu_I", {})
+            if "mu_s" in f:
+                ax.plot(xs, mu_I(xs, f["mu_s"]["value"], f["mu_2"]["value"], f["I_0"]["value"]),
+                        "k-", label=f"μ_s + (μ_2 − μ_s)/(1 + I_0/I): μ_s = {f['mu_s']['value']:.3f}")
+            f = fits.get("mu_linear", {})
+            if "mu_min" in f:
+                ax.plot(xs, f["mu_min"]["value"] + f["b"]["value"] * xs, "k--",
+                        label=f"μ_min + b I: b = {f['b']['value']:.2f}")
+        else:
+            f = fits.get("phi_I", {})
+            if "phi_max" in f:
+                ax.plot(xs, f["phi_max"]["value"] - f["a"]["value"] * xs, "k-",
+                        label=f"φ_max − a I: φ_max = {f['phi_max']['value']:.3f}")
+        ax.set_xlabel("inertial number I (bulk)")
+        ax.set_ylabel(label)
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        save_figure_atomic(fig, out / f"{name}.png")
+        plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(5.5, 4))
+    for r in result["points"]:
+        ax.plot(r["thickness_d"], r["theta_deg"], "x" if r["stopped"] else "o",
+                color="C3" if r["stopped"] else "C0")
+    st = fits.get("theta_stop", [])
+    if st:
+        ax.errorbar([s["thickness_d"] for s in st], [s["theta_stop"]["value"] for s in st],
+                    yerr=[s["theta_stop"]["uncertainty"] for s in st], fmt="k_", capsize=3,
+                    label="θ_stop(H) bracket")
+    f = fits.get("h_stop", {})
+    if "theta_1" in f:
+        hs = np.linspace(0.5, max(r["thickness_d"] for r in result["points"]) * 1.2, 200)
+        t = tan_theta_stop(hs, math.tan(f["theta_1"]["value"]), math.tan(f["theta_2"]["value"]),
+                           f["ell"]["value"])
+        ax.plot(hs, np.degrees(np.arctan(t)), "k-", label="Pouliquen's law")
+    ax.set_xlabel("layer thickness H (d)")
+    ax.set_ylabel("θ (deg): o flows, x stops")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    save_figure_atomic(fig, out / "h_stop.png")
+    plt.close(fig)
+
+    fig, axes = plt.subplots(1, 4, figsize=(13, 4), sharey=True)
+    for rec in records:
+        p = rec.get("profiles")
+        if not p or not rec["summary"].get("steady"):
+            continue
+        g = rec["changes"]
+        d = rec["d"]
+        z = np.array(p["z"], dtype=float) / d
+        V = math.sqrt(rec["g"] * d)
+        lab = f"{g['incline.angle_deg']:g}°, H={g['incline.thickness_d']:g}"
+        axes[0].plot(np.array(p["phi"], dtype=float), z, label=lab)
+        axes[1].plot(np.array(p["v"], dtype=float) / V, z)
+        if "P" in p:
+            P = np.array(p["P"], dtype=float)
+            Pe = np.array(p["P_exact"], dtype=float)
+            line, = axes[2].plot(P / P.max(), z)
+            axes[2].plot(Pe / P.max(), z, ":", color=line.get_color())
+            axes[3].plot(np.array(p["I"], dtype=float), z)
+    axes[0].set_xlabel("φ")
+    axes[1].set_xlabel("v / sqrt(g d)")
+    axes[2].set_xlabel("P (—) and g cos θ ∫ρ dz (⋯), scaled")
+    axes[3].set_xlabel("I")
+    axes[3].set_xlim(0, 1)
+    axes[0].set_ylabel("z / d")
+    axes[0].legend(fontsize=6)
+    fig.tight_layout()
+    save_figure_atomic(fig, out / "profiles.png")
+    plt.close(fig)
+

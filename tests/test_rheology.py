@@ -1,0 +1,102 @@
+"""The rheology fits (coarse_grain/rheology.py) on synthetic data with known parameters."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from coarse_grain.errors import CoarseGrainError
+from coarse_grain.rheology import (_min_image, fit_h_stop, fit_linear_mu, fit_mu_I, fit_phi_I,
+                                   fit_shapes, mu_I, surface_height, tan_theta_stop)
+
+TRUE = dict(mu_s=0.30, mu_2=0.62, I_0=0.35)
+
+
+def _synthetic_mu(rng, n=12, noise=0.03):
+    """Angles from 17° to 27°: I from inverting μ(I) = tan θ, then multiplied by 1 + noise·N(0, 1)."""
+    theta = np.radians(np.linspace(17.5, 28.0, n))
+    mu = np.tan(theta)
+    ms, m2, I0 = TRUE["mu_s"], TRUE["mu_2"], TRUE["I_0"]
+    I = I0 * (mu - ms) / (m2 - mu)                # μ(I) inverted
+    I_obs = I * (1.0 + noise * rng.standard_normal(n))
+    return I_obs, mu, noise * I
+
+
+def test_mu_I_fit_recovers_known_parameters():
+    """Over 80 noisy data sets: the estimates are unbiased within their error, and the
+    stated uncertainties match the scatter of the estimates (pulls of unit width)."""
+    rng = np.random.default_rng(3)
+    est, err = [], []
+    for _ in range(80):
+        I, mu, I_err = _synthetic_mu(rng)
+        p, chi2 = fit_mu_I(I, mu, I_err)
+        est.append([p[k][0] for k in TRUE])
+        err.append([p[k][1] for k in TRUE])
+    est, err = np.array(est), np.array(err)
+    truth = np.array(list(TRUE.values()))
+    pulls = (est - truth) / err
+    for k, name in enumerate(TRUE):
+        # unbiased: the median estimate within 0.3 of its own error (80 sets: the median
+        # pull's standard error is about 0.14)
+        assert abs(np.median(pulls[:, k])) < 0.3, name
+        # honest errors: the pulls' spread within 0.6-1.6 (the covariance is linearised)
+        spread = 0.5 * (np.percentile(pulls[:, k], 84) - np.percentile(pulls[:, k], 16))
+        assert 0.6 < spread < 1.6, (name, spread)
+
+
+def test_mu_I_fit_exact_data_is_exact():
+    I, mu, _ = _synthetic_mu(np.random.default_rng(0), noise=0.0)
+    p, chi2 = fit_mu_I(I, mu)
+    for k, v in TRUE.items():
+        assert p[k][0] == pytest.approx(v, rel=1e-5)
+    assert mu_I(1e-12, *(p[k][0] for k in TRUE)) == pytest.approx(TRUE["mu_s"], rel=1e-5)
+
+
+def test_linear_and_phi_fits():
+    rng = np.random.default_rng(1)
+    I = np.linspace(0.05, 0.5, 10)
+    p, _ = fit_linear_mu(I, 0.26 + 0.9 * I)
+    assert p["mu_min"][0] == pytest.approx(0.26, abs=1e-8) and p["b"][0] == pytest.approx(0.9)
+    phi = 0.82 - 0.25 * I + 0.002 * rng.standard_normal(10)
+    q, chi2 = fit_phi_I(I, phi, np.full(10, 0.002))
+    assert abs(q["phi_max"][0] - 0.82) < 3 * q["phi_max"][1]
+    assert abs(q["a"][0] - 0.25) < 3 * q["a"][1]
+    assert 0.2 < chi2 < 3.0
+
+
+def test_h_stop_fit_recovers_pouliquens_law():
+    th1, th2, ell = math.radians(17.0), math.radians(30.0), 3.0
+    h = np.array([2.0, 4.0, 6.0, 8.0, 12.0, 16.0])
+    theta = np.arctan(tan_theta_stop(h, math.tan(th1), math.tan(th2), ell))
+    p, _ = fit_h_stop(h, theta, np.full(len(h), math.radians(0.5)))
+    assert p["theta_1"][0] == pytest.approx(th1, abs=1e-6)
+    assert p["theta_2"][0] == pytest.approx(th2, abs=1e-6)
+    assert p["ell"][0] == pytest.approx(ell, rel=1e-5)
+
+
+def test_too_few_points_are_refused():
+    with pytest.raises(CoarseGrainError, match="at least 4 flowing points"):
+        fit_mu_I([0.1, 0.2, 0.3], [0.4, 0.45, 0.5])
+    with pytest.raises(CoarseGrainError, match="at least 3 thicknesses"):
+        fit_h_stop([4.0, 8.0], [0.4, 0.35], [0.01, 0.01])
+
+
+def test_bagnold_shape_is_told_from_the_linear_one():
+    h = 10.0
+    z = np.linspace(0.0, h, 41)
+    v = 0.3 + 0.2 * (h**1.5 - (h - z) ** 1.5)
+    s = fit_shapes(z, v, h)
+    assert s["bagnold"]["rms_relative"] < 1e-8
+    assert s["bagnold"]["v_base"] == pytest.approx(0.3) and s["bagnold"]["coefficient"] == pytest.approx(0.2)
+    assert s["linear"]["rms_relative"] > 0.02
+    s = fit_shapes(z, 0.1 + 0.5 * z, h)
+    assert s["linear"]["rms_relative"] < 1e-8 < s["bagnold"]["rms_relative"]
+
+
+def test_surface_height_and_minimum_image():
+    z = np.linspace(0.0, 20.0, 81)
+    phi = np.where(z < 12.0, 0.8, 0.0)
+    assert surface_height(z, phi) == pytest.approx(12.0, abs=0.25)
+    L = 20.0
+    assert _min_image(np.array([19.6, -19.7, 0.3]), L) == pytest.approx([-0.4, 0.3, 0.3])
