@@ -212,6 +212,13 @@ class InclineFlow:
         return self
 
     def _conclude(self, f, g, c):
+        import warnings
+
+        with warnings.catch_warnings():       # empty rows above the layer are NaN, as meant
+            warnings.simplefilter("ignore", RuntimeWarning)
+            return self._profiles(f, g, c)
+
+    def _profiles(self, f, g, c):
         d, L = float(g["d"]), float(g["period"])
         theta = float(g["incline_angle"])
         grav = float(g["g"])

@@ -92,3 +92,59 @@ def test_settled_layer_on_the_seam_rests_without_overlap():
     # every ghost is where its grain's image is (the pinning joints hold)
     for j, (ghost, carrier, _) in seam.ghosts.items():
         assert math.dist(ghost.position, (pos[j, 0] - 20.0, pos[j, 1])) < 1e-3
+
+
+def _t99(n_blocks):
+    """Two-sided 99 % quantile of Student's t for the mean of ``n_blocks`` time blocks."""
+    from scipy.stats import t
+
+    return float(t.ppf(0.995, n_blocks - 1))
+
+
+@pytest.mark.slow
+def test_incline_small_steady_flow_obeys_the_exact_balance(tmp_path):
+    """incline-small, a 6 d layer at 22°: steady; the coarse-grained P and τ in the bulk equal
+    g cos θ ∫ρ dz and g sin θ ∫ρ dz, μ = τ/P equals tan θ, and the flow near the seam is the
+    flow far from it, each within the 99 % confidence interval of the mean over 6 time blocks
+    (measured: P/P_exact = 1.09 ± 0.11, τ/τ_exact = 1.17 ± 0.12, μ = 0.436 ± 0.024 against
+    tan θ = 0.404; ~20 s of CPU)."""
+    from coarse_grain.rheology import InclineFlow
+    from dem.loop import simulate
+
+    scene = load_scene(SCENES / "incline-small.toml").replace(
+        run={"record_time": 60.0}, incline={"thickness_d": 6.0, "angle_deg": 22.0,
+                                            "steady_window": 30.0, "max_flow_time": 150.0})
+    simulate(scene, tmp_path, progress=False)
+    flow = InclineFlow(n_blocks=6).compute(tmp_path / "trajectory.h5")
+    s, k = flow.summary(), _t99(6)
+    assert s["steady"] and not s["stopped"]
+    assert 5.0 < s["h_d"]["value"] < 8.0 and s["v_surface"]["value"] > 1.0
+    for key, expected in (("P_ratio_bulk", 1.0), ("tau_ratio_bulk", 1.0),
+                          ("mu_bulk", math.tan(math.radians(22.0))),
+                          ("seam_dv_relative", 0.0), ("seam_dphi", 0.0)):
+        v, e = s[key]["value"], s[key]["uncertainty"]
+        assert e < 0.15 * max(abs(expected), 0.1), key          # the check is not vacuous
+        assert abs(v - expected) <= k * e, (key, v, e)
+    r = flow.results
+    bulk = (r["z"] > 0.25 * r["h"]) & (r["z"] < 0.75 * r["h"])
+    assert np.all(np.diff(r["v"][bulk]) > 0)                   # sheared: faster upward
+    assert np.all(r["I"][bulk] > 0)
+
+
+@pytest.mark.slow
+def test_thin_layer_below_h_stop_stops(tmp_path):
+    """A 4 d layer set flowing at 26° and then held at 14° stops: a result, not an error."""
+    from coarse_grain.rheology import InclineFlow
+    from dem.h5md import TrajectoryReader
+    from dem.loop import simulate
+
+    scene = load_scene(SCENES / "incline-small.toml").replace(
+        incline={"thickness_d": 4.0, "angle_deg": 14.0})
+    res = simulate(scene, tmp_path, progress=False)
+    with TrajectoryReader(res.trajectory) as tr:
+        g = tr.geometry
+        assert bool(g["stopped"]) and not bool(g["steady_reached"])
+        assert tr.n_frames <= 3                                   # the record ended at once
+        assert g["stop_time"] > g["tilt_time"]
+    flow = InclineFlow().compute(res.trajectory)
+    assert flow.summary()["stopped"] is True
