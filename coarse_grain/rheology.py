@@ -131,6 +131,20 @@ def _mean_err(a):
     return m, e
 
 
+def ke_drift(t, ke):
+    """Change of the kinetic energy's straight-line trend over the record, relative to its mean.
+
+    The scene ends its flow phase once E(t) is flat over ``incline.steady_window``;
+    this checks the whole record (a flow creeping to a stop can look flat over a
+    window).
+    """
+    t, ke = np.asarray(t, float), np.asarray(ke, float)
+    if len(t) < 3 or not np.mean(ke) > 0:
+        return math.nan
+    slope = np.polyfit(t - t.mean(), ke, 1)[0]
+    return float(slope * (t[-1] - t[0]) / np.mean(ke))
+
+
 def surface_height(z, phi):
     """Height (z, m) where φ(z) falls below half its bulk value (the median of its upper half)."""
     filled = phi > 0.2
@@ -208,7 +222,9 @@ class InclineFlow:
             cg = KernelFields("gaussian", width_d=self.width_d, spacing_d=self.spacing_d,
                               n_blocks=self.n_blocks, extent=extent,
                               max_snapshots=1).compute(sr)
+            t, ke = tr.observable("kinetic_energy")
         self._res = self._conclude(cg.fields, g, cutoff("gaussian", self.width_d * d))
+        self._res["ke_drift"] = ke_drift(t, ke)
         return self
 
     def _conclude(self, f, g, c):
@@ -292,6 +308,7 @@ class InclineFlow:
             if k in r:
                 out[k] = _v(*r[k], "1")
         out["tan_theta"] = _v(math.tan(float(g["incline_angle"])), 0.0, "1")
+        out["ke_drift_record"] = _v(r.get("ke_drift", math.nan), None, "1")
         out["seam_dv_relative"] = _v(*r["seam"]["dv_rel"], "1")
         out["seam_dphi"] = _v(*r["seam"]["dphi"], "1")
         if "P_ratio" in r["seam"]:

@@ -13,7 +13,8 @@ unit}``, and ``method``), ``mu_I.png``, ``phi_I.png``, ``h_stop.png``,
 uncertainty the larger of the seed scatter's standard error and the mean
 block uncertainty over √(seeds). Points whose flow never became steady (it
 accelerated to ``incline.max_flow_time``) are kept in the table and left out
-of the fits. θ_stop(H) is bracketed by the steepest angle at which a layer of
+of the fits, and so are those whose kinetic energy drifted over the record by
+more than ``MAX_RECORD_DRIFT`` of its mean. θ_stop(H) is bracketed by the steepest angle at which a layer of
 thickness H stopped and the gentlest at which it flowed (the midpoint, half
 the gap as its uncertainty), for the thicknesses where both happened.
 """
@@ -34,6 +35,9 @@ GRIDS = {
                   thicknesses=(4.0, 6.0, 8.0), seeds=1),
 }
 FLOW_FILE = "flow.json"
+#: a point enters the fits when its kinetic energy's trend over the whole record changes it
+#: by less than this fraction of its mean (twice the scenes' steady_tolerance over a window)
+MAX_RECORD_DRIFT = 0.1
 #: what ``--publish`` copies
 PRODUCTS = ("rheology.json", "*.png")
 
@@ -60,7 +64,7 @@ def measure_task(task):
     from runs.sweep import run_task
 
     out = Path(task.out)
-    key = digest(dict(scene=task.scene_text, changes=task.changes, measure="incline-flow-1"))
+    key = digest(dict(scene=task.scene_text, changes=task.changes, measure="incline-flow-2"))
     done = out / FLOW_FILE
     if done.exists():
         rec = json.loads(done.read_text())
@@ -163,7 +167,8 @@ def points(records):
     for (theta, H), sums in sorted(rows.items(), key=lambda kv: (kv[0][1], kv[0][0])):
         row = dict(theta_deg=theta, thickness_d=H, seeds=len(sums),
                    stopped=sum(bool(s["stopped"]) for s in sums),
-                   steady=sum(bool(s["steady"]) for s in sums))
+                   steady=sum(bool(s["steady"]) and _flat(s) for s in sums),
+                   ke_drift_record=[s.get("ke_drift_record", {}).get("value") for s in sums])
         flowing = [s for s in sums if not s["stopped"]]
         for k in ("I_bulk", "mu_bulk", "phi_bulk", "h_d", "v_surface", "P_ratio_bulk",
                   "tau_ratio_bulk", "seam_dv_relative", "seam_dphi", "seam_P_ratio",
@@ -174,6 +179,11 @@ def points(records):
                 row[k] = _v(m, e, have[0]["unit"])
         out.append(row)
     return out
+
+
+def _flat(summary):
+    drift = summary.get("ke_drift_record", {}).get("value")
+    return drift is not None and abs(drift) <= MAX_RECORD_DRIFT
 
 
 def theta_stop(rows):
@@ -252,6 +262,8 @@ def analyse(records):
         fits="scipy.optimize.least_squares, errors in I by effective variance, covariance "
              "(JᵀJ)⁻¹ χ²_red",
         h_stop="θ_stop(H) bracketed by the steepest stopped and the gentlest flowing angle",
+        steady=f"steady_reached by the scene and |kinetic energy trend over the record| <= "
+               f"{MAX_RECORD_DRIFT} of its mean",
         points_used_in_fits=len(use))
     return dict(method=method, points=rows, fits=fits, checks=checks)
 
