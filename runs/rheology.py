@@ -187,15 +187,25 @@ def _flat(summary):
 
 
 def theta_stop(rows):
-    """θ_stop(H) brackets: [(H, θ_stop, half gap)] for thicknesses that both stopped and flowed."""
+    """θ_stop(H) brackets: [(H, θ_stop, half gap, angles that flowed below)].
+
+    At each thickness, the steepest angle where every seed stopped and the gentlest
+    steeper one where every seed flowed steadily (a flow still decelerating at the
+    end of its record is neither); steady flows at gentler angles than the bracket
+    (a non-monotonic θ_stop(H): thin layers sliding on the base) are listed.
+    """
     out = []
     for H in sorted({r["thickness_d"] for r in rows}):
         at = [r for r in rows if r["thickness_d"] == H]
         stop = [r["theta_deg"] for r in at if r["stopped"] == r["seeds"]]
-        flow = [r["theta_deg"] for r in at if r["stopped"] == 0]
-        if stop and flow and max(stop) < min(flow):
-            lo, hi = max(stop), min(flow)
-            out.append((H, 0.5 * (lo + hi), 0.5 * (hi - lo)))
+        flow = [r["theta_deg"] for r in at if r["steady"] == r["seeds"]]
+        if not stop:
+            continue
+        lo = max(stop)
+        above = [f for f in flow if f > lo]
+        if above:
+            hi = min(above)
+            out.append((H, 0.5 * (lo + hi), 0.5 * (hi - lo), sorted(f for f in flow if f < lo)))
     return out
 
 
@@ -230,7 +240,7 @@ def analyse(records):
     record("phi_I", fit_phi_I, dict(phi_max="1", a="1"), I, phi, phi_e)
     stops = theta_stop(rows)
     if stops:
-        H, th, e = (np.array(v, dtype=float) for v in zip(*stops))
+        H, th, e = (np.array(v, dtype=float) for v in list(zip(*stops))[:3])
         record("h_stop", fit_h_stop, dict(theta_1="rad", theta_2="rad", ell="d"), H,
                np.radians(th), np.radians(e))
         if "theta_1" in fits["h_stop"]:
@@ -238,7 +248,8 @@ def analyse(records):
                 v = fits["h_stop"][k]
                 fits["h_stop"][k + "_deg"] = _v(math.degrees(v["value"]),
                                                 math.degrees(v["uncertainty"] or math.nan), "deg")
-    fits["theta_stop"] = [dict(thickness_d=h, theta_stop=_v(t, e, "deg")) for h, t, e in stops]
+    fits["theta_stop"] = [dict(thickness_d=h, theta_stop=_v(t, e, "deg"), flowed_below_deg=below)
+                          for h, t, e, below in stops]
 
     def mean_of(key):
         vals = [r[key]["value"] for r in use if key in r and r[key]["value"] is not None]
