@@ -174,7 +174,8 @@ def fit_shapes(z, v, h):
         if len(zz) < 3 or not vs > 0:
             out[name] = dict(v_base=math.nan, coefficient=math.nan, rms_relative=math.nan)
             continue
-        res = least_squares(lambda p: f(p, zz) - vv, x0=[0.0, vs / max(h, 1e-12) ** (1.5 if name == "bagnold" else 1.0)])
+        x0 = [0.0, vs / max(h, 1e-12) ** (1.5 if name == "bagnold" else 1.0)]
+        res = least_squares(lambda p: f(p, zz) - vv, x0=x0)
         r = res.fun
         out[name] = dict(v_base=float(res.x[0]), coefficient=float(res.x[1]),
                          rms_relative=float(np.sqrt(np.mean(r * r)) / vs))

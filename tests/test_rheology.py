@@ -100,3 +100,33 @@ def test_surface_height_and_minimum_image():
     assert surface_height(z, phi) == pytest.approx(12.0, abs=0.25)
     L = 20.0
     assert _min_image(np.array([19.6, -19.7, 0.3]), L) == pytest.approx([-0.4, 0.3, 0.3])
+
+
+def _record(theta, H, *, stopped=False, I=0.2, drift=0.0, seed=1):
+    v = lambda x, e=0.01, u="1": dict(value=x, uncertainty=e, unit=u)    # noqa: E731
+    s = dict(stopped=stopped, steady=not stopped)
+    if not stopped:
+        s.update(I_bulk=v(I), mu_bulk=v(math.tan(math.radians(theta))), phi_bulk=v(0.8 - 0.2 * I),
+                 ke_drift_record=v(drift, None))
+    return dict(changes={"incline.angle_deg": theta, "incline.thickness_d": H, "scene.seed": seed},
+                summary=s)
+
+
+def test_theta_stop_brackets_and_the_fits_of_a_sweep():
+    """θ_stop(H) lies between the steepest stop and the next steeper steady flow; a flow that
+    drifted over its record counts as neither; the fits see only the steady points."""
+    from runs.rheology import analyse
+
+    recs = [_record(16, 4, stopped=True), _record(18, 4, stopped=True), _record(20, 4, I=0.3),
+            _record(22, 4, I=0.4), _record(16, 8, stopped=True), _record(18, 8, drift=-0.5),
+            _record(20, 8, I=0.2), _record(22, 8, I=0.3), _record(24, 8, I=0.45),
+            _record(14, 16, I=0.05, drift=0.02), _record(16, 16, stopped=True),
+            _record(18, 16, I=0.1)]
+    res = analyse(recs)
+    st = {s["thickness_d"]: s for s in res["fits"]["theta_stop"]}
+    assert st[4.0]["theta_stop"]["value"] == 19.0 and st[4.0]["theta_stop"]["uncertainty"] == 1.0
+    assert st[8.0]["theta_stop"]["value"] == 18.0 and st[8.0]["theta_stop"]["uncertainty"] == 2.0
+    assert st[16.0]["flowed_below_deg"] == [14]          # a steady flow below the bracket
+    assert res["method"]["points_used_in_fits"] == 7      # 12 runs, 4 stopped, 1 drifting
+    assert res["fits"]["mu_I"]["points"] == 7
+    assert res["fits"]["phi_I"]["a"]["value"] == pytest.approx(0.2, rel=1e-6)
