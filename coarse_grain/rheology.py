@@ -305,6 +305,9 @@ class InclineFlow:
         out["v_surface"] = _v(float(np.nanmax(r["v"])) / V, float(np.nanmax(r["v_err"])) / V,
                               "sqrt(g d)")
         out["phi_bulk"] = _v(*r["phi_bulk"], "1")
+        # slip on the base: the speed at the base's top (z = 0) over the surface speed
+        v0 = float(np.interp(0.0, r["z"], r["v"]))
+        out["v_base_relative"] = _v(v0 / float(np.nanmax(r["v"])), None, "1")
         for k in ("I_bulk", "mu_bulk", "P_ratio_bulk", "tau_ratio_bulk"):
             if k in r:
                 out[k] = _v(*r[k], "1")

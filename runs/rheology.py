@@ -64,7 +64,7 @@ def measure_task(task):
     from runs.sweep import run_task
 
     out = Path(task.out)
-    key = digest(dict(scene=task.scene_text, changes=task.changes, measure="incline-flow-2"))
+    key = digest(dict(scene=task.scene_text, changes=task.changes, measure="incline-flow-3"))
     done = out / FLOW_FILE
     if done.exists():
         rec = json.loads(done.read_text())
@@ -172,7 +172,7 @@ def points(records):
         flowing = [s for s in sums if not s["stopped"]]
         for k in ("I_bulk", "mu_bulk", "phi_bulk", "h_d", "v_surface", "P_ratio_bulk",
                   "tau_ratio_bulk", "seam_dv_relative", "seam_dphi", "seam_P_ratio",
-                  "bagnold_rms_relative", "linear_rms_relative"):
+                  "bagnold_rms_relative", "linear_rms_relative", "v_base_relative"):
             have = [s[k] for s in flowing if k in s and s[k]["value"] is not None]
             if have:
                 m, e = _combine([h["value"] for h in have], [h["uncertainty"] for h in have])
@@ -218,11 +218,6 @@ def analyse(records):
 
     rows = points(records)
     use = [r for r in rows if r["stopped"] == 0 and r["steady"] == r["seeds"] and "I_bulk" in r]
-    I = np.array([r["I_bulk"]["value"] for r in use])
-    I_e = np.array([r["I_bulk"]["uncertainty"] or 0.0 for r in use])
-    mu = np.tan(np.radians([r["theta_deg"] for r in use]))
-    phi = np.array([r["phi_bulk"]["value"] for r in use])
-    phi_e = np.array([r["phi_bulk"]["uncertainty"] or 0.0 for r in use])
     fits = {}
 
     def record(name, fn, units, *args):
@@ -235,9 +230,17 @@ def analyse(records):
         fits[name]["chi2_reduced"] = chi2
         fits[name]["points"] = len(args[0])
 
-    record("mu_I", fit_mu_I, dict(mu_s="1", mu_2="1", I_0="1"), I, mu, I_e)
-    record("mu_linear", fit_linear_mu, dict(mu_min="1", b="1"), I, mu, I_e)
-    record("phi_I", fit_phi_I, dict(phi_max="1", a="1"), I, phi, phi_e)
+    thin = min((r["thickness_d"] for r in use), default=None)
+    # every steady point, and the thicker layers only (the thinnest slide on the base)
+    for suffix, sel in (("", use), ("_thick", [r for r in use if r["thickness_d"] > thin])):
+        I = np.array([r["I_bulk"]["value"] for r in sel])
+        I_e = np.array([r["I_bulk"]["uncertainty"] or 0.0 for r in sel])
+        mu = np.tan(np.radians([r["theta_deg"] for r in sel]))
+        phi = np.array([r["phi_bulk"]["value"] for r in sel])
+        phi_e = np.array([r["phi_bulk"]["uncertainty"] or 0.0 for r in sel])
+        record("mu_I" + suffix, fit_mu_I, dict(mu_s="1", mu_2="1", I_0="1"), I, mu, I_e)
+        record("mu_linear" + suffix, fit_linear_mu, dict(mu_min="1", b="1"), I, mu, I_e)
+        record("phi_I" + suffix, fit_phi_I, dict(phi_max="1", a="1"), I, phi, phi_e)
     stops = theta_stop(rows)
     if stops:
         H, th, e = (np.array(v, dtype=float) for v in list(zip(*stops))[:3])
@@ -264,7 +267,8 @@ def analyse(records):
         seam_dv_relative=mean_of("seam_dv_relative"), seam_dphi=mean_of("seam_dphi"),
         seam_P_ratio=mean_of("seam_P_ratio"),
         bagnold_rms_relative=mean_of("bagnold_rms_relative"),
-        linear_rms_relative=mean_of("linear_rms_relative"))
+        linear_rms_relative=mean_of("linear_rms_relative"),
+        v_base_relative=mean_of("v_base_relative"))
     method = dict(
         measure="coarse_grain.rheology.InclineFlow: Gaussian kernel w = 0.5 d on a 0.25 d grid, "
                 "4 time blocks, columns more than 5 d from the seam; bulk = 0.25-0.75 h",
@@ -275,7 +279,9 @@ def analyse(records):
         h_stop="θ_stop(H) bracketed by the steepest stopped and the gentlest flowing angle",
         steady=f"steady_reached by the scene and |kinetic energy trend over the record| <= "
                f"{MAX_RECORD_DRIFT} of its mean",
-        points_used_in_fits=len(use))
+        points_used_in_fits=len(use),
+        thick="fits named *_thick leave out the thinnest layers (H > the smallest H of the "
+              "steady points)")
     return dict(method=method, points=rows, fits=fits, checks=checks)
 
 
@@ -323,6 +329,10 @@ def figures(result, records, out):
             if "mu_s" in f:
                 ax.plot(xs, mu_I(xs, f["mu_s"]["value"], f["mu_2"]["value"], f["I_0"]["value"]),
                         "k-", label=f"μ_s + (μ_2 − μ_s)/(1 + I_0/I): μ_s = {f['mu_s']['value']:.3f}")
+            f = fits.get("mu_I_thick", {})
+            if "mu_s" in f:
+                ax.plot(xs, mu_I(xs, f["mu_s"]["value"], f["mu_2"]["value"], f["I_0"]["value"]),
+                        "k:", label=f"the same, thick layers only: μ_s = {f['mu_s']['value']:.3f}")
             f = fits.get("mu_linear", {})
             if "mu_min" in f:
                 ax.plot(xs, f["mu_min"]["value"] + f["b"]["value"] * xs, "k--",
