@@ -14,7 +14,8 @@ uncertainty the larger of the seed scatter's standard error and the mean
 block uncertainty over √(seeds). Points whose flow never became steady (it
 accelerated to ``incline.max_flow_time``) are kept in the table and left out
 of the fits, and so are those whose kinetic energy drifted over the record by
-more than ``MAX_RECORD_DRIFT`` of its mean. θ_stop(H) is bracketed by the steepest angle at which a layer of
+more than ``MAX_RECORD_DRIFT`` of its mean (the drift adds to I's uncertainty).
+θ_stop(H) is bracketed by the steepest angle at which a layer of
 thickness H stopped and the gentlest at which it flowed (the midpoint, half
 the gap as its uncertainty), for the thicknesses where both happened.
 """
@@ -36,8 +37,11 @@ GRIDS = {
 }
 FLOW_FILE = "flow.json"
 #: a point enters the fits when its kinetic energy's trend over the whole record changes it
-#: by less than this fraction of its mean (twice the scenes' steady_tolerance over a window)
-MAX_RECORD_DRIFT = 0.1
+#: by less than this fraction of its mean: the mean speed then changes by less than about a
+#: quarter over the record, an acceleration of 1-2 % of g·sin θ for these flows, so that
+#: μ = tan θ holds to that; I's record mean then differs from its values along the record
+#: by up to a quarter of the drift, added to its uncertainty (:func:`_drift_error`)
+MAX_RECORD_DRIFT = 0.5
 #: what ``--publish`` copies
 PRODUCTS = ("rheology.json", "*.png")
 
@@ -69,7 +73,7 @@ def measure_task(task):
     if done.exists():
         rec = json.loads(done.read_text())
         if rec.get("key") == key:
-            return rec
+            return dict(rec, cached=True)
     t0 = time.perf_counter()
     run_task(task)
     t1 = time.perf_counter()
@@ -80,7 +84,7 @@ def measure_task(task):
                profiles=_profiles(flow.results),
                seconds=dict(simulate=t1 - t0, measure=time.perf_counter() - t1))
     write_json_atomic(done, rec)
-    return rec
+    return dict(rec, cached=False)
 
 
 def _profiles(res):
@@ -127,10 +131,12 @@ def run_rheology(out=None, *, quick=False, seeds=None, workers=2, scheduler=None
     records.sort(key=lambda r: (r["changes"]["incline.thickness_d"],
                                 r["changes"]["incline.angle_deg"], r["changes"].get("scene.seed", 0)))
     result = analyse(records)
-    result["method"].update(sweep=sweep.name, base_scene=str(sweep.base), seeds=sweep.seeds,
+    result["method"].update(sweep=sweep.name, base_scene=sweep.base.stem, seeds=sweep.seeds,
                             angles_deg=sweep.grid["incline.angle_deg"],
                             thicknesses_d=sweep.grid["incline.thickness_d"],
-                            wall_time_s=time.perf_counter() - t0, workers=workers)
+                            wall_time_s=time.perf_counter() - t0, workers=workers,
+                            runs=len(tasks),
+                            runs_computed=sum(not r.get("cached", False) for r in records))
     result["failures"] = failures
     write_json_atomic(out / "rheology.json", result)
     figures(result, records, out)
@@ -169,7 +175,8 @@ def points(records):
                    stopped=sum(bool(s["stopped"]) for s in sums),
                    steady=sum(bool(s["steady"]) and _flat(s) for s in sums),
                    ke_drift_record=[s.get("ke_drift_record", {}).get("value") for s in sums])
-        flowing = [s for s in sums if not s["stopped"]]
+        flowing = [dict(s, I_bulk=_drift_error(s)) if "I_bulk" in s else s
+                   for s in sums if not s["stopped"]]
         for k in ("I_bulk", "mu_bulk", "phi_bulk", "h_d", "v_surface", "P_ratio_bulk",
                   "tau_ratio_bulk", "seam_dv_relative", "seam_dphi", "seam_P_ratio",
                   "bagnold_rms_relative", "linear_rms_relative", "v_base_relative"):
@@ -179,6 +186,14 @@ def points(records):
                 row[k] = _v(m, e, have[0]["unit"])
         out.append(row)
     return out
+
+
+def _drift_error(summary):
+    """The inertial number's uncertainty with the record's drift: I·|drift|/4 in quadrature."""
+    I = summary["I_bulk"]
+    drift = summary.get("ke_drift_record", {}).get("value") or 0.0
+    e = math.hypot(I["uncertainty"] or 0.0, 0.25 * abs(drift) * I["value"])
+    return dict(I, uncertainty=e)
 
 
 def _flat(summary):
@@ -278,7 +293,7 @@ def analyse(records):
              "(JᵀJ)⁻¹ χ²_red",
         h_stop="θ_stop(H) bracketed by the steepest stopped and the gentlest flowing angle",
         steady=f"steady_reached by the scene and |kinetic energy trend over the record| <= "
-               f"{MAX_RECORD_DRIFT} of its mean",
+               f"{MAX_RECORD_DRIFT} of its mean; I's uncertainty includes I·|trend|/4",
         points_used_in_fits=len(use),
         thick="fits named *_thick leave out the thinnest layers (H > the smallest H of the "
               "steady points)")

@@ -118,7 +118,7 @@ def test_theta_stop_brackets_and_the_fits_of_a_sweep():
     from runs.rheology import analyse
 
     recs = [_record(16, 4, stopped=True), _record(18, 4, stopped=True), _record(20, 4, I=0.3),
-            _record(22, 4, I=0.4), _record(16, 8, stopped=True), _record(18, 8, drift=-0.5),
+            _record(22, 4, I=0.4), _record(16, 8, stopped=True), _record(18, 8, drift=-0.8),
             _record(20, 8, I=0.2), _record(22, 8, I=0.3), _record(24, 8, I=0.45),
             _record(14, 16, I=0.05, drift=0.02), _record(16, 16, stopped=True),
             _record(18, 16, I=0.1)]
