@@ -86,8 +86,8 @@ GHOST_FILTER = pymunk.ShapeFilter(categories=GHOST_CATEGORY,
                                   mask=pymunk.ShapeFilter.ALL_MASKS() ^ (BASE_CATEGORY | GHOST_CATEGORY))
 BASE_FILTER = pymunk.ShapeFilter(categories=BASE_CATEGORY)
 #: a grain is moved across the seam once it is this far beyond it (d): a grain
-#: sitting on the seam would otherwise jump back and forth, and every jump starts
-#: its contacts afresh (no warm start: measured overlaps of 0.06 d instead of 0.01 d)
+#: sitting on the seam would otherwise jump back and forth, every jump starting its
+#: contacts afresh (without the warm start of Chipmunk's cached impulses)
 WRAP_HYSTERESIS = 0.25
 
 
@@ -113,9 +113,13 @@ def build_periodic_base(space, coeffs, L, wall_grain_d):
 def layer_positions(rng, L, n, size_max):
     """``n`` sites of a jittered loose lattice over 0 < x < L, lowest rows first (d).
 
-    The lattice spacing ``LATTICE_SPACING·size_max`` leaves a gap of at least
-    0.3·size_max between grains (and across the seam); a quarter of the gap of
-    jitter cannot create an overlap.
+    Rows ``LATTICE_SPACING·size_max·√3/2`` apart, sites at least
+    ``LATTICE_SPACING·size_max`` apart along a row (and across the seam), the rows
+    shifted by a quarter of a site spacing: neighbours in adjacent rows are at
+    least 0.90·``LATTICE_SPACING``·size_max = 1.17·size_max apart before a jitter of
+    up to 0.075·size_max per coordinate, so two grains of the largest size can
+    overlap by at most 0.04·size_max in the worst jitter; ``check_no_overlap``
+    refuses that (it has not happened in the runs made so far).
     """
     s = LATTICE_SPACING * size_max
     gap = s - size_max
