@@ -29,6 +29,7 @@ COMMANDS = [
     "runs.cmd_validate",
     "runs.cmd_signatures",
     "runs.cmd_bench",
+    "runs.cmd_rheology",
 ]
 
 EXIT_USAGE = 2
