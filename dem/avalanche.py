@@ -6,8 +6,8 @@ toward the wall so that grains flow toward −x (``flow_direction = -1``) and ar
 removed once past the foot.
 
 Schedule: the pile is made either as a heap (``build = "heap"``, the default:
-a 20° wedge fed near the wall at ``avalanche.flux`` until its outflow matches
-the inflow, as in :mod:`dem.heap`, then the feed stops) or as a wedge rising
+the heap of :func:`pile_scene`, built by :mod:`dem.heap` itself until its outflow
+matches the inflow, then the feed stops) or as a wedge rising
 from the foot to ``depth_d`` at the wall, poured from a loose lattice through a
 viscous medium (``"pour"``). It then rests until no grain has moved faster
 than ``avalanche.flow_speed`` for ``avalanche.stop_time`` (at most
@@ -37,10 +37,23 @@ before the tilt), ``effective_angle`` (α − a = θ_r + Δ), ``tilt_time`` (s),
 ``base_z`` (0), ``base_length`` = ``wall_x`` = L, ``foot_x`` (0),
 ``removal_x``, ``wall_height``, ``wall_grain_diameter``; pour: ``depth``
 (wedge height at the wall asked); heap: ``feed_flux`` (m²/s), ``feed_rate``
-(grains/s), ``steady_reached``, ``steady_time`` (s).
+(grains/s), ``steady_reached``, ``steady_time`` (s), ``pile_key`` (the kept pile's
+name, :func:`dem.heap.pile_key`).
+
+The heap build is the heap scene's. :func:`pile_scene` is the heap it builds: the
+avalanche's grains, walls, engine, seed, ``flux``, ``length_d``, ``steady_window``,
+``steady_tolerance``, ``removal_margin_d``, ``build_time`` (as ``max_build_time``), a
+20 τ pour (``run.settle_time``), the heap's feed zone [L − 5, L − 1] d, 1 d drop, 20°
+wedge, φ = 0.82 and wall of height L, and the avalanche's ``[skips]`` with freezing
+off: a fed heap is built without freezing (``heap.toml``: freezing it biased its
+outflow and did not pay), the avalanche's freezer starts when the feed stops. The
+engine loop (:func:`dem.loop.simulate`) runs that heap to the end of its build, or
+takes the same pile kept by a heap run (the same :func:`dem.heap.pile_key`), and
+:func:`build_on_pile` goes on from it: the feed stops, the pile rests, tilts, flows.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -48,10 +61,11 @@ import numpy as np
 from dem.diagnostics import pile_surface_angle
 from dem.engine import GrainSlots, Hook, Phase, Setup, ShapeCoefficients, draw_radii, make_space
 from dem.errors import SceneError
-from dem.heap import (POUR_DAMPING, SETTLED_PACKING, Feeder, Remover, SteadyDetector, build_base,
-                      wedge_positions)
-from dem.scene import mean_disk_area
-from dem.skips import Skipper
+from dem.heap import POUR_DAMPING, SETTLED_PACKING, Remover, build_base, pile_parts, wedge_positions
+from dem.skips import Skipper, configure_sleep
+
+#: τ of pouring the 20° wedge through the viscous medium before the feed starts
+POUR_TIME = 20.0
 
 
 class FlowMonitor:
@@ -149,66 +163,112 @@ class _Schedule:
                 & (p[:, 1] > -m) & (p[:, 1] < self.H + 10.0))
 
 
+def pile_scene(scene):
+    """The heap scene whose build makes the pile of avalanche ``scene`` (None: ``build = "pour"``).
+
+    See the module doc for what it takes from the avalanche; the other heap keys are
+    the heap's defaults, the ``[run]`` keys after the build do not act.
+    """
+    from dem.scene import Heap, SceneInfo
+
+    a = scene.avalanche
+    if a.build != "heap":
+        return None
+    heap = Heap(length_d=a.length_d, flux=a.flux, steady_window=a.steady_window,
+                steady_tolerance=a.steady_tolerance, max_build_time=a.build_time,
+                removal_margin_d=a.removal_margin_d, packing_fraction=SETTLED_PACKING,
+                initial_angle_deg=20.0)
+    return dataclasses.replace(
+        scene, scene=SceneInfo(kind="heap", name=f"{scene.name}-pile", seed=scene.scene.seed),
+        heap=heap, avalanche=type(a)(), run=dataclasses.replace(scene.run, settle_time=POUR_TIME),
+        skips=dataclasses.replace(scene.skips, freeze=False), text="", changes={})
+
+
 def build(scene, rng) -> Setup:
-    """Build the avalanche scene (grain units): make the pile, let it rest, tilt, record."""
+    """Build the avalanche scene of ``build = "pour"`` (grain units): pour, rest, tilt, record.
+
+    A ``build = "heap"`` avalanche starts from its pile (:func:`build_on_pile`).
+    """
     g, a, w, r_run = scene.grains, scene.avalanche, scene.walls, scene.run
+    if a.build == "heap":
+        raise ValueError("an avalanche of build = 'heap' goes on from its pile: "
+                         "dem.loop.simulate builds it (avalanche.pile_scene, build_on_pile)")
     L, D = a.length_d, a.depth_d
     coeffs = ShapeCoefficients.from_scene(g, w)
     space = make_space(scene.engine)
-    if a.build == "heap":
-        H = L * math.tan(math.radians(40.0))
-        top_line = (lambda x: math.tan(math.radians(20.0)) * x)
-    else:
-        H = 2 * D + 5.0
-        top_line = (lambda x: D * x / L)
+    H = 2 * D + 5.0
     base, n_base = build_base(space, coeffs, L, H, w.wall_grain_d)
     if n_base < 2:
         raise SceneError(f"{scene.path}: avalanche.length_d = {L:g} holds no rough base")
     slots = GrainSlots(space, coeffs)
-    pos = wedge_positions(rng, L, top_line, g.size_max, height_factor=SETTLED_PACKING / 0.45)
+    pos = wedge_positions(rng, L, lambda x: D * x / L, g.size_max,
+                          height_factor=SETTLED_PACKING / 0.45)
     if len(pos) == 0:
         raise SceneError(f"{scene.path}: avalanche.depth_d = {D:g} is too shallow to hold a grain")
     slots.add(pos, draw_radii(rng, len(pos), g.size_min, g.size_max))
 
     dt = scene.engine.dt
-    d, tau = g.diameter, scene.tau
     remover = Remover(slots, a.removal_margin_d, max(1, int(round(0.5 / dt))))
     skipper = Skipper(scene.skips, space, slots, dt)
-    monitor = FlowMonitor(a.flow_speed, a.stop_time)
-    delta = math.radians(a.delta_deg)
-    geometry = dict(kind="avalanche", g=r_run.g, d=d, density=g.density, flow_direction=-1,
-                    build=a.build, delta=delta, base_z=0.0, base_length=L * d,
-                    wall_x=L * d, foot_x=0.0, removal_x=-a.removal_margin_d * d,
-                    wall_height=H * d, wall_grain_diameter=w.wall_grain_d * d,
-                    n_base_grains=n_base)
-    if a.build == "pour":
-        geometry["depth"] = D * d
-    schedule = _Schedule(scene, space, slots, skipper, monitor, geometry, L, H)
-    hooks = [remover.hook()]
-    phases = []
-    if a.build == "heap":
-        rate = a.flux * SETTLED_PACKING / mean_disk_area(g)
-        x_max = L - 1.0
-        schedule.feeder = Feeder(space, slots, rng, scene, rate, x_max - 4.0, x_max, H + 3.0, 1.0)
-        skipper.feeder = schedule.feeder
-        steady = SteadyDetector(slots, schedule.feeder, a.steady_window, a.steady_tolerance,
-                                geometry, tau)
-        hooks.append(schedule.feeder.hook())
-        geometry.update(feed_flux=a.flux * d * math.sqrt(r_run.g * d), feed_rate=rate / tau,
-                        steady_reached=False, steady_time=math.nan)
-        phases += [Phase("pour", 20.0, start=schedule.pour),
-                   Phase("build", a.build_time, start=schedule.start_feed, until=steady),
-                   Phase("settle", r_run.settle_time, start=schedule.rest,
-                         until=schedule.at_rest)]
-    else:
-        phases += [Phase("settle", r_run.settle_time, start=schedule.pour,
-                         until=schedule.at_rest)]
-    hooks.append(Hook(1, schedule.clock))
-    phases.append(Phase("avalanche", r_run.record_time, record=True, start=schedule.tilt,
-                        until=schedule.stopped, record_interval=schedule.interval))
+    geometry = _geometry(scene, L, H, n_base)
+    geometry["depth"] = D * g.diameter
+    schedule = _Schedule(scene, space, slots, skipper, FlowMonitor(a.flow_speed, a.stop_time),
+                         geometry, L, H)
+    phases = [Phase("settle", r_run.settle_time, start=schedule.pour, until=schedule.at_rest)]
+    return _setup(scene, schedule, phases, [remover.hook()], (base, space.static_body))
 
-    return Setup(space=space, bodies=slots.bodies, radius=slots.radius, mass=slots.mass,
+
+def _geometry(scene, L, H, n_base):
+    g, a, d = scene.grains, scene.avalanche, scene.grains.diameter
+    return dict(kind="avalanche", g=scene.run.g, d=d, density=g.density, flow_direction=-1,
+                build=a.build, delta=math.radians(a.delta_deg), base_z=0.0, base_length=L * d,
+                wall_x=L * d, foot_x=0.0, removal_x=-a.removal_margin_d * d,
+                wall_height=H * d, wall_grain_diameter=scene.walls.wall_grain_d * d,
+                n_base_grains=n_base)
+
+
+def _setup(scene, schedule, phases, hooks, wall_bodies):
+    """The Setup of the phases after the pile is made: ``phases``, then the tilt and record."""
+    hooks = list(hooks) + [Hook(1, schedule.clock)]
+    phases = list(phases) + [Phase("avalanche", scene.run.record_time, record=True,
+                                   start=schedule.tilt, until=schedule.stopped,
+                                   record_interval=schedule.interval)]
+    H, L, slots = schedule.H, schedule.L, schedule.slots
+    return Setup(space=schedule.space, bodies=slots.bodies, radius=slots.radius, mass=slots.mass,
                  phases=phases, inside=schedule.inside,
                  max_speed=scene.watchdog.speed_factor * math.sqrt(2 * (H + L)),
-                 geometry=geometry, slots=slots, hooks=hooks, extra_capacity=0,
-                 skips=skipper, wall_bodies=(base, space.static_body))
+                 geometry=schedule.geometry, slots=slots, hooks=hooks, extra_capacity=0,
+                 skips=schedule.skipper, wall_bodies=wall_bodies)
+
+
+def build_on_pile(scene, pile) -> Setup:
+    """The avalanche ``scene`` going on from ``pile``, the Setup of its heap at the end of the build.
+
+    ``pile`` is :func:`pile_scene`'s heap as :func:`dem.heap.build` made it and the
+    loop stepped it (restored from a pickle). Its space, grains, feeder and remover go
+    on; the skipper is the avalanche's own (``[skips]``), with the pile's sleeping
+    state. Phases: the feed stops and the pile rests (``settle``), then the tilt.
+    """
+    a = scene.avalanche
+    feeder, remover, pile_skipper = pile_parts(pile)
+    space, slots, geo = pile.space, pile.slots, pile.geometry
+    d = scene.grains.diameter
+    L, H = a.length_d, geo["wall_height"] / geo["d"]
+    skipper = Skipper(scene.skips, space, slots, scene.engine.dt)
+    skipper.feeder = feeder
+    if pile_skipper is not None:
+        skipper.rest, skipper.n_sleep_periods = pile_skipper.rest, pile_skipper.n_sleep_periods
+        if pile_skipper.asleep:
+            skipper.asleep = True
+            configure_sleep(space, scene.skips)
+    geometry = _geometry(scene, L, H, geo["n_base_grains"])
+    # the pile's grains, g and flux are the avalanche's (dem.heap.pile_parameters): its SI
+    # numbers are the avalanche's
+    geometry.update({k: geo[k] for k in ("feed_flux", "feed_rate", "steady_reached",
+                                         "steady_time", "steady_outflow_ratio") if k in geo})
+    schedule = _Schedule(scene, space, slots, skipper, FlowMonitor(a.flow_speed, a.stop_time),
+                         geometry, L, H)
+    schedule.feeder = feeder
+    phases = [Phase("settle", scene.run.settle_time, start=schedule.rest, until=schedule.at_rest)]
+    return _setup(scene, schedule, phases, pile.hooks, pile.wall_bodies)
+

@@ -18,6 +18,11 @@ too. A checkpoint is a pickle: load only the ones you made (as with any pickle).
 Files are written to a temporary name, synced and renamed, so a kill at any
 moment leaves the previous checkpoint or the new one, never half of one.
 
+A kept pile (:mod:`dem.loop`, ``pile-<key>.pickle``) is a checkpoint of a heap at the
+end of its build, its header holding ``kind = "pile"``, the ``key`` and the
+``parameters`` it was made with (:func:`dem.heap.pile_parameters`); :class:`PileLock`
+lets one run at a time build or take a pile of a key.
+
 Pymunk 7.4 pickles a space in O(N²): for each cached contact it rebuilds maps
 of all the space's bodies and shapes (``pymunk.arbiter._arbiter_to_dict``).
 :func:`dumps` hands that function a view holding just the contact's two shapes,
@@ -150,3 +155,49 @@ def load(path, versions: dict):
         raise CheckpointError(f"{path}: damaged checkpoint (its contents do not match the "
                               "checksum in its header)")
     return head, payload
+
+
+def pile_path(piles, key) -> Path:
+    """Where the pile of ``key`` is kept in the directory ``piles``."""
+    return Path(piles) / f"pile-{key}.pickle"
+
+
+class PileLock:
+    """An exclusive advisory lock (POSIX ``flock``) beside the pile at ``path``.
+
+    A heap that builds a pile holds it until the pile is kept; an avalanche that needs
+    the pile waits for it (``blocking``), so that the same pile is not built twice at
+    once. The lock goes with the process that held it (a killed run frees it).
+    """
+
+    def __init__(self, path):
+        self.path = Path(path).with_suffix(".lock")
+        self._fh = None
+
+    def acquire(self, blocking=True) -> bool:
+        import fcntl
+
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fh = open(self.path, "w")
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | (0 if blocking else fcntl.LOCK_NB))
+        except BlockingIOError:
+            fh.close()
+            return False
+        self._fh = fh
+        return True
+
+    def release(self):
+        import fcntl
+
+        if self._fh is not None:
+            fcntl.flock(self._fh, fcntl.LOCK_UN)
+            self._fh.close()
+            self._fh = None
+
+    def __enter__(self):
+        self.acquire()
+        return self
+
+    def __exit__(self, *exc):
+        self.release()

@@ -27,10 +27,19 @@ never overlaps. The build ends when the outflow over the last
 ``packing_fraction``, ``wall_grain_diameter``, ``steady_reached``,
 ``steady_time`` (s, when the steady state was detected; recording starts
 ``run.warmup_time`` later: the first frame's time).
+
+The pile. The run's state at the end of the build (the steady state detected) is
+also the start of an avalanche of ``avalanche.build = "heap"``
+(:func:`dem.avalanche.pile_scene`): :func:`pile_parameters` are the keys it depends
+on, :func:`pile_key` their hash, under which :func:`dem.loop.simulate` keeps the
+state (``piles``) for an avalanche to go on from.
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
+import hashlib
+import json
 import math
 from collections import deque
 
@@ -321,3 +330,65 @@ def build(scene, rng) -> Setup:
                  geometry=geometry, slots=slots, hooks=[feeder.hook(), remover.hook()],
                  extra_capacity=schedule.extra, skips=skipper,
                  wall_bodies=(base, space.static_body))
+
+
+#: what the state at the end of the build does not depend on, and why: it acts after
+#: the build (warm-up, recording, its frames and contacts, the replicas), only bounds
+#: the build (``max_build_time``: a kept pile says how long its build took, and a run
+#: with a shorter limit does not take it) or only stops a run that blew up (the
+#: watchdog's limits: a pile is kept by a run that did not blow up, and it records its
+#: largest overlap). The name, text and path of the file are not physics.
+PILE_IGNORED = {"run": ("warmup_time", "record_time", "record_interval", "fields", "stresses",
+                        "replicas"),
+                "heap": ("max_build_time",), "watchdog": ("max_overlap", "speed_factor")}
+
+
+def pile_parameters(scene) -> dict:
+    """The keys of a heap ``scene`` that make its state at the end of the build.
+
+    A flat ``{"table.key": value}``: the seed, every key of ``[grains]``, ``[walls]``
+    and ``[engine]`` (the contact physics and the solver's order of work), of
+    ``[heap]`` but ``max_build_time`` (the wall height as built: ``wall_height_d`` = 0
+    is L), ``run.g``, ``run.settle_time`` (the pour), ``run.checkpoint_interval`` (a
+    run goes on from its restored checkpoints: they are part of the trajectory),
+    ``watchdog.check_interval`` (the steady state is detected at the checks) and the
+    ``[skips]`` that act while it builds: all of them when it freezes, else only
+    ``sleep`` with its thresholds and the pass that sleeps (``freeze_speed`` wakes a
+    sleeping pile, ``freeze_interval`` times the pass). ``grains.diameter``,
+    ``density`` and ``run.g`` do not enter the integration (grain units) but make
+    another physical pile. Everything else (:data:`PILE_IGNORED`) acts after the build.
+    """
+    out = {"scene.seed": scene.scene.seed}
+    for table in ("grains", "walls", "engine", "heap"):
+        for k, v in dataclasses.asdict(getattr(scene, table)).items():
+            if k not in PILE_IGNORED.get(table, ()):
+                out[f"{table}.{k}"] = v
+    h = scene.heap
+    out["heap.wall_height_d"] = h.wall_height_d or h.length_d * math.tan(math.radians(45.0))
+    sk = scene.skips
+    if sk.freeze:
+        skips = dataclasses.asdict(sk)
+    else:
+        skips = dict(freeze=False, sleep=sk.sleep)
+        if sk.sleep:
+            skips.update(sleep_speed=sk.sleep_speed, sleep_time=sk.sleep_time,
+                         freeze_speed=sk.freeze_speed, freeze_interval=sk.freeze_interval)
+    out.update({f"skips.{k}": v for k, v in skips.items()})
+    out.update({"run.g": scene.run.g, "run.settle_time": scene.run.settle_time,
+                "run.checkpoint_interval": scene.run.checkpoint_interval,
+                "watchdog.check_interval": scene.watchdog.check_interval})
+    return out
+
+
+def pile_key(scene) -> str:
+    """The hash of :func:`pile_parameters` (16 hex digits): the name of the kept pile."""
+    text = json.dumps(pile_parameters(scene), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def pile_parts(setup):
+    """The feeder, the remover and the skipper of a heap's :class:`~dem.engine.Setup`."""
+    funcs = [h.func for h in setup.hooks]
+    feeder = next(f for f in funcs if isinstance(f, Feeder))
+    remover = next(f for f in funcs if isinstance(f, Remover))
+    return feeder, remover, setup.skips

@@ -8,6 +8,20 @@ watchdogs every ``watchdog.check_interval`` steps, writes one frame every
 ``run.record_interval`` (or the phase's own interval) while recording, and ends
 with a summary. Grain units inside (d, τ, ρ·d³); SI in the file.
 
+Piles. An avalanche of ``build = "heap"`` starts from the state of a heap at the end
+of its build (:func:`dem.avalanche.pile_scene`). :func:`simulate` with ``piles`` (a
+directory, the stage cache's) keeps that state of a heap run there, as
+``pile-<key>.pickle`` (:func:`dem.heap.pile_key`: the hash of the heap's keys that
+make it, :func:`dem.heap.pile_parameters`), when its build ends at the steady state;
+an avalanche whose pile has the same key goes on from it instead of building it
+(it waits while a heap of that key builds it). Without one, the avalanche builds
+the pile itself, as a run of that heap, and keeps it. Either way the avalanche goes
+on from the pile's pickle, restored, as a run goes on from a checkpoint: the same
+pile gives the same avalanche, bit for bit, whoever built it (a restored Pymunk
+space does not continue exactly as the live one). A kept pile of another key is not
+taken: the log (logger ``dem.loop``) and the summary's ``pile`` name the keys that
+differ from the nearest kept pile.
+
 Scenes whose grains enter and leave (a :class:`~dem.engine.GrainSlots` in the
 setup) get a variable-count trajectory whose capacity is fixed when its first
 frame is written: the slots are compacted then, and the builder's
@@ -16,6 +30,7 @@ frame is written: the slots are compacted then, and the builder's
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 import platform
 import signal
@@ -36,6 +51,15 @@ from dem.h5md import TrajectoryWriter
 from dem.scene import Scene, load_scene
 
 BUILDERS = {"drum": drum.build, "heap": heap.build, "avalanche": avalanche.build}
+#: scenes that start from another scene's pile: kind -> (the pile's scene or None, the
+#: builder that goes on from the pile's Setup)
+PILES = {"avalanche": (avalanche.pile_scene, avalanche.build_on_pile)}
+#: the phase of a heap at whose end its state is a pile
+PILE_PHASE = "build"
+#: what the pile's phases are called in the run that goes on from it
+PILE_PHASE_NAMES = {"settle": "pour"}
+
+_log = logging.getLogger(__name__)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -56,6 +80,9 @@ class SimulationResult:
     removed: int = 0            # grains that left the domain
     checkpoints: int = 0        # checkpoints written over the run (all sessions)
     checkpoint_seconds: float = 0.0   # wall time this session spent on them (s)
+    #: the pile: a heap's {key, kept}; an avalanche's {key, reused, path, build_wall_time_s,
+    #: not_reused}; None for the others
+    pile: dict | None = None
 
     def as_dict(self):
         d = dataclasses.asdict(self)
@@ -167,12 +194,16 @@ class RunState:
     :meth:`attach` (Pymunk gives restored bodies new ids).
     """
 
-    def __init__(self, scene):
+    def __init__(self, scene, pile=None, pile_record=None):
         self.scene = scene
         eng = scene.engine
         self.dt = eng.dt
-        self.rng = np.random.default_rng(scene.scene.seed)
-        self.setup = setup = BUILDERS[scene.scene.kind](scene, self.rng)
+        if pile is None:
+            self.rng = np.random.default_rng(scene.scene.seed)
+            self.setup = setup = BUILDERS[scene.scene.kind](scene, self.rng)
+        else:    # the state of another run (a heap at the end of its build) goes on
+            self.rng = pile.rng
+            self.setup = setup = PILES[scene.scene.kind][1](scene, pile.setup)
         self.space = setup.space
         self.variable = setup.slots is not None
         self.slots = setup.slots if self.variable else _fixed_slots(setup)
@@ -203,7 +234,25 @@ class RunState:
         self.checkpoint_steps = max(1, int(round(ci / self.dt))) if ci > 0 else None
         self.next_checkpoint = 0 if ci > 0 else None
         self.n_checkpoints = 0
+        self.pile_record = pile_record   # SimulationResult.pile
+        self.pile_for = None             # the scene whose pile this run builds
+        if pile is not None:
+            self._go_on_from(pile)
         self.attach()
+
+    def _go_on_from(self, pile):
+        """Take the pile's clock, counters and checkpoint schedule (its phases are done)."""
+        self.loop = pile.loop
+        self.loop.patch = self.setup.skips.patch if self.setup.skips is not None else None
+        self.phase_log = [dict(p, name=PILE_PHASE_NAMES.get(p["name"], p["name"]))
+                          for p in pile.phase_log]
+        self.progress = pile.progress
+        self.total_steps = pile.progress + sum(self.phase_steps)
+        self.worst_overlap, self.grain_steps = pile.worst_overlap, pile.grain_steps
+        self.n_checkpoints, self.next_checkpoint = pile.n_checkpoints, pile.next_checkpoint
+        # the wall time of this run: the pile's build when it built it, else none
+        self.wall_time = 0.0 if self.pile_record["reused"] else pile.wall_time
+        self.setup.geometry["pile_key"] = self.pile_record["key"]
 
     def __getstate__(self):
         state = self.__dict__.copy()
@@ -290,7 +339,7 @@ class _Driver:
     run did.
     """
 
-    def __init__(self, state, out, progress):
+    def __init__(self, state, out, progress, pile=None):
         self.st = state
         self.out = Path(out)
         self.traj_path = self.out / "trajectory.h5"
@@ -298,6 +347,9 @@ class _Driver:
         self.progress = progress
         self.writer = None
         self.stop = []
+        #: a heap's: where to keep its pile (a path, its lock held) or None
+        self.pile = pile
+        self.pile_payload = None
 
     # -- trajectory ---------------------------------------------------------------
     def open_writer(self):
@@ -363,8 +415,32 @@ class _Driver:
         self.st = checkpoint.loads(payload).restored()
         self.checkpoint_seconds += time.perf_counter() - t0
 
+    def keep_pile(self, steady):
+        """The pickled state at the end of a heap's build; kept in ``self.pile`` if steady."""
+        st = self.st
+        st.wall_time = self.wall()
+        self.t_session = time.perf_counter()
+        payload = checkpoint.dumps(st)
+        if self.pile is not None:
+            path, lock = self.pile
+            if steady and not path.exists():
+                build = st.phase_log[-1]
+                checkpoint.save(path, payload, versions=versions(), kind="pile",
+                                key=heap.pile_key(st.scene),
+                                parameters=heap.pile_parameters(st.scene),
+                                build_steps=build["steps"], step=st.loop.step,
+                                time_tau=st.loop.t, max_overlap_d=st.worst_overlap,
+                                wall_time_s=st.wall_time, scene_name=st.scene.name)
+                if st.pile_record is not None:
+                    st.pile_record["kept"] = str(path)
+            lock.release()
+            self.pile = None
+        return payload
+
     # -- the loop -------------------------------------------------------------------
-    def run(self):
+    def run(self, until_pile=False):
+        """Step the run to its end (``until_pile``: to the end of a heap's build; returns
+        the pickled state then, and writes no summary)."""
         from tqdm import tqdm
 
         st = self.st
@@ -390,6 +466,8 @@ class _Driver:
                 self.open_writer()
             while not self.st.done:
                 self.run_phase()
+                if until_pile and self.pile_payload is not None:
+                    break
         except KeyboardInterrupt:
             interrupted = True
             raise
@@ -397,7 +475,11 @@ class _Driver:
             if old_handler is not None:
                 signal.signal(signal.SIGINT, old_handler)
             self.bar.close()
+            if self.pile is not None:
+                self.pile[1].release()
             self.finish(interrupted)
+        if until_pile:
+            return self.pile_payload
         return self.result()
 
     def run_phase(self):
@@ -422,6 +504,9 @@ class _Driver:
                                  grain_steps=st.grain_steps - st.phase_start_grain_steps))
         st.phase_index += 1
         st.in_phase = False
+        if phase.name == PILE_PHASE and st.scene.scene.kind == "heap" and (
+                self.pile is not None or st.pile_for is not None):
+            self.pile_payload = self.keep_pile(ended_early)
 
     def step_phase(self):
         """Step the current phase to its end; True if its ``until`` ended it early."""
@@ -485,14 +570,16 @@ class _Driver:
             wall_time_per_simulated_second=wall / max(step * st.dt * tau, 1e-300),
             max_overlap_d=st.worst_overlap, phases=tuple(st.phase_log),
             inserted=st.slots.inserted, removed=st.slots.removed,
-            checkpoints=st.n_checkpoints, checkpoint_seconds=self.checkpoint_seconds)
+            checkpoints=st.n_checkpoints, checkpoint_seconds=self.checkpoint_seconds,
+            pile=st.pile_record)
         write_json_atomic(self.out / "summary.json", res.as_dict())
         # the run is complete: its checkpoint has nothing left to resume
         self.checkpoint_path.unlink(missing_ok=True)
         return res
 
 
-def simulate(scene, out, *, force=False, progress=None, resume=False) -> SimulationResult:
+def simulate(scene, out, *, force=False, progress=None, resume=False,
+             piles=None) -> SimulationResult:
     """Run a scene and write ``out/trajectory.h5`` and ``out/summary.json``.
 
     Parameters
@@ -509,11 +596,15 @@ def simulate(scene, out, *, force=False, progress=None, resume=False) -> Simulat
         If ``out`` holds the checkpoint of an unfinished run of this same scene,
         go on from it (:func:`resume`); otherwise start (``force`` still decides
         whether existing files may be replaced).
+    piles : path-like or None
+        Where piles are kept (module doc): a heap keeps its pile there, an
+        avalanche of ``build = "heap"`` takes the one of its key or keeps its own.
     """
     if not isinstance(scene, Scene):
         scene = load_scene(scene)
     out = Path(out)
     traj_path, ck_path = out / "trajectory.h5", out / checkpoint.FILENAME
+    pile_scene = PILES[scene.scene.kind][0](scene) if scene.scene.kind in PILES else None
     if resume and ck_path.exists():
         try:
             head, payload = checkpoint.load(ck_path, versions())
@@ -521,17 +612,132 @@ def simulate(scene, out, *, force=False, progress=None, resume=False) -> Simulat
         except CheckpointError:
             state = None
         if state is not None and state.scene == scene:
-            return _Driver(state.restored(), out, progress).run()
+            return _Driver(state.restored(), out, progress, _heap_pile(state, piles)).run()
+        if state is not None and pile_scene is not None and state.pile_for == scene:
+            state = _on_pile(scene, pile_scene, out, piles, progress, building=state.restored())
+            return _Driver(state, out, progress).run()
     if not force:
         for path, what in ((traj_path, "a trajectory"), (ck_path, "the checkpoint of a run")):
             if path.exists():
                 raise FileExistsError(
                     f"{path} exists ({what}); pass --force (force=True) to start again"
                     + (f", or --resume {out} to continue it" if path == ck_path else ""))
+    if pile_scene is not None:
+        state = _on_pile(scene, pile_scene, out, piles, progress)
+        return _Driver(state, out, progress).run()
     state = RunState(scene)   # builds the scene: a scene that cannot be built leaves no directory
     out.mkdir(parents=True, exist_ok=True)
     ck_path.unlink(missing_ok=True)
-    return _Driver(state, out, progress).run()
+    return _Driver(state, out, progress, _heap_pile(state, piles)).run()
+
+
+def _heap_pile(state, piles):
+    """A heap run's (path, lock) to keep its pile at, or None (none asked, its build over,
+    the pile kept or being built by another run). Notes the pile in ``state.pile_record``."""
+    scene = state.scene
+    if scene.scene.kind != "heap" or piles is None:
+        return None
+    if state.pile_record is None:
+        state.pile_record = dict(key=heap.pile_key(scene), kept=None)
+    names = [p.name for p in state.setup.phases]
+    if state.phase_index > names.index(PILE_PHASE):
+        return None
+    path = checkpoint.pile_path(piles, state.pile_record["key"])
+    if path.exists():
+        return None
+    lock = checkpoint.PileLock(path)
+    if not lock.acquire(blocking=False):     # another run builds it: never wait
+        return None
+    if path.exists():
+        lock.release()
+        return None
+    return path, lock
+
+
+def _differences(mine, theirs):
+    """``key = theirs (here mine)`` for each key that differs, compared as the header
+    holds them (JSON: inf is null)."""
+    import json
+
+    mine = json.loads(dumps_json(mine))
+    keys = sorted(set(mine) | set(theirs))
+    return [f"{k} = {theirs.get(k)!r} (here {mine.get(k)!r})" for k in keys
+            if mine.get(k) != theirs.get(k)]
+
+
+def _kept_pile(path, scene, pile_scene):
+    """The payload of the pile kept at ``path`` if ``scene`` may go on from it, and why (not)."""
+    params = heap.pile_parameters(pile_scene)
+    if not path.exists():
+        near = []
+        for other in sorted(path.parent.glob("pile-*.pickle")):
+            try:
+                head = checkpoint.read_header(other)
+            except CheckpointError:
+                continue
+            diff = _differences(params, head.get("parameters") or {})
+            near.append((len(diff), other.name, diff))
+        if not near:
+            return None, None
+        n, name, diff = min(near)
+        return None, f"{name} not reused: " + ", ".join(diff)
+    try:
+        head, payload = checkpoint.load(path, versions())
+    except CheckpointError as e:
+        return None, f"{path.name} not reused: {e}"
+    diff = _differences(params, head.get("parameters") or {})
+    if diff:
+        return None, f"{path.name} not reused: " + ", ".join(diff)
+    limit = int(round(pile_scene.heap.max_build_time / pile_scene.engine.dt))
+    if head["build_steps"] > limit:
+        return None, (f"{path.name} not reused: its build took {head['build_steps']} steps, "
+                      f"more than this one's limit of {limit} (avalanche.build_time)")
+    if head["max_overlap_d"] > scene.watchdog.max_overlap:
+        return None, (f"{path.name} not reused: its largest overlap {head['max_overlap_d']:.3g} d "
+                      f"is above this scene's watchdog.max_overlap = {scene.watchdog.max_overlap:g}")
+    return payload, None
+
+
+def _on_pile(scene, pile_scene, out, piles, progress, building=None):
+    """The :class:`RunState` of ``scene`` at the end of its pile's build (module doc).
+
+    The pile kept in ``piles`` under its key, else built here (``building``: a pile's
+    build resumed from its checkpoint), kept in ``piles`` when it reached its steady
+    state, and restored from its pickle either way.
+    """
+    key = heap.pile_key(pile_scene)
+    path = checkpoint.pile_path(piles, key) if piles is not None else None
+    record = dict(key=key, reused=False, path=str(path) if path else None,
+                  build_wall_time_s=None, not_reused=None)
+    lock = checkpoint.PileLock(path) if path is not None else None
+    if lock is not None:
+        lock.acquire()          # a heap building this pile holds it until it is kept
+    try:
+        payload = None
+        if path is not None and building is None:
+            payload, why = _kept_pile(path, scene, pile_scene)
+            record["not_reused"] = why
+            if why:
+                _log.info("%s: %s", scene.name, why)
+        if payload is not None:
+            record["reused"] = True
+        else:
+            st = building if building is not None else RunState(pile_scene)
+            st.pile_for = scene
+            out.mkdir(parents=True, exist_ok=True)
+            if building is None:
+                (out / checkpoint.FILENAME).unlink(missing_ok=True)
+            payload = _Driver(st, out, progress, (path, lock) if path else None).run(
+                until_pile=True)
+            lock = None          # the driver released it
+    finally:
+        if lock is not None:
+            lock.release()
+    pile = checkpoint.loads(payload).restored()
+    record["build_wall_time_s"] = pile.wall_time
+    state = RunState(scene, pile=pile, pile_record=record)
+    out.mkdir(parents=True, exist_ok=True)
+    return state
 
 
 def resume(out, *, progress=None) -> SimulationResult:
@@ -550,4 +756,9 @@ def resume(out, *, progress=None) -> SimulationResult:
         raise CheckpointError(f"{ck_path}: no checkpoint there (the scene has "
                               "run.checkpoint_interval = 0, or no run was started in it)")
     _, payload = checkpoint.load(ck_path, versions())
-    return _Driver(checkpoint.loads(payload).restored(), out, progress).run()
+    state = checkpoint.loads(payload).restored()
+    if state.pile_for is not None:      # killed while it built its pile
+        scene = state.pile_for
+        state = _on_pile(scene, PILES[scene.scene.kind][0](scene), out, None, progress,
+                         building=state)
+    return _Driver(state, out, progress).run()

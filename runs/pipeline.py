@@ -19,8 +19,9 @@ table, ``comparison.json`` (``calibration_scene``) and :class:`PipelineResult` n
 Every input (scene, calibration file, output directories, the drum's materials) is
 checked before the first stage runs and before any directory is made.
 
-Replicas. A drum scene with ``run.replicas`` = R > 1 is run as R independent replicas,
-the same scene with the seeds seed, seed+1, ..., seed+R−1 (replica K has seed + K − 1)::
+Replicas. A scene with ``run.replicas`` = R > 1 is run as R independent replicas,
+the same scene with the seeds seed, seed+1, ..., seed+R−1 (replica K has seed + K − 1).
+A drum or a heap::
 
     out/
      \\-- dem/replica-K/  trajectory.h5, summary.json               (replica K's simulation)
@@ -29,6 +30,16 @@ the same scene with the seeds seed, seed+1, ..., seed+R−1 (replica K has seed 
      |                   fields.h5: their mean fields and profile (the comparison's DEM side)
      \\-- continuum/, report/  as above
 
+An avalanche is a transient from each replica's own pile, so each replica is compared
+on its own and the comparisons are combined (:func:`runs.compare.avalanche.combine_replicas`)::
+
+    out/
+     \\-- dem/replica-K/, cg/replica-K/       (replica K's simulation, coarse-graining)
+     \\-- continuum/replica-K/               the model from replica K's pile
+     \\-- report/replica-K/                  replica K's comparison
+     \\-- report/                            comparison.json, table.txt, comparison.png:
+                                          mean ± standard error over the replicas
+
 Each replica (simulate, coarse-grain, calibrate) is one task, its stages cached like a
 single run's: the unfinished replicas run in parallel on a process pool of ``workers``
 (default min(R, os.cpu_count()), at most the replicas left) or on a Dask cluster
@@ -36,7 +47,8 @@ single run's: the unfinished replicas run in parallel on a process pool of ``wor
 redoes only the replicas not finished (a simulation goes on from its checkpoint). A
 replica's numbers are those of a single run with its seed, bit for bit.
 ``comparison.json`` says which DEM profile was compared (``dem_replicas``). R = 1 is
-the layout above, unchanged.
+the layout above, unchanged. The replicas of a heap or an avalanche keep and take their
+piles in ``out/../piles`` as a single run does (:func:`grain_stages`).
 """
 from __future__ import annotations
 
@@ -92,13 +104,16 @@ class PipelineResult:
 DRUM_CELLS = 100
 
 
-def grain_stages(scene, out, *, cg_options=None, progress=False, external=None, replica=None):
+def grain_stages(scene, out, *, cg_options=None, progress=False, external=None, replica=None,
+                 piles=None):
     """The stages on the grains' side of ``scene`` under ``out``: simulate, coarse-grain,
     calibrate (its own calibration; none for an avalanche), as :class:`Stage` objects.
 
     ``external``: the calibration file the later stages will use instead (recorded in
     the calibrate stage's settings). ``replica`` K: in ``out/dem/replica-K`` and
-    ``out/cg/replica-K`` (see the module doc). Nothing runs yet.
+    ``out/cg/replica-K`` (see the module doc). ``piles``: where the simulation keeps a
+    heap's pile and an avalanche takes it (:func:`dem.simulate`; default
+    ``out/../piles``, beside the runs). Nothing runs yet.
     """
     import coarse_grain
     import dem
@@ -108,10 +123,12 @@ def grain_stages(scene, out, *, cg_options=None, progress=False, external=None, 
     # the avalanche is a transient compared frame by frame: keep every frame's fields
     cg_options = dict(CG_DEFAULTS.get(kind, {}), **(cg_options or {}))
     sub = f"replica-{replica}" if replica is not None else ""
+    piles = Path(piles) if piles is not None else out.parent / "piles"
 
+    # the pile a simulation takes or keeps is the same pile whoever built it: not a setting
     sim = Stage("simulate", out / "dem" / sub, _scene_settings(scene), ("trajectory.h5",),
-                lambda d: dem.simulate(scene, d, force=True, resume=True,
-                                             progress=progress).as_dict())
+                lambda d: dem.simulate(scene, d, force=True, resume=True, progress=progress,
+                                       piles=piles).as_dict())
 
     def run_cg(d):
         cg = coarse_grain.coarse_grain_trajectory(sim.directory / "trajectory.h5", d, force=True,
@@ -143,8 +160,32 @@ def replica_scenes(scene):
             for k in range(scene.run.replicas)]
 
 
+#: the height of a heap's replica grid above its base, in L (a 2D disk heap stands below 30°)
+HEAP_GRID_SLOPE = math.tan(math.radians(35.0))
+
+
+def replica_cg_options(scene, cg_options=None):
+    """The coarse-graining options of ``scene``'s replicas.
+
+    A heap's grid follows its grains (each seed's pile has its own extent), but its
+    replicas are averaged node by node (:func:`coarse_grain.combine.mean_fields`): they
+    are coarse-grained on the scene's box, x from the removal line to the wall and z
+    from the base to L·tan 35°, padded by 1.5 d (the Gaussian kernel's cutoff of
+    3·0.5 d), unless ``cg_options`` gives an ``extent``. The drum's box is its own; an
+    avalanche's replicas are compared one by one.
+    """
+    cg_options = dict(cg_options or {})
+    if scene.scene.kind == "heap" and cg_options.get("extent") is None:
+        h, d, pad = scene.heap, scene.grains.diameter, 1.5
+        cg_options["extent"] = (-(h.removal_margin_d + pad) * d, (h.length_d + pad) * d,
+                                -pad * d, (h.length_d * HEAP_GRID_SLOPE + pad) * d)
+    return cg_options
+
+
 def replica_stages(scene, out, *, cg_options=None, external=None):
-    """[(K, replica scene, (simulate, coarse-grain, calibrate))] of ``scene``'s replicas."""
+    """[(K, replica scene, (simulate, coarse-grain, calibrate))] of ``scene``'s replicas
+    (coarse-grained with :func:`replica_cg_options`)."""
+    cg_options = replica_cg_options(scene, cg_options)
     return [(k, sc, grain_stages(sc, out, cg_options=cg_options, external=external, replica=k))
             for k, sc in enumerate(replica_scenes(scene), start=1)]
 
@@ -171,6 +212,7 @@ def run_replicas(scene, out, *, cg_options=None, external=None, force=False, wor
 
     from runs.executors import open_executor
 
+    cg_options = replica_cg_options(scene, cg_options)
     reps = replica_stages(scene, out, cg_options=cg_options, external=external)
     ran = {k: dict.fromkeys(REPLICA_STAGES, False) for k, _, _ in reps}
     todo = [(k, sc) for k, sc, stages in reps
@@ -220,6 +262,11 @@ def combined_stage(scene, out, replicas, external=None):
 def replicas_record(scene):
     """What ``comparison.json`` says of the DEM side of a run of replicas (``dem_replicas``)."""
     seeds = [sc.scene.seed for sc in replica_scenes(scene)]
+    if scene.scene.kind == "avalanche":
+        return dict(replicas=len(seeds), seeds=seeds,
+                    profile="each replica against the model from its own pile "
+                            "(report/replica-K); the figures combined: "
+                            "runs.compare.avalanche.combine_replicas")
     return dict(replicas=len(seeds), seeds=seeds,
                 profile="the mean over the replicas of their time-averaged fields and layer "
                         "(R_perp, theta, z_i): coarse_grain.combine.mean_fields, in cg/fields.h5",
@@ -241,6 +288,11 @@ def build_stages(scene, out, *, calibration=None, cg_options=None, continuum_opt
     if kind == "drum":  # run to its measured steady state (continuum.runner.solve_steady)
         continuum_options.setdefault("n_cells", DRUM_CELLS)
     replicated = scene.run.replicas > 1
+    if replicated and kind == "avalanche":
+        if calibration is None:
+            raise ValueError("an avalanche scene is predicted with a drum's calibration: pass one")
+        return avalanche_replica_stages(scene, out, calibration, cg_options, continuum_options,
+                                        calibration_scene)
     if replicated:   # the replicas run before (run_replicas); these stages read their results
         cg = cal = combined_stage(scene, out, replica_stages(scene, out, cg_options=cg_options,
                                                              external=calibration),
@@ -288,6 +340,56 @@ def build_stages(scene, out, *, calibration=None, cg_options=None, continuum_opt
     cmp_ = Stage("compare", out / "report", cmp_settings,
                  ("comparison.json", "comparison.png"), run_compare, (cg, cal, cont))
     return [cal, cont, cmp_] if replicated else [sim, cg, cal, cont, cmp_]
+
+
+def avalanche_replica_stages(scene, out, calibration, cg_options=None, continuum_options=None,
+                             calibration_scene=None):
+    """The stages after the replicas of an avalanche (module doc): per replica K the model
+    from its pile (``continuum/replica-K``) and its comparison (``report/replica-K``), then
+    the comparisons combined (``report``)."""
+    from runs.compare import COMPARISONS, continuum_stage
+    from runs.compare.avalanche import combine_replicas, dem_measures
+
+    out = Path(out)
+    continuum_options = dict(continuum_options or {})
+    cal_file = Path(calibration)
+    geometry = _continuum_geometry(scene)
+    stages, compared = [], []
+    for k, sc, (_, cg, cal) in replica_stages(scene, out, cg_options=cg_options,
+                                                external=calibration):
+        sub = f"replica-{k}"
+
+        def run_cont(d, cg=cg, sc=sc):
+            return continuum_stage(cg.directory, cal_file, d, scene=sc, **continuum_options)
+
+        def run_cmp(d, cg=cg, sc=sc, sub=sub):
+            return COMPARISONS["avalanche"](cg.directory, out / "continuum" / sub, cal_file, d,
+                                            scene=sc)
+
+        cont = Stage("continuum", out / "continuum" / sub,
+                     dict(continuum_options, geometry=geometry,
+                          calibration=_file_digest(calibration)),
+                     ("solution.h5",), run_cont, (cal, cg))
+        cmp_ = Stage("compare", out / "report" / sub, {}, ("comparison.json",), run_cmp,
+                     (cg, cal, cont))
+        stages += [cont, cmp_]
+        compared.append((sc.scene.seed, cg, cmp_))
+
+    def run_combined(d):
+        import json
+
+        comparisons = [json.loads((c.directory / "comparison.json").read_text())
+                       for _, _, c in compared]
+        observables = [dem_measures(cg.directory)[1] for _, cg, _ in compared]
+        res = combine_replicas(comparisons, observables, [s for s, _, _ in compared], d)
+        _note_calibration_scene(d, calibration_scene)
+        _note_replicas(d, replicas_record(scene))
+        return res
+
+    settings = dict(calibration_scene=calibration_scene, dem_replicas=replicas_record(scene))
+    stages.append(Stage("compare", out / "report", settings, ("comparison.json", "comparison.png"),
+                        run_combined, tuple(c for _, _, c in compared)))
+    return stages
 
 
 def _file_digest(path):
@@ -462,10 +564,6 @@ def check_inputs(scene, out, calibration=None, calibrate_on=None):
         scene = load_scene(scene)
     _continuum_geometry(scene)     # a kind without a continuum counterpart
     if scene.run.replicas > 1:
-        if scene.scene.kind != "drum":
-            raise SceneError(f"{scene.path or scene.name}: run.replicas = {scene.run.replicas}: "
-                             f"only a drum runs as replicas (a {scene.scene.kind}'s comparison "
-                             "reads one trajectory); set run.replicas = 1")
         replica_scenes(scene)      # every replica's seed in range
     out = Path(out) if out is not None else Path("out") / scene.name
     if calibration is not None:

@@ -53,6 +53,13 @@ Definitions (stated in ``comparison.json`` too):
   standard error) of the running maximum of x_f(t) over the frames where it lies
   within ``FRONT_FIT`` of its rise, before it first reaches the upper bound.
 
+Replicas (:mod:`runs.pipeline`, ``run.replicas`` = R > 1): each replica's avalanche is
+compared with the model started from its own pile (``out/continuum/replica-K``,
+``out/report/replica-K``), and :func:`combine_replicas` gives the mean and standard
+error over the R replicas of each figure (:data:`REPLICA_FIGURES`) and of the DEM's own
+observables (:func:`dem_measures`): a transient has no time blocks, so the error is
+the replicas' scatter, s/√R.
+
 Exact reference (docs/design.md, "Exact solutions"): on a straight slope θ_0 = θ_n + δθ
 the Saint-Venant avalanche has R_max = (g/Γ²)·[√(1 + 2Γ²·δθ·L/g) − 1] and, in the
 exact-angle form, a front at v_up·δθ/(tan θ_0 − tan θ_n); both are given beside
@@ -510,4 +517,151 @@ def _figure(x, t, tau, d, R_dem, R_mod, h_dem, h_mod, xf_dem, xf_mod, snaps, lo,
     ax[1, 1].legend(fontsize=8)
     fig.suptitle("Avalanche: DEM against the continuum model from the same pile", fontsize=10)
     fig.tight_layout()
+    _save(fig, path)
+
+
+# ---------------------------------------------------------------------- the DEM alone
+def avalanche_observables(x, t, h, R, L, theta0, d, g):
+    """R_max, front speed, final slope and outflow of a smoothed avalanche (t, x) on ``x``.
+
+    The DEM's and every model's alike. The front (:func:`front_positions`) is where the
+    slope falls below the mean of the initial and the final slope, which needs no θ_n of
+    a calibration. Lengths in d, speeds in √(g·d).
+    """
+    final = initial_angle(x, h[-1], L) if np.isfinite(h[-1]).sum() >= 3 else float("nan")
+    span = min(FRONT_SPAN_D * d, (x[-1] - x[0]) / 3)
+    xf, _ = front_positions(h, x, 0.5 * (theta0 + final), span)
+    c, c_err, _ = front_speed(t, xf)
+    rmax, _, _ = _peak(R, t, x)
+    mass = np.trapezoid(np.nan_to_num(h + R), x, axis=1)
+    return dict(R_max_d=rmax / d if rmax is not None else None,
+                front_speed=c / math.sqrt(g * d) if c is not None else None,
+                final_slope_deg=math.degrees(final), outflow_d2=float(mass[0] - mass[-1]) / d ** 2)
+
+
+def smooth_dem(f, t, x, d, g):
+    """The running median of the comparison (``SMOOTH_TAU`` τ, ``SMOOTH_X_D`` d)."""
+    return running_median(f, t, x, SMOOTH_TAU * math.sqrt(d / g), SMOOTH_X_D * d)
+
+
+def dem_measures(cg_dir):
+    """The DEM avalanche of ``cg_dir`` alone: (arrays, observables).
+
+    arrays: ``x_all``, ``h0`` (the pile at the tilt), ``times`` (from the tilt), ``x``
+    (the region), ``h`` and ``R`` smoothed on it; observables: ``d``, ``g``, ``L``
+    (L_eff), ``theta0``, ``t_tilt`` and :func:`avalanche_observables`.
+    """
+    from coarse_grain import read_fields
+
+    fields = read_fields(cg_dir)
+    geo, _ = _trajectory_geometry(cg_dir)
+    d, g = float(geo["d"]), float(geo.get("g", 9.81))
+    L = effective_length(geo)
+    x_all, h0, times, _, t_tilt = dem_pile(cg_dir)
+    k0 = tilt_index(fields.t, geo)
+    sel = (fields.x >= REGION[0] * L) & (fields.x <= REGION[1] * L)
+    x = fields.x[sel]
+    h, R = (f[k0:][:, sel] for f in dem_fields(fields, geo))
+    hs, Rs = smooth_dem(h, times, x, d, g), smooth_dem(R, times, x, d, g)
+    theta0 = initial_angle(x_all[np.isfinite(h0)], h0[np.isfinite(h0)], L)
+    arrays = dict(x_all=x_all, h0=h0, times=times, x=x, h=hs, R=Rs)
+    return arrays, dict(d=d, g=g, L=L, theta0=theta0, t_tilt=t_tilt,
+                        **avalanche_observables(x, times, hs, Rs, L, theta0, d, g))
+
+
+# ---------------------------------------------------------------------- replicas
+#: the figures of a comparison combined over replicas: name -> (path in comparison.json)
+REPLICA_FIGURES = {
+    "R_l1": ("R", "l1_relative"), "h_l1": ("h", "l1_relative"),
+    "erosion_l1": ("erosion", "l1_relative"),
+    "R_max_dem_d": ("R_max", "dem_d"), "R_max_model_d": ("R_max", "model_d"),
+    "front_speed_dem_sqrt_gd": ("front_speed", "dem", "sqrt_gd"),
+    "front_speed_model_sqrt_gd": ("front_speed", "model", "sqrt_gd"),
+    "theta0_deg": ("theta0", "value"), "dtheta_deg": ("dtheta", "value")}
+#: the DEM's own observables combined (:func:`avalanche_observables`; runs.validate's)
+REPLICA_OBSERVABLES = ("R_max_d", "front_speed", "final_slope_deg", "outflow_d2")
+
+
+def _at(d, path):
+    for k in path:
+        d = d.get(k) if isinstance(d, dict) else None
+    return float(d) if d is not None else math.nan
+
+
+def combine_replicas(comparisons, observables, seeds, out_dir):
+    """The replicas' comparisons combined: ``comparison.json``, ``table.txt``, ``comparison.png``.
+
+    ``comparisons``: each replica's ``comparison.json`` content; ``observables``: each
+    replica's :func:`dem_measures` observables; ``seeds``: theirs. Each number is the
+    mean over the replicas with the standard error of their scatter
+    (:func:`coarse_grain.combine.combine_estimates`, no block errors: "between
+    replicas"); a number a replica does not have (no front) leaves it out, and the
+    count ``n`` says how many replicas the mean is over.
+    """
+    from coarse_grain.combine import combine_estimates
+
+    def combined(values):
+        v = np.asarray(values, dtype=float)
+        ok = np.isfinite(v)
+        e = combine_estimates(v[ok], np.full(ok.sum(), np.nan), np.zeros(ok.sum(), int))
+        return dict(value=e["value"], uncertainty=e["uncertainty"], rule=e["rule"],
+                    n=int(ok.sum()), per_replica=[None if not math.isfinite(x) else x for x in v])
+
+    figures = {k: combined([_at(c, p) for c in comparisons]) for k, p in REPLICA_FIGURES.items()}
+    dem = {k: combined([o.get(k) if o.get(k) is not None else math.nan for o in observables])
+           for k in REPLICA_OBSERVABLES}
+    first = comparisons[0]
+    result = dict(
+        case="avalanche", model=first.get("model"), replicas=len(seeds), seeds=list(seeds),
+        rule="mean over the replicas; uncertainty: the standard error of their scatter, "
+             "s/sqrt(n) (a transient: no time blocks)",
+        figures=figures, dem_observables=dem,
+        definitions=dict(first.get("definitions", {}),
+                         dem_observables="runs.compare.avalanche.avalanche_observables of each "
+                                         "replica's smoothed DEM fields (front: the slope below "
+                                         "the mean of the initial and final slopes)"),
+        region=first.get("region"), smoothing=first.get("smoothing"),
+        calibration=first.get("calibration"),
+        per_replica=[dict(replica=k, seed=s, comparison=f"replica-{k}/comparison.json")
+                     for k, s in enumerate(seeds, start=1)])
+    out_dir = Path(out_dir)
+    write_json_atomic(out_dir / "comparison.json", result)
+    (out_dir / "table.txt").write_text(replicas_table(result) + "\n")
+    _replicas_figure(result, out_dir / "comparison.png")
+    return {k: v["value"] for k, v in figures.items()}
+
+
+def replicas_table(r):
+    """The combined comparison as a terminal table (mean ± standard error over replicas)."""
+    def pm(e, scale=""):
+        return f"{_fmt(e['value'])} ± {_fmt(e['uncertainty'])}{scale}" if e["n"] else "—"
+
+    f, o = r["figures"], r["dem_observables"]
+    rows = [("R_max (d)", pm(f["R_max_dem_d"]), pm(f["R_max_model_d"])),
+            ("front speed (√(g d))", pm(f["front_speed_dem_sqrt_gd"]),
+             pm(f["front_speed_model_sqrt_gd"])),
+            ("L1 relative error of R", "", pm(f["R_l1"])),
+            ("L1 relative error of h", "", pm(f["h_l1"])),
+            ("initial slope (deg)", pm(f["theta0_deg"]), ""),
+            ("final slope (deg)", pm(o["final_slope_deg"]), ""),
+            ("outflow (d²)", pm(o["outflow_d2"]), "")]
+    title = (f"avalanche, {r['replicas']} replicas (seeds {r['seeds'][0]}..{r['seeds'][-1]}), "
+             f"each against {r['model']} from its own pile: mean ± s.e. over the replicas")
+    return text_table(title, rows, 20)
+
+
+def _replicas_figure(r, path):
+    plt = _pyplot()
+    pairs = (("R_max_dem_d", "R_max_model_d", "R_max (d)"),
+             ("front_speed_dem_sqrt_gd", "front_speed_model_sqrt_gd", "front speed (√(g d))"))
+    fig, axes = plt.subplots(1, 2, figsize=(8, 3.2))
+    for ax, (a, b, label) in zip(axes, pairs):
+        for k, (key, name) in enumerate(((a, "DEM"), (b, "model"))):
+            e = r["figures"][key]
+            vals = [v for v in e["per_replica"] if v is not None]
+            ax.plot([k] * len(vals), vals, "o", alpha=0.5)
+            ax.errorbar([k + 0.15], [e["value"]], yerr=[e["uncertainty"] or 0], fmt="ks", capsize=3)
+        ax.set_xticks([0, 1], ["DEM", "model"])
+        ax.set_ylabel(label)
+    fig.suptitle(f"avalanche: {r['replicas']} replicas, mean ± s.e.")
     _save(fig, path)

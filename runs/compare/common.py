@@ -57,11 +57,20 @@ def text_table(title, rows, width):
 def _trajectory_geometry(cg_dir):
     """The DEM geometry of the trajectory coarse-grained into ``cg_dir`` (SI).
 
-    Returns (geometry dict, observables by name) of ``cg_dir/../dem/trajectory.h5``.
+    Returns (geometry dict, observables by name) of ``cg_dir/../dem/trajectory.h5``; a
+    replica's ``out/cg/replica-K`` reads ``out/dem/replica-K``, and the replicas combined
+    (``out/cg`` of a run of replicas, :mod:`runs.pipeline`) the first replica's (the
+    replicas differ in their seed only).
     """
     from dem.h5md import TrajectoryReader
 
-    traj = Path(cg_dir).parent / "dem" / "trajectory.h5"
+    cg = Path(cg_dir)
+    if cg.name.startswith("replica-"):
+        traj = cg.parent.parent / "dem" / cg.name / "trajectory.h5"
+    else:
+        traj = cg.parent / "dem" / "trajectory.h5"
+        if not traj.exists() and (cg.parent / "dem" / "replica-1" / "trajectory.h5").exists():
+            traj = cg.parent / "dem" / "replica-1" / "trajectory.h5"
     with TrajectoryReader(traj) as tr:
         return tr.geometry, tr.observable_names and {
             name: tr.observable(name) for name in tr.observable_names}

@@ -116,8 +116,10 @@ def run_validation(out=None, *, quick=False, seeds=None, workers=2, scheduler=No
     show = sys.stderr.isatty() if progress is None else progress
     timings, t0 = {}, time.perf_counter()
 
-    # 1. the grains
-    tasks = [GrainTask(s, k, str(out / "grains" / s / f"seed-{k}")) for s in scenes
+    # 1. the grains; the heaps first: an avalanche of a heap's seed waits for the heap's
+    # pile (dem.loop), so the heaps must be under way before it starts
+    order = sorted(scenes, key=lambda s: ("heap" not in s, "avalanche" in s))
+    tasks = [GrainTask(s, k, str(out / "grains" / s / f"seed-{k}")) for s in order
              for k in range(1, n_seeds + 1)]
     measures = _executor_map(grain_task, tasks, workers, scheduler, "validate: grains", show,
                              _measure_file)

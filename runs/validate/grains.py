@@ -36,7 +36,9 @@ def grain_task(task: GrainTask) -> dict:
 
     scene = load_scene(scene_path(task.scene)).replace(scene={"seed": task.seed})
     out = Path(task.out)
-    for stage in grain_stages(scene, out):
+    # out is DIR/grains/SCENE/seed-K: the scenes' piles are kept in DIR/grains/piles, where
+    # an avalanche takes the pile of the heap of its seed (dem.loop: the same key)
+    for stage in grain_stages(scene, out, piles=out.parents[1] / "piles"):
         stage.execute()
     return MEASURES[scene.scene.kind](out, scene)
 
@@ -101,59 +103,30 @@ def measure_heap(out, scene):
 
 
 def avalanche_observables(x, t, h, R, L, theta0, d, g):
-    """R_max, front speed, final slope and outflow of a smoothed avalanche (t, x) on ``x``.
+    """:func:`runs.compare.avalanche.avalanche_observables` (the DEM's and every model's)."""
+    from runs.compare.avalanche import avalanche_observables
 
-    The DEM's and every model's alike. The front (:func:`runs.compare.avalanche.front_positions`)
-    is where the slope falls below the mean of the initial and the final slope, which
-    needs no θ_n of a calibration. Lengths in d, speeds in √(g·d).
-    """
-    from runs.compare.avalanche import (FRONT_SPAN_D, _peak, front_positions, front_speed,
-                                        initial_angle)
-
-    final = initial_angle(x, h[-1], L) if np.isfinite(h[-1]).sum() >= 3 else float("nan")
-    span = min(FRONT_SPAN_D * d, (x[-1] - x[0]) / 3)
-    xf, _ = front_positions(h, x, 0.5 * (theta0 + final), span)
-    c, c_err, _ = front_speed(t, xf)
-    rmax, _, _ = _peak(R, t, x)
-    mass = np.trapezoid(np.nan_to_num(h + R), x, axis=1)
-    return dict(R_max_d=rmax / d if rmax is not None else None,
-                front_speed=c / math.sqrt(g * d) if c is not None else None,
-                final_slope_deg=math.degrees(final), outflow_d2=float(mass[0] - mass[-1]) / d ** 2)
+    return avalanche_observables(x, t, h, R, L, theta0, d, g)
 
 
 def _smooth(f, t, x, d, g):
-    from runs.compare.avalanche import SMOOTH_TAU, SMOOTH_X_D, running_median
+    from runs.compare.avalanche import smooth_dem
 
-    return running_median(f, t, x, SMOOTH_TAU * math.sqrt(d / g), SMOOTH_X_D * d)
+    return smooth_dem(f, t, x, d, g)
 
 
 def measure_avalanche(out, scene):
-    """The avalanche's pile at the tilt, its smoothed h, R after it and their observables.
+    """The avalanche's pile at the tilt, its smoothed h, R after it and their observables
+    (:func:`runs.compare.avalanche.dem_measures`).
 
     The arrays go to ``out/validation-dem.npz`` (the models are started from the pile
     and compared with the fields), the rest is returned.
     """
-    from coarse_grain import read_fields
-    from runs.compare.avalanche import (REGION, dem_fields, dem_pile, effective_length,
-                                        initial_angle, tilt_index)
-    from runs.compare.common import _trajectory_geometry
+    from runs.compare.avalanche import dem_measures
 
-    cg = out / "cg"
-    fields = read_fields(cg)
-    geo, _ = _trajectory_geometry(cg)
-    d, g = float(geo["d"]), float(geo.get("g", 9.81))
-    L = effective_length(geo)
-    x_all, h0, times, _, t_tilt = dem_pile(cg)
-    k0 = tilt_index(fields.t, geo)
-    sel = (fields.x >= REGION[0] * L) & (fields.x <= REGION[1] * L)
-    x = fields.x[sel]
-    h, R = (f[k0:][:, sel] for f in dem_fields(fields, geo))
-    hs, Rs = _smooth(h, times, x, d, g), _smooth(R, times, x, d, g)
-    theta0 = initial_angle(x_all[np.isfinite(h0)], h0[np.isfinite(h0)], L)
-    np.savez(out / "validation-dem.npz", x_all=x_all, h0=h0, times=times, x=x, h=hs, R=Rs)
-    return dict(kind="avalanche", d=d, g=g, L=L, theta0=theta0, t_tilt=t_tilt,
-                arrays=str(out / "validation-dem.npz"),
-                **avalanche_observables(x, times, hs, Rs, L, theta0, d, g))
+    arrays, obs = dem_measures(out / "cg")
+    np.savez(out / "validation-dem.npz", **arrays)
+    return dict(kind="avalanche", arrays=str(out / "validation-dem.npz"), **obs)
 
 
 def _measure_file(task):
