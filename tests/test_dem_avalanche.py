@@ -77,12 +77,16 @@ def test_avalanche_moves_only_grains_near_the_surface(unfrozen):
     depth = surface_depth(f1.position / d, f1.radius / d)[i1]
     disp = np.linalg.norm(f1.position[i1] - f0.position[i0], axis=1) / d
     # A tilt 10° above repose fails the pile down to its final surface: in avalanche-
-    # small (seeds 1-3, measured) grains in the top 2 d moved by 7-8 d (median), those
-    # 4-6 d below the final surface by 0.03-0.09 d (median), those deeper than 6 d by at
-    # most 0.11 d. The deep ones must stay below a fifth of a grain.
+    # small (seeds 1-3, measured) grains in the top 2 d moved by 5.8-9.2 d (median), those
+    # 4-6 d below the final surface by 0.02-0.17 d (median), those deeper than 6 d by
+    # 0.004-0.005 d (median) and at most 0.03 d but in seed 1, where 3 of its 9 deep
+    # grains, at the base under the feed zone by the wall, settled by 0.27-0.53 d as
+    # gravity turned (seed 3 has no grain 6 d deep; with the pile built as it was before
+    # dem.heap built it, seeds 1-3: at most 0.11 d). The deep ones do not flow: their
+    # median stays below a fifth of a grain, and none moves by a grain.
     deep = depth > 6.0
     assert deep.sum() >= 5
-    assert disp[deep].max() < 0.2
+    assert np.median(disp[deep]) < 0.2 and disp[deep].max() < 1.0
     mid = (depth > 4.0) & (depth <= 6.0)
     assert np.median(disp[mid]) < 0.2
     top = depth < 2.0
@@ -97,8 +101,9 @@ def test_frozen_deep_grains_keep_the_final_slope(frozen, unfrozen, tmp_path_fact
     assert nf.max() > 50                                # the skip did freeze the base
     on, off, off2 = (math.degrees(_final_slope(p)) for p in (frozen, unfrozen, seed2))
     # The final slope of avalanche-small scatters by about 2.5° between seeds (measured,
-    # seeds 1-3: 20.3, 22.8, 24.1° without skips; 25.1, 18.7, 21.1° with them: means
-    # 22.4 and 21.6°): a 30 d pile ends its avalanche after a few surges. Frozen deep
+    # seeds 1-3: 24.5, 17.0, 17.9° without skips; 20.9, 25.3, 19.3° with them: means
+    # 19.8 and 21.9°; with the pile built as before dem.heap built it 20.3, 22.8, 24.1°
+    # and 25.1, 18.7, 21.1°): a 30 d pile ends its avalanche after a few surges. Frozen deep
     # grains must keep the final slope within 2.5 such standard deviations of the mean
     # of two unfrozen seeds; a frozen base that pinned the avalanche would leave the
     # pile at the 32° of the tilt, 10° above.
