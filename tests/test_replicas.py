@@ -193,8 +193,13 @@ def test_bad_replicas_key_is_one_error_line(tmp_path, capsys, text, what):
     assert not (tmp_path / "out").exists()
 
 
-def test_only_a_drum_runs_as_replicas(tmp_path, capsys):
-    assert main(["run", "heap-small", "--replicas", "2", "-o", str(tmp_path / "out")]) == 2
+def test_a_replica_seed_out_of_range_is_one_error_line(tmp_path, capsys):
+    """A heap runs as replicas too (tests/test_replicas_open_piles.py); the last replica's
+    seed, seed + R − 1, must be in the scene's range, checked before any work."""
+    scene = tmp_path / "h.toml"
+    scene.write_text((SCENES / "heap-small.toml").read_text().replace(
+        "seed = 1", f"seed = {2**63 - 1}"))
+    assert main(["run", str(scene), "--replicas", "2", "-o", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "only a drum runs as replicas" in err
+    assert len(err.splitlines()) == 1 and "scene.seed" in err, err
     assert not (tmp_path / "out").exists()
