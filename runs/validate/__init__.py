@@ -4,7 +4,10 @@ The bundled drum, heap and avalanche (the ``-small`` ones with ``quick``) run fo
 several seeds as independent tasks on a process pool or a Dask cluster
 (:func:`runs.sweep.make_executor`, the sweeps' path); each task is the grains' side of
 the pipeline (:func:`runs.pipeline.grain_stages`: simulate, coarse-grain, calibrate),
-cached, so a rerun after a kill redoes only what had not finished. From them:
+cached, so a rerun after a kill redoes only what had not finished. The heaps are
+submitted first: an avalanche goes on from the pile the heap of its seed kept in
+``DIR/grains/piles`` when their builds are the same (:mod:`dem.loop`; the ``-small``
+ones are), waiting for it while that heap builds it. From them:
 
 1. **Parameters, from the grains only** (:func:`source_parameters`), for three
    calibration sources: ``drum`` (Γ0 and θ_dyn of its flowing layer; v_d from its
