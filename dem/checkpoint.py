@@ -42,8 +42,9 @@ from dem.errors import CheckpointError
 
 MAGIC = b"granular-surface-flows checkpoint\n"
 #: raised when the pickled state changes shape within one suite version
-#: (2: the loop's per-phase clock, the skipper's feeder)
-FORMAT = 2
+#: (2: the loop's per-phase clock, the skipper's feeder; 3: the run's pile record and
+#: the scene whose pile it builds)
+FORMAT = 3
 FILENAME = "checkpoint.pickle"
 
 
