@@ -381,8 +381,13 @@ def _recommendation(data):
     for name, t in (data.get("size_trends") or {}).items():
         if not t:
             continue
-        reach = (f"; that power law would reach the heap's value at D ≈ {t['reaches_heap_at_D']:.3g} d"
-                 if t.get("reaches_heap_at_D") else "")
+        reach = (f"; that power law, extrapolated beyond the largest drum, would reach the "
+                 f"heap's value at D ≈ {t['reaches_heap_at_D']:.3g} d" if t.get("reaches_heap_at_D")
+                 else "")
+        if t.get("before_last"):
+            b = t["before_last"]
+            reach += (f" (from D = {_fmt_value(b['D'])} d to {_fmt_value(t['last']['D'])} d it "
+                      f"changed by {100 * (t['last']['value'] / b['value'] - 1):+.1f} %)")
         out.append(f"- the drum's {names.get(name, name)} goes from {_fmt_value(t['first']['value'])} "
                    f"at D = {_fmt_value(t['first']['D'])} d to {_fmt_value(t['last']['value'])} at "
                    f"D = {_fmt_value(t['last']['D'])} d (∝ D^{_pm(t['exponent'], t['exponent_uncertainty'])}), "

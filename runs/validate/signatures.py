@@ -317,6 +317,7 @@ def size_trend(res):
     reach = (float(math.exp((math.log(heap["value"]) - icpt) / slope))
              if toward and slope != 0 and heap["value"] > 0 else None)
     return dict(exponent=b, exponent_uncertainty=err, first=dict(D=float(x[0]), value=float(y[0])),
+                before_last=dict(D=float(x[-2]), value=float(y[-2])),
                 last=dict(D=float(x[-1]), value=float(y[-1])), heap=heap["value"],
                 toward_heap=bool(toward), reaches_heap_at_D=reach)
 
