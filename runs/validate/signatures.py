@@ -19,8 +19,9 @@ exact steady or similarity solutions (:mod:`continuum.analytic`, through
   BCREs) or √(2Q/Γ) (Saint-Venant, modified BCRE).
 - ``drum-speed-rmax``, ``drum-speed-bend`` (drum-speed), ``drum-size-rmax``,
   ``drum-size-bend`` (drum-size): the steady drum's largest 𝓡 on the chord and the
-  bend dθ/dX of its static interface, ω/v_up for every model, with L and ω of each
-  grid point's scene.
+  bend dθ/dX of its static interface, ω/v_up for every model but BCRE (whose steady
+  h has no closed form; its steady R = ω(L² − X²)/(2·v_d) is the flux's), with L and
+  ω of each grid point's scene.
 - ``drum-speed-gamma0`` (drum-speed), ``drum-size-gamma0``, ``drum-size-theta``
   (drum-size): the drum's own calibration against its speed and its diameter, beside the values the drum and the heap of the validation give
   (horizontal bands: mean ± standard error over seeds).
@@ -217,6 +218,9 @@ def drum_rmax(model, params, ctx):
 def drum_bend(model, params, ctx):
     from runs.compare.drum import linear_slope
 
+    if model == "bcre":   # its steady R is the flux's, but its h has no closed form
+        raise _NoCurve("BCRE's steady drum has no closed form for h (cases.drum starts it on "
+                       "the neutral slope)")
     x, h, _ = _drum_steady(model, params, ctx)
     inside = np.abs(x) <= 0.8 * ctx["L"]
     theta = np.arctan(np.gradient(h, x))
