@@ -353,10 +353,6 @@ def sweeps_page(sweeps=SWEEPS):
 
 
 # --------------------------------------------------------------------------- signatures
-_MODEL_NAMES = {"bcre": "BCRE", "bcre_saturated": "saturated BCRE",
-                "saint_venant": "Saint-Venant", "bcre_modified": "modified BCRE"}
-
-
 def _pm(v, err):
     return _fmt_value(v) + (f" ± {_fmt_value(err)}" if err is not None else "")
 
@@ -401,6 +397,8 @@ def _recommendation(data):
 def signatures_page(stored=SIGNATURES):
     """The stored signatures (``docs/signatures/signatures.json``): for each, the DEM's
     exponent against every model's, the points, and the figure."""
+    from runs.validate.report import MODEL_LABELS
+
     lines = [HEADER, "", "# The review's signature predictions against the grains", "",
              "Made by `avalanche signatures -o docs/signatures` from the stored sweeps "
              "([sweeps.md](sweeps.md)) and the parameters of the stored validation "
@@ -431,7 +429,7 @@ def signatures_page(stored=SIGNATURES):
             lines += ["| model (source) | b | z | values at the grid points |", "|---|---|---|---|"]
             for label, m in sig["models"].items():
                 model, source = label.split("/")
-                name = f"{_MODEL_NAMES[model]} ({source})"
+                name = f"{MODEL_LABELS[model]} ({source})"
                 if m["status"] != "ok":
                     lines.append(f"| {name} | {m['status']}: {m['message']} | | |")
                     continue

@@ -40,13 +40,11 @@ from pathlib import Path
 import numpy as np
 
 from runs.validate.common import MODELS, ValidationError
+from runs.validate.models import NEEDS
+from runs.validate.report import MODEL_LABELS
 
 #: the calibration sources drawn (the joint one lies between them)
 SIG_SOURCES = ("drum", "heap")
-MODEL_LABELS = {"bcre": "BCRE", "bcre_saturated": "saturated BCRE",
-                "saint_venant": "Saint-Venant", "bcre_modified": "modified BCRE"}
-#: the BCRE models' own parameters (the others follow from Γ0 and θ_dyn)
-NEEDS = {"bcre": ("v_d", "gamma"), "bcre_saturated": ("v_d",)}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -167,7 +165,8 @@ def _calibrated(model, params):
     return (f"{', '.join(missing)} not fitted from the grains" if missing else None)
 
 
-def front_speed(model, params, ctx):
+def _avalanche_info(model, params, ctx):
+    """The straight-slope avalanche's ``info`` at the DEM's θ0 and L_eff (front speed, R_max)."""
     import continuum
 
     if model == "bcre":
@@ -175,22 +174,16 @@ def front_speed(model, params, ctx):
     dth = ctx["theta0_deg"] - math.degrees(params.theta_n)
     if dth <= 0:
         raise _NoCurve("θ0 below θ_n: nothing flows")
-    c = continuum.build_case("avalanche", params, model=model, n_cells=8, L=ctx["L_eff"],
-                             dtheta_deg=dth).info["front_speed"]
-    return c / math.sqrt(params.g * params.d)
+    return continuum.build_case("avalanche", params, model=model, n_cells=8, L=ctx["L_eff"],
+                                dtheta_deg=dth).info
+
+
+def front_speed(model, params, ctx):
+    return _avalanche_info(model, params, ctx)["front_speed"] / math.sqrt(params.g * params.d)
 
 
 def avalanche_rmax(model, params, ctx):
-    import continuum
-
-    if model == "bcre":
-        raise _NoCurve("BCRE cannot start from a layer at rest")
-    dth = ctx["theta0_deg"] - math.degrees(params.theta_n)
-    if dth <= 0:
-        raise _NoCurve("θ0 below θ_n: nothing flows")
-    rmax = continuum.build_case("avalanche", params, model=model, n_cells=8, L=ctx["L_eff"],
-                                dtheta_deg=dth).info["R_max"]
-    return rmax / params.d
+    return _avalanche_info(model, params, ctx)["R_max"] / params.d
 
 
 def heap_layer(model, params, ctx):
