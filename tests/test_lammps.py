@@ -24,7 +24,7 @@ import pytest
 
 from dem.errors import SceneError
 from dem.scene import load_scene, parse_scene
-from tests.conftest import SCENES
+from conftest import SCENES
 
 HAVE_LAMMPS = all(importlib.util.find_spec(m) is not None for m in ("lammps", "mpi4py"))
 needs_lammps = pytest.mark.skipif(
@@ -191,7 +191,7 @@ def test_import_round_trips_a_trajectory_exactly(tmp_path, capsys):
     from dem.h5md import TrajectoryReader
     from dem.lammps_dump import write_dump
     from runs.cli import main
-    from tests.conftest import TINY_DRUM
+    from conftest import TINY_DRUM
 
     scene_file = tmp_path / "tiny.toml"
     scene_file.write_text(TINY_DRUM.format(seed=3))
@@ -239,7 +239,7 @@ def test_killed_lammps_run_resumes_bit_identical(tmp_path):
     import dem
     from dem import checkpoint
     from dem.h5md import TrajectoryReader
-    from tests.conftest import ROOT
+    from conftest import ROOT
 
     assert "checkpoint_interval = 1.0" in CHECKPOINTED_DRUM
     scene_file = tmp_path / "drum-ck.toml"
