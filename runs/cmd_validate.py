@@ -41,8 +41,9 @@ def run(args):
 
     result = run_validation(args.out, rheology=args.rheology, **pool_run_options(args))
     out = args.out or Path("out") / ("validation-quick" if args.quick else "validation")
-    for scene, good in headline(result).items():
-        print(f"{scene:>10}: within the seed scatter: " + (", ".join(good) if good else "none"))
+    for scene, h in headline(result).items():
+        print(f"{scene:>10}: predictions within the seed scatter on every scored observable: "
+              + (", ".join(h["within"]) if h["within"] else "none"))
     print(f"\nmatrix in {out}/validation.md and {out}/validation.json")
     if args.publish is not None:
         publish(out, args.publish)
@@ -51,11 +52,34 @@ def run(args):
 
 
 #: what ``--publish`` copies: the products, not the runs they were made from
-PRODUCTS = ("validation.json", "validation.md", "timings.json", "*.png", "calibrations/*.json")
+PRODUCTS = ("validation.json", "validation.md", "timings.json", "*.png", "calibrations/*.json",
+            "changes.md", "changes.json")
 
 
 def publish(out, target):
-    """Copy the validation's products from ``out`` into ``target`` (made if missing)."""
-    from runs import copy_products
+    """Copy the validation's products from ``out`` into ``target`` (made if missing).
 
+    When ``target`` holds a validation whose verdicts differ, ``changes.md`` and
+    ``changes.json`` (:func:`runs.validate.report.verdict_changes`) say which verdicts
+    moved and why, against it; a republication of the same verdicts keeps them.
+    """
+    import json
+
+    from dem.atomic import write_atomic, write_json_atomic
+    from runs import copy_products
+    from runs.validate.report import changes_markdown, verdict_changes
+
+    old_file, new_file = Path(target) / "validation.json", Path(out) / "validation.json"
+    if old_file.is_file():
+        old, new = json.loads(old_file.read_text()), json.loads(new_file.read_text())
+        if old.get("matrix") != new.get("matrix"):
+            changes = verdict_changes(old, new)
+            write_json_atomic(Path(out) / "changes.json", dict(
+                previous=old.get("provenance"), changes=changes))
+            text = changes_markdown(old, new, changes)
+            write_atomic(Path(out) / "changes.md", lambda fh: fh.write(text))
+        else:   # the same verdicts: the changes against the one before stay
+            for name in ("changes.md", "changes.json"):
+                if (Path(target) / name).is_file():
+                    (Path(out) / name).write_bytes((Path(target) / name).read_bytes())
     copy_products(out, target, PRODUCTS)

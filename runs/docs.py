@@ -304,6 +304,9 @@ def findings_page(validation=VALIDATION):
             lines.append(re.sub(r"\]\(([^)/]+\.png)\)", rf"]({rel}/\1)", line).replace(
                 "## ", "### ") if line.startswith("## ") else
                 re.sub(r"\]\(([^)/]+\.png)\)", rf"]({rel}/\1)", line))
+        changes = Path(validation) / "changes.json"
+        if changes.is_file():
+            lines += _changes_summary(json.loads(changes.read_text()), rel)
         timings = Path(validation) / "timings.json"
         if timings.is_file():
             lines += _validation_timings(json.loads(timings.read_text()))
@@ -312,6 +315,32 @@ def findings_page(validation=VALIDATION):
     lines += ["", "The sweeps (R_max against L, Γ0 against the rotation speed) are in "
               "[sweeps.md](sweeps.md).", ""]
     return "\n".join(lines)
+
+
+def _changes_summary(data, rel):
+    """How the verdicts moved against the previous publication (``changes.json``, written by
+    ``avalanche validate --publish``): counts by reason, the ✓ lost and gained."""
+    from collections import Counter
+
+    ch = data.get("changes", [])
+    prev = (data.get("previous") or {}).get("command")
+    why = Counter(c["reason"].split(":")[0] for c in ch)
+    lost = [c for c in ch if c["old"] == "within"]
+    gained = [c for c in ch if c["new"] == "within"]
+
+    def name(c):
+        return f"{c['model']} ({c['source']}) {c['observable']}"
+
+    out = ["", "### Verdicts changed against the previous publication", "",
+           f"Against `{prev}`: {len(ch)} cells changed "
+           f"([{rel}/changes.md]({rel}/changes.md) lists each with its reason): "
+           + ", ".join(f"{k} {v}" for k, v in why.most_common()) + "."]
+    if lost:
+        out.append("A ✓ that is no longer counted or no longer holds: " + "; ".join(
+            f"{name(c)} → {c['new']}" for c in lost) + ".")
+    if gained:
+        out.append("A new ✓: " + "; ".join(name(c) for c in gained) + ".")
+    return out
 
 
 def _validation_timings(t):

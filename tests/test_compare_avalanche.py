@@ -165,3 +165,54 @@ def test_front_threshold_is_the_piles_own_final_slope():
     old, _, _ = ca.front_speed(t, ca.front_positions(
         hs, xs, 0.5 * (theta0 + math.radians(21.5)), span)[0])
     assert old is None or abs(old / c - 1) > 0.3
+
+
+def _onset_and_stop(x, t, t_on, t_off, R0, rng, noise_d):
+    """R(t, x) of a layer that switches on at t_on(x), holds R0 and stops at t_off(x),
+    with rising and falling ramps of 2 τ and Gaussian noise of ``noise_d`` d."""
+    ramp = 2 * TAU
+    up = np.clip((t[:, None] - t_on[None, :]) / ramp, 0, 1)
+    down = np.clip((t_off[None, :] - t[:, None]) / ramp, 0, 1)
+    return R0 * np.minimum(up, down) + noise_d * D * rng.standard_normal((t.size, x.size))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_threshold_fronts_recover_a_known_onset_and_stop(seed):
+    """An onset that spreads uphill at 3 √(g d) and a stop front that runs downhill at
+    0.5 √(g d), on a layer of 8 d with noise of 0.3 d, smoothed as the DEM's: the fitted
+    slownesses are 1/3 and −2 τ/d. The threshold times are those of the ramps' crossings,
+    shifted by the same ramp fraction in every column, so the slopes are exact but for the
+    noise and the frames' spacing of 0.5 τ. Measured over seeds 0-3: within 0.0015 τ/d,
+    with the fit's standard error 0.0006; tolerance 0.005 τ/d (8 standard errors); the
+    stop time to the frames' spacing."""
+    rng = np.random.default_rng(seed)
+    L = 100 * D
+    x = np.arange(0.1 * L, 0.9 * L, 0.25 * D)
+    t = np.arange(0.0, 400 * TAU, 0.5 * TAU)
+    c_on, c_off = 3.0 * math.sqrt(G * D), 0.5 * math.sqrt(G * D)
+    t_on = 5 * TAU + (x - x[0]) / c_on
+    t_off = 350 * TAU - (x - x[0]) / c_off
+    # smoothed as the DEM's and the models' R are (a single frame's noise of 0.3 d crosses
+    # a 1 d threshold at 3.3 s.d.: hundreds of false "flowing" points in 2.6e5)
+    R = ca.smooth_dem(_onset_and_stop(x, t, t_on, t_off, 8 * D, rng, 0.3), t, x, D, G)
+    fr = ca.threshold_fronts(x, t, R, 1.0 * D, D, G)
+    assert fr["onset_slowness"] == pytest.approx(1 / 3, abs=0.005)
+    assert fr["stop_slowness"] == pytest.approx(-2.0, abs=0.005)
+    mid = 0.5 * (x[0] + x[-1])
+    assert fr["stop_time_tau"] == pytest.approx((350 * TAU - (mid - x[0]) / c_off) / TAU, abs=0.5)
+    assert fr["onset_columns"] == fr["stop_columns"] == x.size
+    # the threshold moves the lines, not their slopes (the ramps are the same everywhere)
+    for thr in (0.5, 2.0):
+        other = ca.threshold_fronts(x, t, R, thr * D, D, G)
+        assert other["stop_slowness"] == pytest.approx(fr["stop_slowness"], abs=0.005)
+
+
+def test_threshold_times_of_a_column_that_never_stops_or_never_flows():
+    t = np.arange(5.0)
+    R = np.array([[0, 0, 0], [2, 0, 0], [2, 2, 0], [2, 0, 0], [2, 0, 0]], float)
+    t_on, t_off = ca.threshold_times(R, t, 1.0)
+    assert t_on[0] == 1 and math.isnan(t_off[0])        # still flowing at the end
+    assert t_on[1] == 2 and t_off[1] == 3               # stopped after its last frame above
+    assert math.isnan(t_on[2]) and math.isnan(t_off[2])  # never flowed
+    fr = ca.threshold_fronts(np.arange(3.0), t, R, 1.0, 1.0, 1.0)
+    assert fr["onset_slowness"] is None and fr["onset_columns"] == 2

@@ -103,7 +103,7 @@ def test_avalanche_replicas_in_parallel_are_the_seeds_one_after_the_other(tmp_pa
     assert e["per_replica"] == r_max and e["n"] == 2
     assert e["value"] == pytest.approx(np.mean(r_max), rel=1e-12)
     assert e["uncertainty"] == pytest.approx(abs(r_max[0] - r_max[1]) / 2, rel=1e-12)
-    assert set(cmp_["dem_observables"]) == {"R_max_d", "front_speed", "final_slope_deg",
-                                            "outflow_d2"}
+    assert set(cmp_["dem_observables"]) == {"R_max_d", "onset_slowness", "stop_slowness",
+                                            "stop_time_tau", "final_slope_deg", "outflow_d2"}
     assert (out / "report" / "comparison.png").stat().st_size > 1000
     assert "2 replicas" in res.table

@@ -90,6 +90,11 @@ FRONT_FIT = (0.1, 0.9)
 FRONT_SPAN_D = 8.0
 #: model cells per grain diameter (default)
 CELLS_PER_D = 4
+#: the rolling thickness (d) above which a column counts as flowing, for the onset and stop
+#: times of :func:`threshold_fronts` (the default), and the thresholds of its sensitivity:
+#: the smoothed DEM R of a pile at rest is below 0.3 d, its flowing layer 5-25 d thick
+FRONT_R_THRESHOLD_D = 1.0
+FRONT_R_THRESHOLDS_D = (0.5, 1.0, 2.0)
 
 
 # --------------------------------------------------------------------------- DEM fields
@@ -323,6 +328,66 @@ def front_speed(t, xf):
     return float(c), err, int(sel.sum())
 
 
+def threshold_times(R, t, threshold):
+    """Onset and stop times of each column of R (t, x): (t_on (x,), t_off (x,)), s.
+
+    t_on is the first frame where R > ``threshold``, t_off the frame after the last one
+    where it is (the column has stopped by then); NaN where R never exceeds it, and t_off
+    NaN where it still does at the last frame (the column never stopped in the record).
+    """
+    above = np.asarray(R, dtype=float) > threshold   # NaN compares False
+    ever = above.any(axis=0)
+    first = np.argmax(above, axis=0)
+    last = len(t) - 1 - np.argmax(above[::-1], axis=0)
+    t_on = np.where(ever, t[first], np.nan)
+    stopped = ever & (last < len(t) - 1)
+    t_off = np.where(stopped, t[np.minimum(last + 1, len(t) - 1)], np.nan)
+    return t_on, t_off
+
+
+def _line(x, y):
+    """(intercept, slope, slope's standard error, points) of the least-squares line through
+    the finite points of y(x); Nones with fewer than 3 points."""
+    ok = np.isfinite(y)
+    n = int(ok.sum())
+    if n < 3 or np.ptp(x[ok]) == 0:
+        return None, None, None, n
+    A = np.vstack([np.ones(n), x[ok]]).T
+    coef, res, _, _ = np.linalg.lstsq(A, y[ok], rcond=None)
+    resid = y[ok] - A @ coef
+    s2 = float(resid @ resid) / (n - 2) if n > 2 else math.nan
+    cov = s2 * np.linalg.inv(A.T @ A)
+    return float(coef[0]), float(coef[1]), float(math.sqrt(cov[1, 1])), n
+
+
+def threshold_fronts(x, t, R, threshold, d, g):
+    """The onset and stop fronts of an avalanche: lines through its threshold times.
+
+    x (m, the region), t (s from the tilt), R (t, x) smoothed (m), threshold (m). The
+    onset time t_on(x) and stop time t_off(x) of each column (:func:`threshold_times`)
+    are fitted with straight lines t = a + b·x; their slopes are the fronts'
+    *slownesses* b = dt/dx, reported in τ/d (τ = √(d/g)): 1/b is the front's speed in
+    √(g·d), + uphill. A slowness near 0 is a front faster than the frames can tell (the
+    whole slope at once), which a speed could not state. Returns a dict: ``onset_slowness``,
+    ``onset_slowness_err``, ``stop_slowness``, ``stop_slowness_err`` (τ/d), ``stop_time_tau``
+    (the stop line at the region's middle, τ), ``onset_columns``, ``stop_columns``,
+    ``threshold_d``; None for a line of fewer than 3 columns.
+    """
+    tau = math.sqrt(d / g)
+    t_on, t_off = threshold_times(R, t, threshold)
+    a_on, b_on, e_on, n_on = _line(x, t_on)
+    a_off, b_off, e_off, n_off = _line(x, t_off)
+    mid = 0.5 * (x[0] + x[-1])
+
+    def slow(b):
+        return None if b is None else b / tau * d
+
+    return dict(onset_slowness=slow(b_on), onset_slowness_err=slow(e_on),
+                stop_slowness=slow(b_off), stop_slowness_err=slow(e_off),
+                stop_time_tau=None if b_off is None else (a_off + b_off * mid) / tau,
+                onset_columns=n_on, stop_columns=n_off, threshold_d=threshold / d)
+
+
 def space_time_errors(f_dem, f_model, x, t):
     """L1 and maximum relative errors over all (t, x) of the arrays (t, x)."""
     ok = np.isfinite(f_dem) & np.isfinite(f_model)
@@ -385,6 +450,9 @@ def compare(cg_dir, cont_dir, cal_file, out_dir, *, scene=None):
     xf_mod, _ = front_positions(hs_mod, x, theta_mid_mod, span)
     c_dem, c_dem_err, n_dem = front_speed(t, xf_dem)
     c_mod, c_mod_err, n_mod = front_speed(t, xf_mod)
+    fronts = {side: {f"{thr:g}": threshold_fronts(x, t, f, thr * d, d, g)
+                     for thr in FRONT_R_THRESHOLDS_D}
+              for side, f in (("dem", Rs_dem), ("model", Rs_mod))}
     Rmax_dem, tR_dem, xR_dem = _peak(Rs_dem, t, x)
     Rmax_mod, tR_mod, xR_mod = _peak(Rs_mod, t, x)
     # errors over the whole region × times, and per frame at a few stated times
@@ -446,7 +514,16 @@ def compare(cg_dir, cont_dir, cal_file, out_dir, *, scene=None):
                                               "dtheta, c the exact-angle front speed, for the "
                                               "fitted dtheta (small_slope: docs/design.md's "
                                               "(g/Gamma^2)[sqrt(1 + 2 Gamma^2 dtheta L/g) - 1])"),
+        fronts=dict(fronts, threshold_d=FRONT_R_THRESHOLD_D, unit="tau/d",
+                    description="lines t = a + b x through the onset times t_on(x) (R first "
+                                "above the threshold) and stop times t_off(x) (R last above "
+                                "it) of the smoothed R; slowness b = dt/dx in tau/d (1/b the "
+                                "front speed in sqrt(g d), + uphill), stop_time_tau the stop "
+                                "line at the region's middle; keyed by the threshold in d"),
         front_speed=dict(dem=speed_entry(c_dem, c_dem_err, n_dem),
+                         note="the slope-count front: not a measurement on the DEM (it reads "
+                              "part of the slope relaxed at the tilt and its seeds disagree "
+                              "by more than their mean); the validation uses the fronts",
                          model=speed_entry(c_mod, c_mod_err, n_mod),
                          straight_slope=info.get("front_speed"),
                          v_up=v_up, unit="m s-1",
@@ -480,7 +557,8 @@ def _flow_time(R, t, x):
 
 
 def avalanche_table(r):
-    fs = r["front_speed"]
+    fs, fr = r["front_speed"], r["fronts"]
+    k = f"{fr['threshold_d']:g}"
 
     def pm(e):
         return f"{_fmt(e['value'])} ± {_fmt(e['uncertainty'], '.2g')}"
@@ -490,8 +568,13 @@ def avalanche_table(r):
         ("θ_n = θ_dyn (°)", "", _fmt(r["theta_n"]["value"])),
         ("R_max / d", _fmt(r["R_max"]["dem_d"]), _fmt(r["R_max"]["model_d"])),
         ("R_max / d, straight slope", "", _fmt(r["R_max"]["straight_slope_d"])),
-        ("front speed (m/s)", pm(fs["dem"]), pm(fs["model"])),
-        ("front speed, straight slope", "", _fmt(fs["straight_slope"])),
+        ("onset slowness dt_on/dx (τ/d)", _fmt(fr["dem"][k]["onset_slowness"]),
+         _fmt(fr["model"][k]["onset_slowness"])),
+        ("stop slowness dt_off/dx (τ/d)", _fmt(fr["dem"][k]["stop_slowness"]),
+         _fmt(fr["model"][k]["stop_slowness"])),
+        ("stop time at mid-slope (τ)", _fmt(fr["dem"][k]["stop_time_tau"]),
+         _fmt(fr["model"][k]["stop_time_tau"])),
+        ("front speed, straight slope (m/s)", "", _fmt(fs["straight_slope"])),
         ("R L1 relative error", _fmt(r["R"]["l1_relative"]), ""),
         ("R max relative error", _fmt(r["R"]["max_relative"]), ""),
         ("h L1 relative error", _fmt(r["h"]["l1_relative"]), ""),
@@ -540,20 +623,24 @@ def _figure(x, t, tau, d, R_dem, R_mod, h_dem, h_mod, xf_dem, xf_mod, snaps, lo,
 
 # ---------------------------------------------------------------------- the DEM alone
 def avalanche_observables(x, t, h, R, L, theta0, d, g):
-    """R_max, front speed, final slope and outflow of a smoothed avalanche (t, x) on ``x``.
+    """R_max, the onset and stop fronts, final slope and outflow of a smoothed avalanche.
 
-    The DEM's and every model's alike. The front (:func:`front_positions`) is where the
-    slope falls below the mean of the initial and the final slope, which needs no θ_n of
-    a calibration. Lengths in d, speeds in √(g·d).
+    (t, x) arrays on ``x``; the DEM's and every model's alike. The fronts are
+    :func:`threshold_fronts` at ``FRONT_R_THRESHOLD_D`` (their slownesses in τ/d and the
+    stop time in τ), and ``fronts`` holds them at every threshold of
+    ``FRONT_R_THRESHOLDS_D`` (the sensitivity). The slope-count front of
+    :func:`front_positions` is not among them: on the DEM's piles it reads half the slope
+    relaxed at the tilt and wanders with no trend (its seeds disagree by more than their
+    mean). Lengths in d.
     """
     final = initial_angle(x, h[-1], L) if np.isfinite(h[-1]).sum() >= 3 else float("nan")
-    span = min(FRONT_SPAN_D * d, (x[-1] - x[0]) / 3)
-    xf, _ = front_positions(h, x, 0.5 * (theta0 + final), span)
-    c, c_err, _ = front_speed(t, xf)
     rmax, _, _ = _peak(R, t, x)
     mass = np.trapezoid(np.nan_to_num(h + R), x, axis=1)
+    fronts = {f"{thr:g}": threshold_fronts(x, t, R, thr * d, d, g) for thr in FRONT_R_THRESHOLDS_D}
+    main = fronts[f"{FRONT_R_THRESHOLD_D:g}"]
     return dict(R_max_d=rmax / d if rmax is not None else None,
-                front_speed=c / math.sqrt(g * d) if c is not None else None,
+                onset_slowness=main["onset_slowness"], stop_slowness=main["stop_slowness"],
+                stop_time_tau=main["stop_time_tau"], fronts=fronts,
                 final_slope_deg=math.degrees(final), outflow_d2=float(mass[0] - mass[-1]) / d ** 2)
 
 
@@ -597,7 +684,8 @@ REPLICA_FIGURES = {
     "front_speed_model_sqrt_gd": ("front_speed", "model", "sqrt_gd"),
     "theta0_deg": ("theta0", "value"), "dtheta_deg": ("dtheta", "value")}
 #: the DEM's own observables combined (:func:`avalanche_observables`; runs.validate's)
-REPLICA_OBSERVABLES = ("R_max_d", "front_speed", "final_slope_deg", "outflow_d2")
+REPLICA_OBSERVABLES = ("R_max_d", "onset_slowness", "stop_slowness", "stop_time_tau",
+                       "final_slope_deg", "outflow_d2")
 
 
 def _at(d, path):

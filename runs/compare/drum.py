@@ -30,6 +30,23 @@ def linear_slope(X, y):
     return float(np.polyfit(X[ok], y[ok], 1)[0]) if ok.sum() > 3 else None
 
 
+def surface_curvature(x, z):
+    """Curvature (1/m) at the middle of the parabola fitted to the finite points of z(x).
+
+    κ = z''/(1 + z'²)^(3/2) of the least-squares parabola at the mean x: the curvature of
+    the curve, whatever the frame's tilt, so that a surface in the fixed frame and one in
+    the chord frame compare; < 0 for a surface that bulges upwards. None with fewer than 5
+    points.
+    """
+    x, z = np.asarray(x, dtype=float), np.asarray(z, dtype=float)
+    ok = np.isfinite(x) & np.isfinite(z)
+    if ok.sum() < 5:
+        return None
+    x0 = float(x[ok].mean())
+    c2, c1, _ = np.polyfit(x[ok] - x0, z[ok], 2)
+    return float(2.0 * c2 / (1.0 + c1 * c1) ** 1.5)
+
+
 def dem_profile(fields, theta, L):
     """The DEM drum's time-averaged layer along its chord, in the frame tilted by ``theta``.
 
@@ -39,7 +56,8 @@ def dem_profile(fields, theta, L):
     (16-84 % of frames), ``theta_raw`` (local interface slope) and ``theta`` (rad, from a
     quadratic fit of the interface height z_i(x) over the region: the local slope of a
     measured interface is the derivative of a noisy curve, the bend a smooth function of
-    X), ``sel`` (|X| <= DRUM_REGION·L), ``bend`` (dθ/dX, rad/m) and ``R_perp_max`` (m) there.
+    X), ``sel`` (|X| <= DRUM_REGION·L), ``bend`` (dθ/dX, rad/m), ``R_perp_max`` (m) and
+    ``surface_curvature`` (1/m, :func:`surface_curvature` of the mean free surface z_s) there.
     """
     import warnings
 
@@ -62,9 +80,12 @@ def dem_profile(fields, theta, L):
         c2, c1, _ = np.polyfit(fields.x[fit] - x0, z_i[fit], 2)
         th[sel] = np.arctan(c1 + 2 * c2 * (fields.x[sel] - x0))
     finite = np.isfinite(Rp[sel])
+    z_s = np.asarray(layer["z_s_mean"], dtype=float) if "z_s_mean" in layer else None
     return dict(X=X, R_perp=Rp, R_perp_band=band, theta_raw=np.asarray(layer["theta_mean"], float),
                 theta=th, sel=sel, bend=linear_slope(X[sel], th[sel]),
-                R_perp_max=float(np.nanmax(Rp[sel])) if finite.any() else None)
+                R_perp_max=float(np.nanmax(Rp[sel])) if finite.any() else None,
+                surface_curvature=(surface_curvature(fields.x[sel], z_s[sel])
+                                   if z_s is not None else None))
 
 
 def compare_drum(cg_dir, cont_dir, cal_file, out_dir, *, scene=None):

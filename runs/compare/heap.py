@@ -28,18 +28,26 @@ def dem_layer(fields, geo):
     ``fields``: a :class:`coarse_grain.FieldSet`; ``geo``: the trajectory's geometry
     (``base_length``, ``foot_x``). Returns a dict: ``x`` (m from the foot), ``R_perp``,
     ``z_i`` (m, per column), ``sel`` (the region), ``R_perp_mean`` (m, its mean over the
-    region) and ``theta_deg`` (the slope of the line fitted to z_i over the region).
+    region), ``theta_deg`` (the slope of the line fitted to z_i over the region) and
+    ``surface_theta_deg`` (that of the mean free surface z_s).
     """
     L = float(geo["base_length"])
     layer = fields.layer or {}
     x = fields.x - float(geo.get("foot_x", 0.0))
     Rp = np.asarray(layer["R_perp_mean"], dtype=float)
     z_i = np.asarray(layer["z_i_mean"], dtype=float)
+    z_s = np.asarray(layer["z_s_mean"], dtype=float) if "z_s_mean" in layer else None
     sel = (x >= HEAP_REGION[0] * L) & (x <= HEAP_REGION[1] * L)
-    fit = sel & np.isfinite(z_i)
-    slope = np.polyfit(x[fit], z_i[fit], 1)[0] if fit.sum() > 3 else np.nan
     return dict(x=x, R_perp=Rp, z_i=z_i, sel=sel, R_perp_mean=float(np.nanmean(Rp[sel])),
-                theta_deg=math.degrees(math.atan(slope)))
+                theta_deg=slope_deg(x[sel], z_i[sel]),
+                surface_theta_deg=slope_deg(x[sel], z_s[sel]) if z_s is not None else None)
+
+
+def slope_deg(x, z):
+    """Angle (deg) of the least-squares line through the finite points of z(x); NaN (< 4)."""
+    ok = np.isfinite(z)
+    slope = np.polyfit(x[ok], z[ok], 1)[0] if ok.sum() > 3 else np.nan
+    return math.degrees(math.atan(slope))
 
 
 def compare_heap(cg_dir, cont_dir, cal_file, out_dir, *, scene=None):

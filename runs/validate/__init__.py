@@ -44,12 +44,13 @@ import json
 import time
 from pathlib import Path
 
-from runs.validate.common import (DRUM_CELLS, HEAP_CELLS, HEAP_FILL_TIMES, MEASURES_VERSION,
+from runs.validate.common import (DRUM_CELLS, HEAP_CELLS, HEAP_STEADY_TOL, MEASURES_VERSION,
                                   MODELS, OBSERVABLES, RHEOLOGY_FIT, SCENES, SOURCES, Z_WITHIN,
                                   ValidationError, sources_of)
 from runs.validate.grains import GrainTask, _measure_file, grain_task
 from runs.validate.models import (ModelTask, build_matrix, calibration_file, dem_statistics,
-                                  fit_gamma_per_source, model_task, source_parameters, verdict)
+                                  fit_gamma_per_source, front_statistics, model_task,
+                                  source_parameters, verdict)
 
 __all__ = ["MODELS", "OBSERVABLES", "SCENES", "SOURCES", "Z_WITHIN", "ValidationError",
            "GrainTask", "ModelTask", "build_matrix", "calibration_file", "dem_statistics",
@@ -186,7 +187,7 @@ def run_validation(out=None, *, quick=False, seeds=None, workers=2, scheduler=No
         k = digest(dict(cal=calibration(t.source).read_text(), law=law_text, m=t.measures,
                         version=__version__, measures_version=MEASURES_VERSION,
                         numerics=dict(drum_cells=DRUM_CELLS, heap_cells=HEAP_CELLS,
-                                      heap_fill_times=HEAP_FILL_TIMES)))
+                                      heap_steady_tol=HEAP_STEADY_TOL)))
         return out / "models" / t.kind / t.model / t.source / f"cell-{k}.json"
 
     results, timings["model_cells_computed"] = _executor_map(
@@ -208,8 +209,17 @@ def run_validation(out=None, *, quick=False, seeds=None, workers=2, scheduler=No
         parameters=dict({s: {k: {kk: vv for kk, vv in v.items() if kk != "fits"}
                              for k, v in p.items()} for s, p in params.items()},
                         incline=_law_parameters(law, cal_dir / "rheology.json")),
-        dem=dem, matrix=matrix,
-        cells={f"{k[0]}/{k[1]}/{k[2]}": dict(status=c["status"], message=c.get("message"))
+        scene_geometry=dict(
+            drum=dict(L=by_kind["drum"][0]["L"], omega=by_kind["drum"][0]["omega"],
+                      q=0.5 * by_kind["drum"][0]["omega"] * by_kind["drum"][0]["L"] ** 2,
+                      unit="m, rad s-1, m2 s-1",
+                      q_is="the steady flux through the middle of the chord, omega L^2/2"),
+            heap=dict(L=by_kind["heap"][0]["L"], Q=by_kind["heap"][0]["Q"],
+                      q=by_kind["heap"][0]["Q"], unit="m, m2 s-1, m2 s-1",
+                      q_is="the feed flux Q")),
+        dem=dem, matrix=matrix, fronts=front_statistics(by_kind, cells),
+        cells={f"{k[0]}/{k[1]}/{k[2]}": dict(status=c["status"], message=c.get("message"),
+                                             convergence=c.get("convergence"))
                for k, c in cells.items()})
     write_json_atomic(out / "validation.json", result)
     from runs.validate import report

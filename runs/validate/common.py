@@ -27,8 +27,10 @@ def sources_of(model):
 Z_WITHIN = 2.0
 #: cells of the continuum heap (its steady layer is uniform: converged at far fewer)
 HEAP_CELLS = 100
-#: the heap's model run lasts this many fill times L/front speed (the steady layer)
-HEAP_FILL_TIMES = 4.0
+#: the heap's model runs until its outflow at the open foot matches its inflow to this
+#: fraction (continuum.solve(..., steady=True)); a heap that does not get there within its
+#: budget is ``not steady`` and is not scored
+HEAP_STEADY_TOL = 0.01
 
 #: observable -> (scene kind, kind of verdict, unit, description)
 OBSERVABLES = {
@@ -36,12 +38,22 @@ OBSERVABLES = {
     "drum.R_perp_max_d": ("drum", "value", "d", "largest 𝓡 on the chord"),
     "drum.bend": ("drum", "value", "rad m-1", "dθ/dX of the interface"),
     "drum.asymmetry": ("drum", "value", "1", "mean 𝓡 on 0.3-0.8 L over mean 𝓡 on −0.8-−0.3 L"),
+    "drum.surface_curvature": ("drum", "value", "m-1", "curvature of the free surface, "
+                               "z''/(1 + z'²)^(3/2) of a parabola fitted on |X| <= 0.8 L, "
+                               "< 0 where it bulges"),
     "heap.R_perp_mean_d": ("heap", "value", "d", "mean 𝓡 on 0.2-0.8 L"),
     "heap.theta_deg": ("heap", "value", "deg", "interface slope on 0.2-0.8 L"),
+    "heap.surface_theta_deg": ("heap", "value", "deg", "free-surface slope on 0.2-0.8 L"),
     "avalanche.R_l1": ("avalanche", "profile", "1", "R(x, t) at the DEM's frames"),
     "avalanche.h_l1": ("avalanche", "profile", "1", "h(x, t) at the DEM's frames"),
     "avalanche.R_max_d": ("avalanche", "value", "d", "largest R"),
-    "avalanche.front_speed": ("avalanche", "value", "sqrt(g d)", "speed of the uphill front"),
+    "avalanche.onset_slowness": ("avalanche", "value", "tau/d", "dt_on/dx of the line through "
+                                 "the onset times (R first above 1 d); 1/it the onset front's "
+                                 "speed in √(g d), + uphill"),
+    "avalanche.stop_slowness": ("avalanche", "value", "tau/d", "dt_off/dx of the line through "
+                                "the stop times (R last above 1 d); < 0: the stop runs downhill"),
+    "avalanche.stop_time_tau": ("avalanche", "value", "tau", "stop time at mid-slope, from "
+                                "that line"),
     "avalanche.final_slope_deg": ("avalanche", "value", "deg", "slope at the last frame"),
     "avalanche.outflow_d2": ("avalanche", "value", "d2", "∫(h + R)dx lost, first to last frame"),
 }
@@ -49,7 +61,53 @@ OBSERVABLES = {
 
 #: the version of what the tasks measure and predict: a change of either writes new task
 #: records (the DEM's stages stay cached: they do not depend on it)
-MEASURES_VERSION = 2
+MEASURES_VERSION = 3
+
+#: a value observable is a measurement when its seeds agree: seed s.d. <= this × |mean|;
+#: a profile when the seeds' mean L1 distance to each other is <= this. Beyond it the
+#: observable is ``not measured`` and no cell is scored on it (the seeds themselves do not
+#: say what the grains do)
+SEED_AGREEMENT = 0.5
+
+#: the runs each calibration source is fitted on (the scenes' kinds); a model that takes a
+#: parameter from another scene's runs adds that scene (:data:`MODEL_RUNS`)
+SOURCE_RUNS = {"drum": ("drum",), "heap": ("heap",), "joint": ("drum", "heap"),
+               "incline": ("incline",)}
+#: the runs a model takes a parameter from, whatever its source: BCRE's γ is fitted on the
+#: avalanche's growing layer (:func:`runs.validate.models.fit_gamma_per_source`)
+MODEL_RUNS = {"bcre": ("avalanche",)}
+
+
+def fitted_on(model, source):
+    """The scene kinds whose runs the parameters of ``model`` with ``source`` come from."""
+    return tuple(SOURCE_RUNS[source]) + tuple(MODEL_RUNS.get(model, ()))
+
+
+def is_prediction(model, source, scene):
+    """A cell predicts ``scene`` when none of its parameters was fitted on the scene's own
+    runs; otherwise it is a fit of the scene to itself (a consistency check)."""
+    return scene not in fitted_on(model, source)
+
+
+def seed_agreement(kind, stats):
+    """(measured, reason) of a DEM observable's statistics (:data:`SEED_AGREEMENT`)."""
+    if kind == "profile":
+        dist = stats.get("seed_distance")
+        if dist is None:
+            return None, "one seed: no seed scatter"
+        if dist > SEED_AGREEMENT:
+            return False, (f"not measured: the seeds' mean L1 distance to each other is "
+                           f"{dist:.2g} > {SEED_AGREEMENT:g}")
+        return True, None
+    mean, sd = stats.get("mean"), stats.get("sd")
+    if mean is None:
+        return None, "no DEM value"
+    if sd is None:
+        return None, "one seed: no seed scatter"
+    if sd > SEED_AGREEMENT * abs(mean):
+        return False, (f"not measured: seed s.d. {sd:.2g} > {SEED_AGREEMENT:g} × |mean| "
+                       f"{abs(mean):.2g}")
+    return True, None
 
 
 def drum_asymmetry(X, R_perp, L):

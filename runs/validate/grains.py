@@ -90,7 +90,8 @@ def measure_drum(out, scene):
                 gamma0=_entry(cal, "gamma0"), theta_dyn=_entry(cal, "theta_dyn"),
                 v_d=_fit_entry(vd), X=X.tolist(), R_perp=Rp.tolist(),
                 R_perp_max_d=prof["R_perp_max"] / d if prof["R_perp_max"] else None,
-                bend=prof["bend"], asymmetry=drum_asymmetry(X, Rp, L))
+                bend=prof["bend"], asymmetry=drum_asymmetry(X, Rp, L),
+                surface_curvature=prof["surface_curvature"])
 
 
 def measure_heap(out, scene):
@@ -110,7 +111,7 @@ def measure_heap(out, scene):
     return dict(kind="heap", d=d, g=scene.run.g, L=cg["L"], Q=cg["Q"],
                 gamma0=_entry(cal, "gamma0"), theta_dyn=_entry(cal, "theta_dyn"),
                 v_d=_fit_entry(fits["v_d"]), R_perp_mean_d=layer["R_perp_mean"] / d,
-                theta_deg=layer["theta_deg"])
+                theta_deg=layer["theta_deg"], surface_theta_deg=layer["surface_theta_deg"])
 
 
 def avalanche_observables(x, t, h, R, L, theta0, d, g):

@@ -7,8 +7,8 @@ import math
 
 import numpy as np
 
-from runs.validate.common import (DRUM_CELLS, HEAP_CELLS, HEAP_FILL_TIMES, OBSERVABLES, Z_WITHIN,
-                                  drum_asymmetry)
+from runs.validate.common import (DRUM_CELLS, HEAP_CELLS, HEAP_STEADY_TOL, OBSERVABLES, Z_WITHIN,
+                                  drum_asymmetry, is_prediction, seed_agreement)
 from runs.validate.grains import _smooth, avalanche_observables
 
 # --------------------------------------------------------------------------- parameters
@@ -157,13 +157,27 @@ def model_task(task: ModelTask) -> dict:
                     f"fitted from the grains (source {task.source})")
     ms = [json.loads(m) for m in task.measures]
     try:
-        per_seed = PREDICT[task.kind](task.model, params, ms)
-        return dict(status="ok", per_seed=per_seed)
+        per_seed, convergence = PREDICT[task.kind](task.model, params, ms)
     except ContinuumError as exc:
         msg = str(exc).splitlines()[0]
         status = ("not steady" if "not steady" in msg else
                   "cannot flow" if "cannot start" in msg or "nothing rolls" in msg else "error")
         return dict(status=status, message=msg)
+    if not convergence["reached"]:   # kept for the record, never scored
+        return dict(status="not steady", per_seed=per_seed, convergence=convergence,
+                    message=f"{convergence['criterion']}: {convergence['figure']:.3g} reached, "
+                            f"tolerance {convergence['tolerance']:g}")
+    return dict(status="ok", per_seed=per_seed, convergence=convergence)
+
+
+def convergence_record(info):
+    """What a steady model run reached: ``info["steady"]`` of a continuum result as the
+    cell's ``convergence`` (criterion, figure reached, tolerance, reached, t)."""
+    st = info.get("steady") or {}
+    figure = st.get("figure", st.get("residual"))
+    return dict(reached=bool(st.get("reached")), criterion=st.get("criterion",
+                st.get("definition", "steady residual")), figure=figure,
+                tolerance=st.get("tolerance", st.get("tol")), t=st.get("t"))
 
 
 def predict_drum(model, params, ms):
@@ -174,32 +188,38 @@ def predict_drum(model, params, ms):
                           omega=m0["omega"])
     x, Rp = res.x, res.R[-1] * math.cos(continuum.get_model(model).theta_n(params))
     inside = np.abs(x) <= 0.8 * m0["L"]
-    from runs.compare.drum import linear_slope
+    from runs.compare.drum import linear_slope, surface_curvature
 
     bend = linear_slope(x[inside], res.theta[-1][inside])
+    curvature = surface_curvature(x[inside], (res.h[-1] + res.R[-1])[inside])
     out = []
     for m in ms:
         X = np.asarray(m["X"])
         out.append({"R_perp_l1": _l1(m["R_perp"], np.interp(X, x, Rp), X),
                     "R_perp_max_d": float(Rp[inside].max()) / m["d"], "bend": bend,
                     "asymmetry": drum_asymmetry(x, Rp, m0["L"]),
+                    "surface_curvature": curvature,
                     "profile": dict(x=x[inside].tolist(), R_perp=Rp[inside].tolist()),
                     "steady": res.info["steady"]["t"]})
-    return out
+    return out, convergence_record(res.info)
 
 
 def predict_heap(model, params, ms):
     import continuum
 
+    from runs.compare.heap import slope_deg
+
     m0 = ms[0]
-    c = continuum.build_case("heap", params, model=model, n_cells=8, L=m0["L"], Q=m0["Q"])
-    t_end = HEAP_FILL_TIMES * m0["L"] / c.info["front_speed"]
     res = continuum.solve("heap", params, model=model, n_cells=HEAP_CELLS, L=m0["L"], Q=m0["Q"],
-                          t_end=t_end, n_out=2)
-    inside = (res.x >= 0.2 * m0["L"]) & (res.x <= 0.8 * m0["L"])
-    Rp = float(np.mean(res.R[-1][inside])) * math.cos(continuum.get_model(model).theta_n(params))
-    th = math.degrees(float(np.mean(res.theta[-1][inside])))
-    return [{"R_perp_mean_d": Rp / m["d"], "theta_deg": th} for m in ms]
+                          steady=True, steady_tol=HEAP_STEADY_TOL)
+    x, h, R = res.x, res.h[-1], res.R[-1]
+    inside = (x >= 0.2 * m0["L"]) & (x <= 0.8 * m0["L"])
+    th = float(np.mean(res.theta[-1][inside]))
+    # 𝓡 = R·cos θ with the layer's own bed angle (the DEM's 𝓡 is normal to its interface)
+    Rp = float(np.mean(R[inside])) * math.cos(th)
+    return [{"R_perp_mean_d": Rp / m["d"], "theta_deg": math.degrees(th),
+             "surface_theta_deg": slope_deg(x[inside], (h + R)[inside])} for m in ms], \
+        convergence_record(res.info)
 
 
 def predict_avalanche(model, params, ms):
@@ -215,8 +235,12 @@ def predict_avalanche(model, params, ms):
         row = avalanche_observables(x, t, h, R, m["L"], m["theta0"], d, g)
         row["R_l1"] = space_time_errors(a["R"], R, x, t)["l1_relative"]
         row["h_l1"] = space_time_errors(a["h"], h, x, t)["l1_relative"]
+        row["mass_error_d2"] = res.mass_error / d ** 2
         out.append(row)
-    return out
+    worst = max(abs(r["mass_error_d2"]) for r in out)
+    # a transient from the DEM's frames: nothing to converge to; its budget is mass
+    return out, dict(reached=True, criterion="transient at the DEM's frames; mass balance "
+                     "error (d², worst seed)", figure=worst, tolerance=None, t=None)
 
 
 PREDICT = {"drum": predict_drum, "heap": predict_heap, "avalanche": predict_avalanche}
@@ -270,10 +294,39 @@ def dem_statistics(measures_by_kind):
             st = _stats(vals)
             out[name] = dict(kind=vkind, unit=unit, description=desc, mean=st["mean"],
                              sd=st["sd"], n=st["n"], per_seed=vals)
+        measured, note = seed_agreement(vkind, out[name])
+        out[name].update(measured=measured, measured_note=note)
     return out
 
 
+def front_statistics(by_kind, cells):
+    """The avalanche's fronts at every threshold (:data:`runs.compare.avalanche.FRONT_R_THRESHOLDS_D`):
+    {"DEM" or "model/source": {threshold: {observable: mean, sd, n}}} over the seeds."""
+    def stats(rows):
+        out = {}
+        for thr in (rows[0].get("fronts") or {}) if rows else ():
+            out[thr] = {k: _stats([(r["fronts"][thr] or {}).get(k) for r in rows])
+                        for k in ("onset_slowness", "stop_slowness", "stop_time_tau")}
+        return out
+
+    out = {"DEM": stats(by_kind.get("avalanche") or [])}
+    for (kind, model, source), c in sorted(cells.items()):
+        if kind == "avalanche" and c.get("per_seed"):
+            out[f"{model}/{source}"] = stats(c["per_seed"])
+    return {k: v for k, v in out.items() if v}
+
+
 def verdict(dem, model_values):
+    """:func:`_verdict`, unless the DEM's observable is not a measurement (its seeds do
+    not agree, :func:`runs.validate.common.seed_agreement`): then nothing is scored."""
+    if dem.get("measured") is False:
+        vals = [v for v in model_values if v is not None and np.isfinite(v)]
+        return dict(value=float(np.mean(vals)) if vals else None, score=None, within=None,
+                    note=dem["measured_note"])
+    return _verdict(dem, model_values)
+
+
+def _verdict(dem, model_values):
     """The cell of one observable: the model's value and its distance to the grains.
 
     ``dem``: :func:`dem_statistics`' entry; ``model_values``: per seed. Returns the
@@ -308,11 +361,16 @@ def build_matrix(dem, cells):
                 continue
             key = name.split(".", 1)[1]
             row = dict(model=model, source=source, scene=kind, observable=name, unit=unit,
-                       status=cell["status"])
+                       status=cell["status"], prediction=is_prediction(model, source, kind),
+                       measured=dem[name].get("measured"),
+                       converged=(cell.get("convergence") or {}).get("reached"))
             if cell["status"] == "ok":
                 row.update(verdict(dem[name], [s.get(key) for s in cell["per_seed"]]))
-            else:
-                row.update(value=None, score=None, within=False, note=cell.get("message"))
+            else:   # not scored: a model that cannot do it, or one that did not converge
+                vals = [s.get(key) for s in cell.get("per_seed") or []]
+                vals = [v for v in vals if v is not None and np.isfinite(v)]
+                row.update(value=float(np.mean(vals)) if vals else None, score=None,
+                           within=None, note=cell.get("message"))
             rows.append(row)
     return rows
 

@@ -15,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from runs.validate.common import MODELS, OBSERVABLES, SOURCES, Z_WITHIN, sources_of
+from runs.validate.common import (MODELS, OBSERVABLES, SEED_AGREEMENT, SOURCES, Z_WITHIN,
+                                  sources_of)
 
 MODEL_LABELS = {"bcre": "BCRE", "bcre_saturated": "saturated BCRE",
                 "saint_venant": "Saint-Venant", "bcre_modified": "modified BCRE",
@@ -38,29 +39,87 @@ def _pm(p, scale=1.0, spec=".3g"):
 
 
 def cell_text(row):
-    """A matrix cell: the model's value, its distance and a mark (✓ within, ✗ outside)."""
+    """A matrix cell: the model's value, its distance and a mark (✓ within, ✗ outside);
+    a cell that is not scored says why (not steady, not measured, cannot flow, ...)."""
+    if row["status"] == "not steady":
+        return f"not steady ({_f(row['value'])})" if row.get("value") is not None else "not steady"
     if row["status"] != "ok":
         return row["status"]
     if row["score"] is None:
-        return f"{_f(row['value'])} ({row['note']})"
+        note = row["note"] or ""
+        return f"{_f(row['value'])} ({'not measured' if note.startswith('not measured') else note})"
     mark = "✓" if row["within"] else "✗"
     what = "z" if row["note"] == "z" else "r"
     return f"{_f(row['value'])} ({what} = {row['score']:+.1f} {mark})" if what == "z" else \
         f"{_f(row['value'])} (r = {row['score']:.1f} {mark})"
 
 
-def headline(result):
-    """Per scene, the (model, source) pairs whose every judged observable is within."""
+def pair_score(rows):
+    """(observables within, observables scored, cells in all) of one model and source on
+    one scene; scored: a converged cell on a measured observable."""
+    scored = [r for r in rows if r["within"] is not None]
+    return sum(bool(r["within"]) for r in scored), len(scored), len(rows)
+
+
+def headline(result, prediction=True):
+    """Per scene, the (model, source) pairs whose every scored observable is within, among
+    the predictions (``prediction``) or among the fits of the scene to itself; with every
+    pair's score (:func:`pair_score`)."""
     out = {}
     for scene in ("drum", "heap", "avalanche"):
-        rows = [r for r in result["matrix"] if r["scene"] == scene]
-        good = []
+        rows = [r for r in result["matrix"] if r["scene"] == scene
+                and bool(r.get("prediction", True)) == prediction]
+        good, scores = [], {}
         for model, src in ROWS:
             rs = [r for r in rows if r["model"] == model and r["source"] == src]
-            judged = [r for r in rs if r["within"] is not None]
-            if rs and judged and all(r["within"] for r in judged):
+            if not rs:
+                continue
+            within, scored, n = pair_score(rs)
+            scores[f"{MODEL_LABELS[model]} ({src})"] = (within, scored, n)
+            if scored and within == scored:
                 good.append(f"{MODEL_LABELS[model]} ({src})")
-        out[scene] = good
+        out[scene] = dict(within=good, scores=scores)
+    return out
+
+
+def _headline_lines(result):
+    """The headline: predictions only; the fits apart, as consistency checks."""
+    seeds = result["provenance"]["seeds"]
+    if len(seeds) < 2:
+        return ["- one seed: no seed scatter, no yardstick: nothing is judged"]
+    lines = []
+    for scene, h in headline(result).items():
+        sc = h["scores"]
+        best = sorted(sc.items(), key=lambda kv: (-kv[1][0] / max(kv[1][1], 1), -kv[1][1]))
+        scored = sum(v[1] for v in sc.values())
+        within = sum(v[0] for v in sc.values())
+        text = (", ".join(h["within"]) + " within the scatter on every scored observable"
+                if h["within"] else "no prediction within the scatter on every scored "
+                "observable")
+        detail = "; ".join(f"{k} {v[0]}/{v[1]}" for k, v in best if v[1])
+        lines.append(f"- **{scene}** (predictions only): {text}; {within} of {scored} scored "
+                     f"prediction cells within" + (f" ({detail})" if detail else ""))
+    skipped = _not_scored(result)
+    if skipped:
+        lines.append("- not scored: " + "; ".join(skipped))
+    fits = headline(result, prediction=False)
+    parts = [f"{scene}: " + ", ".join(f"{k} {v[0]}/{v[1]}" for k, v in h["scores"].items()
+                                      if v[1]) for scene, h in fits.items()
+             if any(v[1] for v in h["scores"].values())]
+    if parts:
+        lines.append("- fits of a scene to itself (a source fitted on the scene's own runs: "
+                     "consistency checks, not counted above): " + "; ".join(parts))
+    return lines
+
+
+def _not_scored(result):
+    """The observables that are not measurements and the cells that did not converge."""
+    out = [f"{name} ({st['measured_note']})" for name, st in result["dem"].items()
+           if st.get("measured") is False]
+    steady = sorted({f"{MODEL_LABELS[r['model']]} ({r['source']}) on the {r['scene']}"
+                     for r in result["matrix"] if r["status"] == "not steady"})
+    if steady:
+        out.append("not steady: " + ", ".join(steady))
     return out
 
 
@@ -148,27 +207,71 @@ def layer_inertial_number(gamma0, R, theta, phi, d, g):
     return 2.0 * gamma0 * d / math.sqrt(phi * g * math.cos(theta) * R)
 
 
+#: the readings of the layer's inertial number (:func:`law_readings`)
+READINGS = {"base": "the I at the base of the layer, Γ0·d/√(φ g cos θ 𝓡)",
+            "depth_average": "the depth-averaged I of a linear profile, 2·Γ0·d/√(φ g cos θ 𝓡)",
+            "bagnold_flux": "the I of the Bagnold layer of thickness 𝓡 that carries the "
+                            "scene's flux q, q = (2/5)·I·√(φ g cos θ)·𝓡^(5/2)/d"}
+
+
+def law_readings(law, *, gamma0, theta, R_perp, q, d, g):
+    """The angle (deg) the incline's μ(I) gives a scene's layer, under each reading of its I.
+
+    law: dict of mu_s, mu_2, I_0, phi_max; gamma0 (1/s), theta (rad: the scene's θ_dyn,
+    whose cos θ enters P), R_perp (m: the grains' 𝓡), q (m²/s: the flux the layer
+    carries; None skips the Bagnold reading). Returns {reading: (I, μ(I), angle in deg)}.
+    The three differ by what "the layer's I" means: a linear profile's I varies with
+    depth, and the Bagnold profile has the law's I at every depth but another shape.
+    """
+    mu_s, mu_2, I_0, phi = (law[k] for k in ("mu_s", "mu_2", "I_0", "phi_max"))
+    P = phi * g * math.cos(theta)
+    I = dict(base=gamma0 * d / math.sqrt(P * R_perp))
+    I["depth_average"] = 2.0 * I["base"]
+    if q is not None:
+        I["bagnold_flux"] = q * d / (0.4 * math.sqrt(P) * R_perp ** 2.5)
+    out = {}
+    for k, i in I.items():
+        mu = mu_s + (mu_2 - mu_s) / (1.0 + I_0 / i)
+        out[k] = (i, mu, math.degrees(math.atan(mu)))
+    return out
+
+
 def _law_at_the_scenes(result, d, g):
-    """The incline's μ(I) at the drum's and the heap's own mean I, against their θ_dyn."""
+    """The incline's μ(I) at the drum's and the heap's own state, under every reading of the
+    layer's I, against their θ_dyn."""
     law = result["parameters"].get("incline")
     if not law or any(law[k]["value"] is None for k in ("mu_s", "mu_2", "I_0", "phi_max")):
         return []
-    mu_s, mu_2, I_0 = (law[k]["value"] for k in ("mu_s", "mu_2", "I_0"))
-    parts = []
+    lawv = {k: law[k]["value"] for k in ("mu_s", "mu_2", "I_0", "phi_max")}
+    geo = result.get("scene_geometry") or {}
+    rows = []
     for src, obs in (("drum", "drum.R_perp_max_d"), ("heap", "heap.R_perp_mean_d")):
         p, R = result["parameters"].get(src, {}), (result["dem"].get(obs) or {}).get("mean")
         if not p or R is None or p["gamma0"]["value"] is None or p["theta_dyn"]["value"] is None:
             continue
         th = math.radians(p["theta_dyn"]["value"])
-        I = layer_inertial_number(p["gamma0"]["value"], R * d, th, law["phi_max"]["value"], d, g)
-        mu = mu_s + (mu_2 - mu_s) / (1.0 + I_0 / I)
-        parts.append(f"{src}: I = {I:.3g} (Γ0, θ_dyn and its {obs.split('.')[1]} = {R:.3g} d), "
-                     f"μ(I) = {mu:.3f}, i.e. {math.degrees(math.atan(mu)):.1f}°, against "
-                     f"θ_dyn = {p['theta_dyn']['value']:.1f}° (tan = {math.tan(th):.3f})")
-    if not parts:
+        q = (geo.get(src) or {}).get("q")
+        rd = law_readings(lawv, gamma0=p["gamma0"]["value"], theta=th, R_perp=R * d, q=q, d=d, g=g)
+        rows.append((src, p["theta_dyn"]["value"], p["theta_dyn"].get("seed_sd"), R, rd))
+    if not rows:
         return []
-    return ["**The incline's law at the scenes' own inertial number** (the depth-averaged I "
-            "= 2·Γ0·d/√(φ_max·g·cos θ·R) of a linear profile): " + "; ".join(parts) + "."]
+    parts = []
+    for src, th, sd, R, rd in rows:
+        txt = ", ".join(f"{k.replace('_', ' ')} I = {v[0]:.3g} → {v[2]:.1f}°" for k, v in rd.items())
+        parts.append(f"{src} (θ_dyn = {th:.1f}°" + (f", seed s.d. {sd:.2g}°" if sd else "")
+                     + f", 𝓡 = {R:.3g} d): {txt}")
+    holds = []
+    for src, th, sd, R, rd in rows:
+        tol = 2 * (sd or 0)
+        ok = [k for k, v in rd.items() if abs(v[2] - th) <= tol]
+        holds.append(f"{src}: within 2 seed s.d. of θ_dyn under "
+                     + (", ".join(r.replace("_", " ") for r in ok) if ok else "no reading")
+                     + f" of {len(rd)}")
+    return ["**The incline's law at the scenes' own state, every reading of the layer's I** "
+            "(" + "; ".join(f"{k.replace('_', ' ')}: {v}" for k, v in READINGS.items()) + "; "
+            "q: the drum's flux through the middle of its chord ω·L²/2, the heap's feed Q): "
+            + "; ".join(parts) + ". So: " + "; ".join(holds) + ". A statement that the law "
+            "gives a scene's angle holds only under the readings named."]
 
 
 def _mu_i_against_saint_venant(result):
@@ -179,9 +282,9 @@ def _mu_i_against_saint_venant(result):
                 and r["source"] == src]
         if not rows or any(r["status"] != "ok" for r in rows):
             return None
-        dist = [abs(r["score"]) / Z_WITHIN if r["note"] == "z" else r["score"]
-                for r in rows if r["score"] is not None]
-        return (sum(bool(r["within"]) for r in rows), len(rows),
+        scored = [r for r in rows if r["score"] is not None]
+        dist = [abs(r["score"]) / Z_WITHIN if r["note"] == "z" else r["score"] for r in scored]
+        return (sum(bool(r["within"]) for r in scored), len(scored),
                 float(np.median(dist)) if dist else None)
 
     parts = []
@@ -197,7 +300,7 @@ def _mu_i_against_saint_venant(result):
     if not parts:
         return []
     return ["**The μ(I) model (its law from the incline only) against Saint-Venant** "
-            "(observables within the scatter; the median of |z|/2 and r, 1 = the edge of the "
+            "(scored observables within the scatter; the median of |z|/2 and r, 1 = the edge of the "
             "scatter): " + "; ".join(parts) + "."]
 
 
@@ -212,11 +315,16 @@ def markdown(result, by_kind):
            f"yardstick: a value is within it when |z| <= {Z_WITHIN:g} (z = (model − DEM mean)"
            "/DEM seed s.d.), a profile when r <= 1 (r = the model's mean L1 relative "
            "distance to the seeds over the seeds' mean distance to each other).", "",
+           "A cell is scored only when its model converged (the drum to a steady residual, "
+           "the heap to outflow = inflow: `not steady` otherwise) and its observable is a "
+           "measurement (the seeds agree: seed s.d. <= "
+           f"{SEED_AGREEMENT:g} × |mean|, or a profile's seed distance <= {SEED_AGREEMENT:g}: "
+           "`not measured` otherwise). A cell is a *prediction* when none of its parameters "
+           "was fitted on the scene's own runs, a *fit* otherwise (the heap's cells with the "
+           "heap's calibration, BCRE on the avalanche whose γ is the avalanche's); the "
+           "headline counts predictions only.", "",
            "## Headline", ""]
-    for scene, good in headline(result).items():
-        out.append(f"- **{scene}**: " + (", ".join(good) if good else
-                                          "no model and source within the scatter on every "
-                                          "observable"))
+    out += _headline_lines(result)
     out += ["", "## Parameters from the grains (mean ± standard error over seeds, seed s.d.)",
             "", "| source | Γ0·√(d/g) | θ_dyn (°) | v_d/√(gd) | γ·√(d/g) |", "|---|---|---|---|---|"]
     for src, p in result["parameters"].items():
@@ -231,25 +339,66 @@ def markdown(result, by_kind):
                 + ", ".join(f"{k} = {_pm(law[k])}" for k in ("mu_s", "mu_2", "I_0", "phi_max", "a"))
                 + f"; θ_s = atan μ_s = {_f(math.degrees(math.atan(law['mu_s']['value'])))}°."]
     out += ["", "## The grains (mean ± seed s.d.; profiles: the seeds' mean L1 distance)", "",
-            "| observable | DEM | unit | seeds |", "|---|---|---|---|"]
+            "| observable | DEM | unit | seeds | a measurement? |", "|---|---|---|---|---|"]
     for name, st in result["dem"].items():
         val = (f"{_f(st['mean'])} ± {_f(st['sd'], '.2g')}" if st["kind"] == "value"
                else f"{_f(st['seed_distance'])}")
-        out.append(f"| {name} ({st['description']}) | {val} | {st['unit']} | {st['n']} |")
+        m = {True: "yes", None: "—"}.get(st.get("measured"), st.get("measured_note") or "no")
+        out.append(f"| {name} ({st['description']}) | {val} | {st['unit']} | {st['n']} | {m} |")
+    out += _fronts_lines(result)
     for scene in ("drum", "heap", "avalanche"):
         names = [n for n, o in OBSERVABLES.items() if o[0] == scene and n in result["dem"]]
-        out += ["", f"## {scene}", "", "| model (source) | " + " | ".join(
-            n.split(".", 1)[1] for n in names) + " |", "|---" * (len(names) + 1) + "|"]
-        for model, src in ROWS:
-            rows = {r["observable"]: r for r in result["matrix"] if r["scene"] == scene
-                    and r["model"] == model and r["source"] == src}
-            if rows:
-                out.append(f"| {MODEL_LABELS[model]} ({src}) | " + " | ".join(
-                    cell_text(rows[n]) if n in rows else "" for n in names) + " |")
+        head = ["| model (source) | " + " | ".join(n.split(".", 1)[1] for n in names)
+                + " | converged |", "|---" * (len(names) + 2) + "|"]
+        out += ["", f"## {scene}"]
+        for title, pred in (("Predictions", True), ("Fits of the scene to itself "
+                                                    "(consistency checks)", False)):
+            lines = []
+            for model, src in ROWS:
+                rows = {r["observable"]: r for r in result["matrix"] if r["scene"] == scene
+                        and r["model"] == model and r["source"] == src}
+                if rows and bool(next(iter(rows.values())).get("prediction", True)) == pred:
+                    lines.append(f"| {MODEL_LABELS[model]} ({src}) | " + " | ".join(
+                        cell_text(rows[n]) if n in rows else "" for n in names) + " | "
+                        + _convergence_text(result, scene, model, src) + " |")
+            if lines:
+                out += ["", f"### {title}", ""] + head + lines
     out += ["", "## Findings", ""] + [f"- {s}" for s in findings(result, by_kind)]
     out += ["", "Figures: [matrix.png](matrix.png), [drum.png](drum.png), "
                 "[observables.png](observables.png).", ""]
     return "\n".join(out)
+
+
+def _convergence_text(result, scene, model, src):
+    c = ((result.get("cells") or {}).get(f"{scene}/{model}/{src}") or {}).get("convergence")
+    if not c:
+        return "—"
+    fig = _f(c.get("figure"), ".2g")
+    tol = c.get("tolerance")
+    return (("yes" if c.get("reached") else "**no**") + f": {fig}"
+            + (f" (tol. {tol:g})" if tol is not None else ""))
+
+
+def _fronts_lines(result):
+    """The avalanche's fronts at every threshold of R: the DEM's (mean ± seed s.d.) and each
+    model's (mean over the seeds' piles), so that a verdict's dependence on it shows."""
+    fr = result.get("fronts")
+    if not fr:
+        return []
+    keys = ("onset_slowness", "stop_slowness", "stop_time_tau")
+    out = ["", "The avalanche's fronts at each threshold of R (mean ± seed s.d. over the seeds; "
+           "slowness dt/dx in τ/d, 1/it the front's speed in √(g d), + uphill; the "
+           "verdicts use the 1 d threshold):", "",
+           "| who | threshold (d) | onset slowness | stop slowness | stop time at mid-slope (τ) |",
+           "|---|---|---|---|---|"]
+    for who, by_thr in fr.items():
+        label = who if who == "DEM" else "{} ({})".format(MODEL_LABELS[who.split("/")[0]],
+                                                          who.split("/")[1])
+        for thr, e in by_thr.items():
+            out.append(f"| {label} | {thr} | " + " | ".join(
+                f"{_f(e[k]['mean'])}" + (f" ± {_f(e[k]['sd'], '.2g')}" if e[k]["sd"] else "")
+                for k in keys) + " |")
+    return out
 
 
 def matrix_figure(result, path):
@@ -272,6 +421,10 @@ def matrix_figure(result, path):
             # |z| / Z_WITHIN and r share one scale: 1 is the edge of the scatter
             M[i, j] = abs(r["score"]) / Z_WITHIN if r["note"] == "z" else r["score"]
             text[i][j] = f"{r['score']:+.1f}" if r["note"] == "z" else f"{r['score']:.1f}"
+            if not r.get("prediction", True):
+                text[i][j] += "\nfit"
+        elif r.get("measured") is False:
+            text[i][j] = "not\nmeasured"
     fig, ax = plt.subplots(figsize=(1.0 * len(names) + 3, 0.42 * len(rows) + 2))
     im = ax.imshow(np.clip(M, 0, 4), cmap="RdYlGn_r", vmin=0, vmax=4, aspect="auto")
     for i in range(len(rows)):
@@ -281,7 +434,7 @@ def matrix_figure(result, path):
     ax.set_yticks(range(len(rows)), [f"{MODEL_LABELS[m]} ({s})" for m, s in rows], fontsize=7)
     fig.colorbar(im, ax=ax, label="distance to the grains: |z|/2 or r (1 = edge of the seed "
                  "scatter)")
-    ax.set_title("Models against the grains (numbers: z or r)")
+    ax.set_title("Models against the grains (numbers: z or r; 'fit': the scene's own runs)")
     fig.tight_layout()
     save_figure_atomic(fig, path)
     plt.close(fig)
@@ -367,3 +520,77 @@ def write_all(out, result, by_kind, cells):
     matrix_figure(result, out / "matrix.png")
     drum_figure(by_kind, cells, out / "drum.png")
     observables_figure(result, out / "observables.png")
+
+
+# --------------------------------------------------------------------------- changes
+def _mark(row):
+    """A row's verdict: within / outside / why it is not scored."""
+    if row is None:
+        return "absent"
+    if row.get("within") is True:
+        return "within"
+    if row.get("within") is False and row.get("status", "ok") == "ok":
+        return "outside"
+    if row.get("status", "ok") != "ok":
+        return row["status"]
+    note = row.get("note") or ""
+    return "not measured" if note.startswith("not measured") else (note or "not scored")
+
+
+def verdict_changes(old, new):
+    """The verdicts of ``new`` (validation.json) that differ from those of ``old``, with
+    the reason: a cell now not steady, an observable now not measured, a cell now a fit of
+    its scene to itself (counted before), an observable added or gone, or the value moved
+    across the edge of the scatter. Returns a list of dicts (key, old, new, reason)."""
+    def rows(result):
+        return {(r["scene"], r["model"], r["source"], r["observable"]): r
+                for r in result.get("matrix", [])}
+
+    a, b = rows(old), rows(new)
+    out = []
+    for key in sorted(set(a) | set(b)):
+        ra, rb = a.get(key), b.get(key)
+        ma, mb = _mark(ra), _mark(rb)
+        was_counted = ra is not None and ra.get("prediction", True)
+        now_fit = rb is not None and rb.get("prediction") is False
+        if ma == mb and not (was_counted and now_fit and ma in ("within", "outside")):
+            continue
+        if rb is None:
+            reason = "observable removed"
+        elif ra is None:
+            reason = "observable added"
+        elif mb == "not steady":
+            reason = "the model did not converge: " + (rb.get("note") or "")
+        elif mb == "not measured":
+            reason = rb.get("note") or "not measured"
+        elif was_counted and now_fit:
+            reason = "a fit of the scene to itself: no longer counted as a prediction"
+        else:
+            reason = (f"value moved: {_f(ra.get('value'))} → {_f(rb.get('value'))} "
+                      f"({ra.get('note')} {_f(ra.get('score'), '+.2g')} → "
+                      f"{_f(rb.get('score'), '+.2g')})")
+        out.append(dict(scene=key[0], model=key[1], source=key[2], observable=key[3],
+                        old=ma, new=mb + (" (fit)" if now_fit else ""), reason=reason))
+    return out
+
+
+def changes_markdown(old, new, changes):
+    """changes.md: what the new validation's verdicts changed against the last published."""
+    from collections import Counter
+
+    counted = [c for c in changes if c["old"] in ("within", "outside")]
+    lost = [c for c in counted if c["old"] == "within"]
+    out = ["# Verdicts changed against the previous publication", "",
+           f"Previous: `{old.get('provenance', {}).get('command')}` (suite "
+           f"{old.get('provenance', {}).get('suite_version')}); new: "
+           f"`{new['provenance']['command']}`. {len(changes)} cells changed; "
+           f"{len(counted)} of them were scored verdicts before, {len(lost)} of those a ✓.", ""]
+    why = Counter(c["reason"].split(":")[0] for c in changes)
+    out += ["| reason | cells |", "|---|---|"] + [f"| {k} | {v} |" for k, v in why.most_common()]
+    out += ["", "| scene | model (source) | observable | before | now | reason |",
+            "|---|---|---|---|---|---|"]
+    for c in changes:
+        out.append(f"| {c['scene']} | {MODEL_LABELS.get(c['model'], c['model'])} ({c['source']}) "
+                   f"| {c['observable'].split('.', 1)[1]} | {c['old']} | {c['new']} | "
+                   f"{c['reason']} |")
+    return "\n".join(out) + "\n"
