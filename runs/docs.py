@@ -410,8 +410,9 @@ def _recommendation(data):
         return []
     sources = sorted({s for v in scores.values() for s in v})
     out = ["## Which calibration source", "",
-           "Observables within the DEM's seed scatter over the cells solved, every model "
-           "counted (the stored validation's matrix):", "",
+           "Observables within the DEM's seed scatter over the cells scored, every model "
+           "counted, predictions only (a source is never scored on its own scene; the stored "
+           "validation's matrix):", "",
            "| scene | " + " | ".join(sources) + " | best |", "|---" * (len(sources) + 2) + "|"]
     for scene, by_src in scores.items():
         best = max(by_src, key=lambda s: (by_src[s][0] / by_src[s][1], -len(s)))
@@ -440,6 +441,42 @@ def _recommendation(data):
     return out
 
 
+def _law_readings_lines(readings):
+    """The incline's μ(I) at every drum of the sweeps, under each reading of the layer's I,
+    against the drum's own θ_dyn (signatures.json's ``law_readings``)."""
+    from runs.validate.report import READINGS
+
+    if not readings:
+        return []
+    out = ["## The incline's law at each drum of the sweeps", "",
+           "The angle atan μ(I) of the incline's law (the stored validation's "
+           "`calibrations/rheology.json`) at each drum's own Γ0, θ_dyn and largest 𝓡, under "
+           "each reading of the layer's inertial number: "
+           + "; ".join(f"*{k.replace('_', ' ')}*: {v}" for k, v in READINGS.items())
+           + " (q = ω·L²/2, the flux through the middle of the chord). A reading holds at a "
+           "drum when it is within 2 seed s.d. of its θ_dyn.", ""]
+    names = list(READINGS)
+    for sweep, r in readings.items():
+        out += [f"| {sweep}: {r['x']} | θ_dyn (°, mean ± s.d.) | "
+                + " | ".join(n.replace("_", " ") + " (°)" for n in names) + " |",
+                "|---" * (len(names) + 2) + "|"]
+        held = {n: 0 for n in names}
+        for p in r["points"]:
+            th = p["theta_dyn"]
+            tol = 2 * (th["sd"] or 0.0)
+            cells = []
+            for n in names:
+                v = p["readings"].get(n)
+                ok = v is not None and abs(v - th["mean"]) <= tol
+                held[n] += ok
+                cells.append("—" if v is None else f"{v:.1f}" + (" ✓" if ok else ""))
+            out.append(f"| {_fmt_value(p['x'])} | {th['mean']:.1f} ± {_fmt_value(th['sd'])} | "
+                       + " | ".join(cells) + " |")
+        out += ["", f"{sweep}: " + ", ".join(f"{n.replace('_', ' ')} holds at {held[n]} of "
+                                            f"{len(r['points'])}" for n in names) + ".", ""]
+    return out
+
+
 def signatures_page(stored=SIGNATURES):
     """The stored signatures (``docs/signatures/signatures.json``): for each, the DEM's
     exponent against every model's, the points, and the figure."""
@@ -465,12 +502,18 @@ def signatures_page(stored=SIGNATURES):
               for k, v in src.items()]
     lines.append("")
     lines += _recommendation(data)
+    lines += _law_readings_lines(data.get("law_readings") or {})
     for sig in data["signatures"]:
         dem = sig["dem"]
         b, eb = dem["exponent"], dem["exponent_uncertainty"]
+        nm = dem.get("not_measured_at") or []
         lines += [f"## {sig['name']}: {sig['title']}", "",
                   f"Sweep `{sig['sweep']}` (seeds {', '.join(map(str, dem['seeds']))}), "
-                  f"{sig['y']} against {sig['x']}: DEM b = {_pm(b, eb)}.", ""]
+                  f"{sig['y']} against {sig['x']}: "
+                  + (f"DEM b = {_pm(b, eb)}" if dem.get("measured", True) else
+                     "**not measured**: fewer than two grid values whose seeds agree")
+                  + (f" (left out, seed s.d. above half the mean: {sig['x']} = "
+                     + ", ".join(_fmt_value(x) for x in nm) + ")" if nm else "") + ".", ""]
         if sig["models"]:
             lines += ["| model (source) | b | z | values at the grid points |", "|---|---|---|---|"]
             for label, m in sig["models"].items():

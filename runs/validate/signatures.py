@@ -39,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from runs.validate.common import MODELS, ValidationError, sources_of
+from runs.validate.common import MODELS, ValidationError, seed_agreement, sources_of
 from runs.validate.models import NEEDS
 from runs.validate.report import MODEL_LABELS
 
@@ -130,8 +130,10 @@ def dem_points(rows, x, y, factor=1.0):
     pts = []
     for xv in sorted(groups):
         a = np.array(groups[xv])
-        pts.append(dict(x=xv, mean=float(a.mean()), sd=float(a.std(ddof=1)) if a.size > 1
-                        else None, n=int(a.size), values=a.tolist()))
+        p = dict(x=xv, mean=float(a.mean()), sd=float(a.std(ddof=1)) if a.size > 1
+                 else None, n=int(a.size), values=a.tolist())
+        p["measured"], p["measured_note"] = seed_agreement("value", p)
+        pts.append(p)
     return pts
 
 
@@ -251,10 +253,16 @@ def signature(sig, rows, sources):
     pts = dem_points(rows, sig.x, sig.y, factor)
     if not pts:
         raise ValidationError(f"signature {sig.name}: sweep {sig.sweep} has no {sig.y} values")
-    b, b_err = power_exponent([r[sig.x] for r in rows if isinstance(r.get(sig.y), (int, float))],
-                              [r[sig.y] for r in rows if isinstance(r.get(sig.y), (int, float))])
+    # the exponent is fitted to the grid points whose seeds agree (a measurement,
+    # runs.validate.common.seed_agreement); a signature with fewer than two is not measured
+    kept = {p["x"] for p in pts if p["measured"] is not False}
+    use = [r for r in rows if isinstance(r.get(sig.y), (int, float)) and float(r[sig.x]) in kept]
+    b, b_err = power_exponent([r[sig.x] for r in use], [r[sig.y] for r in use])
+    not_measured = [p["x"] for p in pts if p["measured"] is False]
     res = dict(name=sig.name, title=sig.title, sweep=sig.sweep, x=sig.x, y=sig.y,
                label=sig.label, dem=dict(points=pts, exponent=b, exponent_uncertainty=b_err,
+                                         not_measured_at=not_measured,
+                                         measured=len(kept) >= 2,
                                          seeds=sorted({r.get("scene.seed") for r in rows})),
                models={}, bands={})
     if sig.predict == "bands":
@@ -288,11 +296,12 @@ def signature(sig, rows, sources):
 
 
 def source_scores(result):
-    """{scene: {source: [observables within the DEM's scatter, cells solved]}} of a
-    validation (every model counted; "not calibrated" and "cannot flow" cells left out)."""
+    """{scene: {source: [observables within the DEM's scatter, cells scored]}} of a
+    validation: predictions only (a source is not scored on its own scene's runs), every
+    model counted, the scored cells only (a converged model on a measured observable)."""
     scores = {}
     for r in result["matrix"]:
-        if r["status"] != "ok":
+        if r.get("within") is None or not r.get("prediction", True):
             continue
         cell = scores.setdefault(r["scene"], {}).setdefault(r["source"], [0, 0])
         cell[0] += bool(r["within"])
@@ -319,6 +328,60 @@ def size_trend(res):
                 before_last=dict(D=float(x[-2]), value=float(y[-2])),
                 last=dict(D=float(x[-1]), value=float(y[-1])), heap=heap["value"],
                 toward_heap=bool(toward), reaches_heap_at_D=reach)
+
+
+#: the sweeps on which the incline's law is read at each drum's own state
+LAW_SWEEPS = (("drum-size", "drum.diameter_d"), ("drum-speed", "drum.froude"))
+
+
+def law_at_the_sweeps(sweeps_dir, validation_dir):
+    """The incline's μ(I) at every drum of the drum-size and drum-speed sweeps, under each
+    reading of the layer's I (:func:`runs.validate.report.law_readings`), against the
+    drum's own θ_dyn: {sweep: [{x, theta_dyn (mean, sd), readings: {name: angle}}]}, each
+    the mean over the grid point's seeds. {} without the law or the sweeps."""
+    import continuum
+
+    from runs.pipeline import _continuum_geometry
+    from runs.validate.report import law_readings
+
+    law_file = Path(validation_dir) / "calibrations" / "rheology.json"
+    if not law_file.is_file():
+        return {}
+    from runs.validate.common import RHEOLOGY_FIT
+
+    law = continuum.load_rheology(law_file, fit=RHEOLOGY_FIT)
+    lawv = {k: getattr(law, k) for k in ("mu_s", "mu_2", "I_0", "phi_max")}
+    out = {}
+    for name, x in LAW_SWEEPS:
+        try:
+            rows = load_sweep_rows(sweeps_dir, name)
+        except ValidationError:
+            continue
+        pts = []
+        for xv in sorted({float(r[x]) for r in rows}):
+            scene = _scene_of(name, x, xv)
+            geo = _continuum_geometry(scene)
+            d, g = scene.grains.diameter, scene.run.g
+            per = []
+            for r in rows:
+                if float(r[x]) != xv or not all(isinstance(r.get(k), (int, float)) for k in
+                                                ("gamma0_dimensionless", "theta_dyn_deg",
+                                                 "R_perp_max_d")):
+                    continue
+                rd = law_readings(lawv, gamma0=r["gamma0_dimensionless"] / math.sqrt(d / g),
+                                  theta=math.radians(r["theta_dyn_deg"]),
+                                  R_perp=r["R_perp_max_d"] * d,
+                                  q=0.5 * geo["omega"] * geo["L"] ** 2, d=d, g=g)
+                per.append((r["theta_dyn_deg"], {k: v[2] for k, v in rd.items()}))
+            if not per:
+                continue
+            th = np.array([p[0] for p in per])
+            pts.append(dict(x=xv, theta_dyn=dict(mean=float(th.mean()), sd=float(th.std(ddof=1))
+                                                 if th.size > 1 else None, n=int(th.size)),
+                            readings={k: float(np.mean([p[1][k] for p in per]))
+                                      for k in per[0][1]}))
+        out[name] = dict(x=x, points=pts)
+    return out
 
 
 def _shown(path):
@@ -350,6 +413,7 @@ def run_signatures(out, *, sweeps_dir, validation_dir, names=None):
               if r["name"] in ("drum-size-gamma0", "drum-size-theta")}
     summary = dict(sweeps=_shown(sweeps_dir), validation=_shown(validation_dir),
                    source_scores=source_scores(result), size_trends=trends,
+                   law_readings=law_at_the_sweeps(sweeps_dir, validation_dir),
                    sources={s: {k: sources[s][1][k]["value"] for k in ("gamma0", "theta_dyn",
                                                                       "v_d", "gamma")}
                             for s in sources},
