@@ -199,3 +199,23 @@ def test_every_observable_has_a_scene_and_a_kind():
     for name, (scene, kind, unit, desc) in OBSERVABLES.items():
         assert name.startswith(scene + ".") and kind in ("value", "profile") and unit and desc
     assert "avalanche.front_speed" not in OBSERVABLES
+
+
+def test_drum_surface_end_slopes_of_a_bulge_and_a_plane():
+    """A plane at 25° has that slope at both ends; the parabola z = tan(25°)·x − x²/(2ρ)
+    (ρ = 0.1 m, L = 0.04 m) has slopes atan(tan 25° ∓ x̄/ρ) at the ends' mean positions
+    x̄ = ±0.55 L (a line through a parabola on a symmetric interval has its slope at the
+    interval's middle, exactly)."""
+    from runs.compare.drum import surface_end_slopes
+
+    L, rho = 0.04, 0.1
+    x = ((np.arange(320) + 0.5) / 160 - 1) * L     # cell centres: no point on an end
+    t = math.tan(math.radians(25.0))
+    plane = surface_end_slopes(x, x, t * x, L)
+    assert plane["surface_theta_up_deg"] == pytest.approx(25.0, abs=1e-9)
+    assert plane["surface_theta_down_deg"] == pytest.approx(25.0, abs=1e-9)
+    bulge = surface_end_slopes(x, x, t * x - x * x / (2 * rho), L)
+    assert bulge["surface_theta_up_deg"] == pytest.approx(
+        math.degrees(math.atan(t - 0.55 * L / rho)), abs=1e-6)
+    assert bulge["surface_theta_down_deg"] == pytest.approx(
+        math.degrees(math.atan(t + 0.55 * L / rho)), abs=1e-6)

@@ -56,8 +56,9 @@ def dem_profile(fields, theta, L):
     (16-84 % of frames), ``theta_raw`` (local interface slope) and ``theta`` (rad, from a
     quadratic fit of the interface height z_i(x) over the region: the local slope of a
     measured interface is the derivative of a noisy curve, the bend a smooth function of
-    X), ``sel`` (|X| <= DRUM_REGION·L), ``bend`` (dθ/dX, rad/m), ``R_perp_max`` (m) and
-    ``surface_curvature`` (1/m, :func:`surface_curvature` of the mean free surface z_s) there.
+    X), ``sel`` (|X| <= DRUM_REGION·L), ``bend`` (dθ/dX, rad/m), ``R_perp_max`` (m),
+    ``surface_curvature`` (1/m, :func:`surface_curvature` of the mean free surface z_s) there
+    and the free surface's slopes at the two ends (:func:`surface_end_slopes`).
     """
     import warnings
 
@@ -81,11 +82,32 @@ def dem_profile(fields, theta, L):
         th[sel] = np.arctan(c1 + 2 * c2 * (fields.x[sel] - x0))
     finite = np.isfinite(Rp[sel])
     z_s = np.asarray(layer["z_s_mean"], dtype=float) if "z_s_mean" in layer else None
-    return dict(X=X, R_perp=Rp, R_perp_band=band, theta_raw=np.asarray(layer["theta_mean"], float),
-                theta=th, sel=sel, bend=linear_slope(X[sel], th[sel]),
-                R_perp_max=float(np.nanmax(Rp[sel])) if finite.any() else None,
-                surface_curvature=(surface_curvature(fields.x[sel], z_s[sel])
-                                   if z_s is not None else None))
+    out = dict(X=X, R_perp=Rp, R_perp_band=band, theta_raw=np.asarray(layer["theta_mean"], float),
+               theta=th, sel=sel, bend=linear_slope(X[sel], th[sel]),
+               R_perp_max=float(np.nanmax(Rp[sel])) if finite.any() else None,
+               surface_curvature=None, surface_theta_up_deg=None, surface_theta_down_deg=None)
+    if z_s is not None:
+        out.update(surface_curvature=surface_curvature(fields.x[sel], z_s[sel]),
+                   **surface_end_slopes(fields.x - x0, X, z_s, L))
+    return out
+
+
+#: the two ends of the chord whose free-surface slopes are compared (in units of L)
+SURFACE_ENDS = (0.3, 0.8)
+
+
+def surface_end_slopes(x, X, z, L):
+    """The free surface's slope (deg) on the uphill (0.3 <= X/L <= 0.8) and the downhill
+    (−0.8 <= X/L <= −0.3) part of the chord: z(x) in the fixed frame (x horizontal, X the
+    position along the chord that selects the parts). A surface that bulges upwards is
+    gentler uphill than downhill; a straight one has the same slope on both."""
+    from runs.compare.heap import slope_deg
+
+    lo, hi = SURFACE_ENDS
+    up = (X >= lo * L) & (X <= hi * L)
+    down = (X <= -lo * L) & (X >= -hi * L)
+    return dict(surface_theta_up_deg=slope_deg(x[up], z[up]),
+                surface_theta_down_deg=slope_deg(x[down], z[down]))
 
 
 def compare_drum(cg_dir, cont_dir, cal_file, out_dir, *, scene=None):

@@ -41,6 +41,10 @@ OBSERVABLES = {
     "drum.surface_curvature": ("drum", "value", "m-1", "curvature of the free surface, "
                                "z''/(1 + z'²)^(3/2) of a parabola fitted on |X| <= 0.8 L, "
                                "< 0 where it bulges"),
+    "drum.surface_theta_up_deg": ("drum", "value", "deg", "free-surface slope on 0.3-0.8 L "
+                                  "(uphill)"),
+    "drum.surface_theta_down_deg": ("drum", "value", "deg", "free-surface slope on −0.8-−0.3 L "
+                                    "(downhill)"),
     "heap.R_perp_mean_d": ("heap", "value", "d", "mean 𝓡 on 0.2-0.8 L"),
     "heap.theta_deg": ("heap", "value", "deg", "interface slope on 0.2-0.8 L"),
     "heap.surface_theta_deg": ("heap", "value", "deg", "free-surface slope on 0.2-0.8 L"),

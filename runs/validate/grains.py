@@ -91,7 +91,9 @@ def measure_drum(out, scene):
                 v_d=_fit_entry(vd), X=X.tolist(), R_perp=Rp.tolist(),
                 R_perp_max_d=prof["R_perp_max"] / d if prof["R_perp_max"] else None,
                 bend=prof["bend"], asymmetry=drum_asymmetry(X, Rp, L),
-                surface_curvature=prof["surface_curvature"])
+                surface_curvature=prof["surface_curvature"],
+                surface_theta_up_deg=prof["surface_theta_up_deg"],
+                surface_theta_down_deg=prof["surface_theta_down_deg"])
 
 
 def measure_heap(out, scene):

@@ -188,17 +188,19 @@ def predict_drum(model, params, ms):
                           omega=m0["omega"])
     x, Rp = res.x, res.R[-1] * math.cos(continuum.get_model(model).theta_n(params))
     inside = np.abs(x) <= 0.8 * m0["L"]
-    from runs.compare.drum import linear_slope, surface_curvature
+    from runs.compare.drum import linear_slope, surface_curvature, surface_end_slopes
 
     bend = linear_slope(x[inside], res.theta[-1][inside])
-    curvature = surface_curvature(x[inside], (res.h[-1] + res.R[-1])[inside])
+    z_s = res.h[-1] + res.R[-1]
+    curvature = surface_curvature(x[inside], z_s[inside])
+    ends = surface_end_slopes(x, x, z_s, m0["L"])
     out = []
     for m in ms:
         X = np.asarray(m["X"])
         out.append({"R_perp_l1": _l1(m["R_perp"], np.interp(X, x, Rp), X),
                     "R_perp_max_d": float(Rp[inside].max()) / m["d"], "bend": bend,
                     "asymmetry": drum_asymmetry(x, Rp, m0["L"]),
-                    "surface_curvature": curvature,
+                    "surface_curvature": curvature, **ends,
                     "profile": dict(x=x[inside].tolist(), R_perp=Rp[inside].tolist()),
                     "steady": res.info["steady"]["t"]})
     return out, convergence_record(res.info)
