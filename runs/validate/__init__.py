@@ -27,11 +27,17 @@ ones are), waiting for it while that heap builds it. From them:
    pile at the tilt, at the DEM's frames. A model that cannot do it (BCRE from R = 0, a
    drum that does not settle) is a cell of the matrix with its reason, not an error.
 3. **Verdicts** (:func:`verdict`): each observable against the DEM's own seed scatter.
-   A value (the largest 𝓡, the bend, θ, R_max, the front speed, the final slope, the
-   outflow) gets z = (model − DEM mean)/DEM seed standard deviation, within the scatter
-   when |z| <= :data:`Z_WITHIN`. A profile (𝓡(X) of the drum, R(x, t) and h(x, t) of the
-   avalanche) gets r = the model's mean L1 relative distance to the seeds over the
-   seeds' mean distance to each other, within when r <= 1.
+   A value (the largest 𝓡, the bend, θ, the free surfaces' slopes, R_max, the onset
+   and stop fronts, the final slope, the outflow) gets z = (model − DEM mean)/DEM seed
+   standard deviation, within the scatter when |z| <= :data:`Z_WITHIN`. A profile (𝓡(X)
+   of the drum, R(x, t) and h(x, t) of the avalanche) gets r = the model's mean L1
+   relative distance to the seeds over the seeds' mean distance to each other, within
+   when r <= 1. A verdict carries its evidence, and a cell without it is not scored:
+   the model converged (``convergence`` of the cell; ``not steady`` otherwise), the
+   observable is a measurement (:func:`~runs.validate.common.seed_agreement`; ``not
+   measured`` otherwise), and each row says whether it is a prediction or a fit of the
+   scene to itself (:func:`~runs.validate.common.is_prediction`). The headline counts
+   predictions only.
 
 Writes into DIR: ``validation.json`` (parameters, DEM statistics, the matrix),
 ``validation.md`` (the tables and the findings with their numbers), ``matrix.png``,
