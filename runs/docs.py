@@ -385,7 +385,10 @@ def sweeps_page(sweeps=SWEEPS):
             lines += [f"Fit {fit['y']} ∝ {fit['x']}^b: b = {_fmt_value(fit['exponent'])}"
                       + (f" ± {_fmt_value(unc)}" if unc is not None else "")
                       + (f" (the model's exponent: {_fmt_value(fit['expected_exponent'])})"
-                         if fit.get("expected_exponent") is not None else "") + ".", ""]
+                         if fit.get("expected_exponent") is not None else "")
+                      + (f"; fitted where {fit['only_where']} holds, left out: "
+                         + (", ".join(fit["left_out"]) or "none") if fit.get("only_where")
+                         else "") + ".", ""]
         rows = r.get("rows") or []
         if rows:
             cols = list(rows[0])
@@ -513,7 +516,9 @@ def signatures_page(stored=SIGNATURES):
                   + (f"DEM b = {_pm(b, eb)}" if dem.get("measured", True) else
                      "**not measured**: fewer than two grid values whose seeds agree")
                   + (f" (left out, seed s.d. above half the mean: {sig['x']} = "
-                     + ", ".join(_fmt_value(x) for x in nm) + ")" if nm else "") + ".", ""]
+                     + ", ".join(_fmt_value(x) for x in nm) + ")" if nm else "")
+                  + (" (runs not at steady state left out: " + ", ".join(sig["left_out"]) + ")"
+                     if sig.get("left_out") else "") + ".", ""]
         if sig["models"]:
             lines += ["| model (source) | b | z | values at the grid points |", "|---|---|---|---|"]
             for label, m in sig["models"].items():

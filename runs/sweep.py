@@ -299,10 +299,14 @@ def _check_fit(sweep):
     if not isinstance(fit, dict):
         raise SweepError(f"{sweep.path}: [fit] must be a table (x, y, expected_exponent)")
     for k in fit:
-        if k not in ("x", "y", "expected_exponent"):
-            raise SweepError(f"{sweep.path}: unknown key fit.{k}; known: x, y, expected_exponent")
+        if k not in ("x", "y", "expected_exponent", "only_where"):
+            raise SweepError(f"{sweep.path}: unknown key fit.{k}; known: x, y, "
+                             "expected_exponent, only_where")
     columns = [*sweep.fixed, *sweep.grid, *sweep.collect] + (
         ["scene.seed"] if sweep.seeds != [None] else [])
+    if "only_where" in fit and fit["only_where"] not in sweep.collect:
+        raise SweepError(f"{sweep.path}: fit.only_where = {fit['only_where']!r} is not a "
+                         f"collected column; collected: {', '.join(sweep.collect)}")
     for k in ("x", "y"):
         if fit.get(k) not in columns:
             raise SweepError(f"{sweep.path}: fit.{k} = {fit.get(k)!r} is not a column of the "
@@ -603,11 +607,18 @@ def fit_power_law(rows, fit):
     """Least-squares fit of log y = log a + b·log x; b's standard error from the covariance."""
     import numpy as np
 
+    # ``only_where``: a collected column that must be true for a row to be fitted (a heap
+    # that is not at steady state is left out, and named)
+    flag = fit.get("only_where")
+    left_out = [r.get("task") for r in rows if flag and r.get(flag) is not True]
+    rows = [r for r in rows if not flag or r.get(flag) is True]
     x = np.array([r[fit["x"]] for r in rows], dtype=float)
     y = np.array([r[fit["y"]] if r[fit["y"]] is not None else np.nan for r in rows], dtype=float)
     ok = np.isfinite(x) & np.isfinite(y) & (x > 0) & (y > 0)
     res = dict(x=fit["x"], y=fit["y"], points=int(ok.sum()),
                expected_exponent=fit.get("expected_exponent"))
+    if flag:
+        res.update(only_where=flag, left_out=left_out)
     if len(np.unique(x[ok])) < 2:
         return dict(res, exponent=None, exponent_uncertainty=None)
     lx, ly = np.log(x[ok]), np.log(y[ok])

@@ -50,6 +50,32 @@ def slope_deg(x, z):
     return math.degrees(math.atan(slope))
 
 
+#: how far the layer's own flux Γ0·𝓡²/2 (the heap's own Γ0, its mean 𝓡) may stand from
+#: the feed Q for the recorded heap to count as steady: Γ0's seed scatter on heap-small
+#: is about 10 % and 𝓡 enters squared, about 15 % on the ratio together; 0.25 is 1.7 of
+#: that. At steady state the layer carries the feed (docs/physics.md)
+FLUX_BALANCE_TOL = 0.25
+
+
+def steady_check(geo, Q, gamma0, R_perp):
+    """Is the recorded heap at steady state? The DEM's own detector (outflow = inflow over
+    its window, ``steady_reached`` in the trajectory's geometry) and the layer's mass
+    balance: its flux Γ0·𝓡²/2 with the heap's own Γ0 against the feed Q. ``ok`` only when
+    both hold (:data:`FLUX_BALANCE_TOL`); a sweep leaves the others out of its fits."""
+    reached = geo.get("steady_reached")
+    ratio = (0.5 * gamma0 * R_perp ** 2 / Q) if gamma0 and R_perp and Q else None
+    balanced = ratio is not None and abs(ratio - 1.0) <= FLUX_BALANCE_TOL
+    return dict(reached=None if reached is None else bool(reached),
+                outflow_over_inflow=geo.get("steady_outflow_ratio"),
+                detected_at=geo.get("steady_time"), tolerance=geo.get("steady_tolerance"),
+                layer_flux_over_feed=ratio, flux_balance_tolerance=FLUX_BALANCE_TOL,
+                ok=bool(reached) and balanced,
+                description="reached: the DEM's outflow matched its inflow within tolerance "
+                            "over its window before the record; layer_flux_over_feed: "
+                            "Gamma0 R_perp^2 / (2 Q) with the heap's own Gamma0 and mean "
+                            "R_perp; ok: both")
+
+
 def compare_heap(cg_dir, cont_dir, cal_file, out_dir, *, scene=None):
     """Heap: 𝓡 and θ along the slope against √(2Q/Γ0) and θ_dyn, the drum's calibration.
 
@@ -82,7 +108,6 @@ def compare_heap(cg_dir, cont_dir, cal_file, out_dir, *, scene=None):
     Rp_c = R_c * math.cos(math.radians(theta_dyn_deg))
     err_c = _errors(Rp_dem[sel], np.interp(x[sel], x_c, Rp_c), x[sel])
     mean_Rp = dem["R_perp_mean"]
-    # outflow against inflow over the record (the steady state the comparison assumes)
     result = dict(
         case="heap", model="saint_venant",
         region=dict(x_min=lo, x_max=hi, unit="m",
@@ -102,10 +127,13 @@ def compare_heap(cg_dir, cont_dir, cal_file, out_dir, *, scene=None):
                     source="the calibration file (the drum's, not the heap's)"),
     )
     own = Path(cg_dir) / "calibration.json"
+    own_gamma0 = None
     if own.exists():
         mine = json.loads(own.read_text())
         result["heap_own_calibration"] = {k: mine[k] for k in ("gamma0", "gamma0_flux",
                                                                "theta_dyn") if k in mine}
+        own_gamma0 = (mine.get("gamma0") or {}).get("value")
+    result["steady"] = steady_check(geo, Q, own_gamma0, mean_Rp)
     out_dir = Path(out_dir)
     write_json_atomic(out_dir / "comparison.json", result)
     _heap_figure(x, Rp_dem, z_i, x_c, Rp_c, Rp_model, theta_dyn_deg, lo, hi, d,

@@ -405,7 +405,11 @@ def run_signatures(out, *, sweeps_dir, validation_dir, names=None):
     out.mkdir(parents=True, exist_ok=True)
     results = []
     for sig in wanted:
-        res = signature(sig, load_sweep_rows(sweeps_dir, sig.sweep), sources)
+        rows = load_sweep_rows(sweeps_dir, sig.sweep)
+        # a sweep's run flagged not steady (an open pile still filling) is no point of it
+        kept = [r for r in rows if r.get("steady", True) is True]
+        res = signature(sig, kept, sources)
+        res["left_out"] = [r.get("task") for r in rows if r not in kept]
         figure(res, out / f"{sig.name}.png")
         results.append(res)
     result = json.loads((Path(validation_dir) / "validation.json").read_text())
