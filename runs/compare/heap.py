@@ -50,30 +50,24 @@ def slope_deg(x, z):
     return math.degrees(math.atan(slope))
 
 
-#: how far the layer's own flux Γ0·𝓡²/2 (the heap's own Γ0, its mean 𝓡) may stand from
-#: the feed Q for the recorded heap to count as steady: Γ0's seed scatter on heap-small
-#: is about 10 % and 𝓡 enters squared, about 15 % on the ratio together; 0.25 is 1.7 of
-#: that. At steady state the layer carries the feed (docs/physics.md)
-FLUX_BALANCE_TOL = 0.25
-
-
 def steady_check(geo, Q, gamma0, R_perp):
-    """Is the recorded heap at steady state? The DEM's own detector (outflow = inflow over
-    its window, ``steady_reached`` in the trajectory's geometry) and the layer's mass
-    balance: its flux Γ0·𝓡²/2 with the heap's own Γ0 against the feed Q. ``ok`` only when
-    both hold (:data:`FLUX_BALANCE_TOL`); a sweep leaves the others out of its fits."""
+    """Was the recorded heap at steady state? The DEM's own detector: its outflow matched
+    its inflow within the scene's ``steady_tolerance`` over its window before the record
+    (``steady_reached`` in the trajectory's geometry): ``ok``. Beside it, the layer's mass
+    balance under the review's linear profile, Γ0·𝓡²/2 with the heap's own Γ0 and mean 𝓡
+    over the feed Q: 1 when that profile carries the feed. It is a finding, not a steady
+    criterion: a heap at outflow = inflow whose layer's linear profile carries less than Q
+    carries the rest in a profile of another shape (or above or below the layer's bounds)."""
     reached = geo.get("steady_reached")
     ratio = (0.5 * gamma0 * R_perp ** 2 / Q) if gamma0 and R_perp and Q else None
-    balanced = ratio is not None and abs(ratio - 1.0) <= FLUX_BALANCE_TOL
     return dict(reached=None if reached is None else bool(reached),
                 outflow_over_inflow=geo.get("steady_outflow_ratio"),
                 detected_at=geo.get("steady_time"), tolerance=geo.get("steady_tolerance"),
-                layer_flux_over_feed=ratio, flux_balance_tolerance=FLUX_BALANCE_TOL,
-                ok=bool(reached) and balanced,
-                description="reached: the DEM's outflow matched its inflow within tolerance "
-                            "over its window before the record; layer_flux_over_feed: "
-                            "Gamma0 R_perp^2 / (2 Q) with the heap's own Gamma0 and mean "
-                            "R_perp; ok: both")
+                layer_flux_over_feed=ratio, ok=bool(reached),
+                description="reached/ok: the DEM's outflow matched its inflow within "
+                            "tolerance over its window before the record; "
+                            "layer_flux_over_feed: Gamma0 R_perp^2 / (2 Q) with the heap's own "
+                            "Gamma0 and mean R_perp (1: the linear profile carries the feed)")
 
 
 def compare_heap(cg_dir, cont_dir, cal_file, out_dir, *, scene=None):
