@@ -662,8 +662,10 @@ def _figures(sweep, rows, fit, out):
 
     xkey = sweep.fit["x"] if sweep.fit else next(iter(sweep.grid))
     for col in sweep.collect:
+        # a flag (true/false) is a column of the table, not a figure
         pts = [(r[xkey], r[col]) for r in rows
-               if isinstance(r.get(col), (int, float)) and isinstance(r.get(xkey), (int, float))]
+               if isinstance(r.get(col), (int, float)) and not isinstance(r.get(col), bool)
+               and isinstance(r.get(xkey), (int, float))]
         if not pts:
             continue
         fig, ax = plt.subplots(figsize=(5.5, 4))
