@@ -1,13 +1,12 @@
 """The rough incline (dem/incline.py): its scene checks, the periodic seam, steady flow and h_stop."""
 from __future__ import annotations
 
-import json
 import math
 
 import numpy as np
 import pytest
 
-from conftest import ROOT, SCENES
+from conftest import SCENES
 from dem.errors import SceneError
 from dem.scene import load_scene, parse_scene
 
@@ -112,8 +111,9 @@ def test_incline_small_steady_flow_obeys_the_exact_balance(tmp_path):
     confidence interval of the mean over 6 time blocks (measured: P/P_exact = 1.05 ± 0.11,
     τ/τ_exact = 1.13 ± 0.12, μ = 0.436 ± 0.023 against tan θ = 0.404; 1.13 and 1.21 before
     the contact forces and the exact balance were corrected; ~20 s of CPU); and I,
-    φ, the surface speed and the thickness within 3 seed standard deviations of the stored
-    reference (tests/regression/reference.json, 6 seeds: python -m runs.regression)."""
+    φ, the surface speed and the thickness those of the stored reference
+    (tests/regression/reference.json: seed 1 exactly on its recorded versions, else within
+    the band of a new seed over 6 seeds; python -m runs.regression)."""
     from runs.regression import (FIGURES, INCLINE_BLOCKS, INCLINE_CHANGES, figures_of,
                                  measure_incline)
 
@@ -137,14 +137,13 @@ def test_incline_small_steady_flow_obeys_the_exact_balance(tmp_path):
     bulk = (r["z"] > 0.25 * r["h"]) & (r["z"] < 0.75 * r["h"])
     assert np.all(np.diff(r["v"][bulk]) > 0)                   # sheared: faster upward
     assert np.all(r["I"][bulk] > 0)
-    # against the stored reference, within its seed scatter (runs.regression's tolerance)
-    ref = json.loads((ROOT / "tests" / "regression" / "reference.json").read_text())
+    # against the stored reference: seed 1 to round-off on the recorded versions, else the
+    # band of a new seed (tests/test_regression.py, runs.regression.check_figures)
+    from test_regression import assert_matches_reference
+
     got = figures_of(tmp_path, "incline-small")
     assert set(got) == set(FIGURES["incline-small"])
-    off = {n: (got[n], e["mean"], e["tolerance"])
-           for n, e in ref["scenes"]["incline-small"].items()
-           if not abs(got[n] - e["mean"]) <= e["tolerance"]}
-    assert not off, f"outside the seed scatter: (value, mean, tolerance) {off}"
+    assert_matches_reference("incline-small", got)
 
 
 @pytest.mark.slow
