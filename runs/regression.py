@@ -94,6 +94,11 @@ FIGURES = {
         "phi_bulk": ("flow.json", ("phi_bulk", "value")),
         "v_surface": ("flow.json", ("v_surface", "value")),
         "h_d": ("flow.json", ("h_d", "value")),
+        # the exact balance of the steady layer (P/P_exact, τ/τ_exact, τ/P in the bulk):
+        # one run's 6 blocks give them to ±0.11 only, the seeds to their own scatter
+        "P_ratio_bulk": ("flow.json", ("P_ratio_bulk", "value")),
+        "tau_ratio_bulk": ("flow.json", ("tau_ratio_bulk", "value")),
+        "mu_bulk": ("flow.json", ("mu_bulk", "value")),
     },
 }
 #: the incline-small flow that the regression and tests/test_incline.py run: a 6 d layer at
@@ -261,11 +266,12 @@ def scene_entry(per_seed):
                 n=n, tolerance=tol)
 
 
-def exact_entry(figures, seed=EXACT_SEED):
-    """A scene's exact entry: seed ``seed``'s figures, the versions and commit they were made with."""
+def exact_entry(figures, command, seed=EXACT_SEED):
+    """A scene's exact entry: seed ``seed``'s figures, the versions and commit they were
+    made with, and the ``command`` that made them."""
     prov = _provenance()
     return dict(seed=seed, figures=figures, versions=installed_versions(), date=prov["date"],
-                commit=prov["commit"], command="python -m runs.regression --exact-only")
+                commit=prov["commit"], command=command)
 
 
 def _run_all(tasks, workers):
@@ -287,8 +293,9 @@ def regenerate(scenes=tuple(FIGURES), workers=2, path=REFERENCE):
     values = _run_all([(s, seed) for s in scenes for seed in SEEDS], workers)
     entries = {s: {name: scene_entry({seed: values[(s, seed)][name] for seed in SEEDS})
                    for name in FIGURES[s]} for s in scenes}
-    exact = {s: exact_entry(values[(s, EXACT_SEED)]) for s in scenes}
     old = json.loads(path.read_text()) if path.exists() else None
+    ref = merged_reference(old, entries, _provenance())
+    exact = {s: exact_entry(values[(s, EXACT_SEED)], ref["provenance"]["command"]) for s in scenes}
     ref = merged_reference(old, entries, _provenance(), exact)
     write_json_atomic(path, ref)          # a figure no seed measured: null
     return ref
@@ -311,7 +318,10 @@ def regenerate_exact(scenes=tuple(FIGURES), workers=2, path=REFERENCE):
         for name, v in values[(s, EXACT_SEED)].items():
             w = stored.get(name, {}).get("per_seed", {}).get(str(EXACT_SEED))
             diffs[s][name] = None if v is None or w is None else (v - w) / (abs(w) or 1.0)
-    ex = dict(old.get("exact", {}), **{s: exact_entry(values[(s, EXACT_SEED)]) for s in scenes})
+    command = "python -m runs.regression --exact-only" + (
+        "" if set(scenes) == set(FIGURES) else " --scenes " + " ".join(scenes))
+    ex = dict(old.get("exact", {}), **{s: exact_entry(values[(s, EXACT_SEED)], command)
+                                       for s in scenes})
     ref = dict(old, exact={s: ex[s] for s in FIGURES if s in ex})
     write_json_atomic(path, ref)
     return ref, diffs

@@ -127,6 +127,12 @@ def test_incline_small_steady_flow_obeys_the_exact_balance(tmp_path):
 
     assert abs(s["ke_drift_record"]["value"]) <= MAX_RECORD_DRIFT
     assert 5.0 < s["h_d"]["value"] < 8.0 and s["v_surface"]["value"] > 1.0
+    # The physics, within what this run's own error allows: the 99 % interval of a mean over
+    # 6 time blocks, t(0.995, 5)·e = 4.03 e, about ±0.45 for P and τ (e = 0.11, 0.12). It
+    # cannot honestly be narrower: over the 6 stored seeds P/P_exact scatters by 0.13
+    # (s.d.), τ/τ_exact by 0.14, as the block errors say. The tight check is the exact one
+    # below: P_ratio_bulk, tau_ratio_bulk and mu_bulk are regression figures, equal to seed
+    # 1's stored values to 1e-9 on the reference's versions (runs.regression.FIGURES).
     for key, expected in (("P_ratio_bulk", 1.0), ("tau_ratio_bulk", 1.0),
                           ("mu_bulk", math.tan(math.radians(22.0))),
                           ("seam_dv_relative", 0.0), ("seam_dphi", 0.0)):
