@@ -49,12 +49,33 @@ def test_drum_profile_is_linear(drum_cg):
 
 
 def test_drum_gamma0_and_theta_dyn_within_the_literature(drum_cg):
+    """Within the literature's bands (module doc), and the stored reference's own values:
+    the session's drum-small is seed 1 and the command line's coarse-graining and
+    calibration are the pipeline's (measured identical), so on the versions of the
+    reference's exact entry Γ0·√(d/g) and θ_dyn are seed 1's stored ones to 1e-9
+    (0.1705002 and 24.08222°); on other versions within the 99 % band of a new seed over
+    the 6 stored seeds (runs.regression.check_figures: 0.140 ± 0.068, 24.65 ± 3.07°),
+    the literature's 0.1-1 and 15-35° being 13 and 6.5 times wider."""
+    import warnings
+
+    from runs.regression import check_figures
+    from test_regression import _reference
+
     out, cal = drum_cg
     g0 = cal["gamma0_dimensionless"]
     assert 0.1 <= g0["value"] <= 1.0
     assert g0["uncertainty"] is not None and 0 < g0["uncertainty"] < 0.5 * g0["value"]
     th = cal["theta_dyn"]
     assert 15.0 <= th["value"] <= 35.0
+    ref = _reference()
+    names = ("gamma0_dimensionless", "theta_dyn_deg")
+    exact = dict(ref["exact"]["drum-small"])
+    exact["figures"] = {k: exact["figures"][k] for k in names}
+    mode, off, note = check_figures(dict(zip(names, (g0["value"], th["value"]))),
+                                    {k: ref["scenes"]["drum-small"][k] for k in names}, exact)
+    if mode == "band":
+        warnings.warn(f"drum-small calibration: no exact comparison: {note}")
+    assert not off, (mode, off)
     assert cal["mu_dyn"]["value"] == pytest.approx(math.tan(math.radians(th["value"])), rel=1e-9)
     assert cal["Gamma"]["value"] == pytest.approx(
         cal["gamma0"]["value"] * math.cos(math.radians(th["value"])) ** 2, rel=1e-9)

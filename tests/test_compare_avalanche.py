@@ -122,7 +122,12 @@ def test_avalanche_small_chain(shared_run):
             assert c[key][e] is not None and np.isfinite(c[key][e]) and c[key][e] >= 0
     assert c["R_max"]["dem_d"] > 0.5 and c["R_max"]["model_d"] > 0.5
     assert c["R_max"]["straight_slope_d"] > 0
-    assert c["front_speed"]["dem"]["value"] is not None
+    # the DEM's front runs uphill and its own fit resolves it: the slope's standard error is
+    # 0.20 of the value (measured 0.074 ± 0.015 m/s over 6 frames, seed 1); below half of
+    # it is a front measured at 2σ at least (the measure itself is being reworked: no value)
+    fs = c["front_speed"]["dem"]
+    assert fs["value"] > 0 and fs["frames"] >= 3
+    assert fs["uncertainty"] is not None and 0 < fs["uncertainty"] < 0.5 * fs["value"]
     assert c["front_speed"]["model"]["value"] > 0
     assert c["smoothing"]["window_tau"] > 0 and "front" in c["definitions"]
     # the DEM pile was tilted above the drum's θ_dyn
