@@ -17,11 +17,14 @@ end to end once (seed ``EXACT_SEED`` = 1) and check its figures against
 The file records where its numbers come from (date, commit, versions, seeds,
 command). Regenerate it — never in CI — with::
 
-    python -m runs.regression                       # every scene, 6 seeds (measured 2026-12-22
-                                                    # on the 2 shared cores: drum-small 26 s,
-                                                    # heap-small 33 s per seed, see README)
-    python -m runs.regression --exact-only          # seed 1 only: the exact entries and their
-                                                    # versions (after a version change)
+    python -m runs.regression               # every scene, 6 seeds
+    python -m runs.regression --exact-only  # seed 1 only: the exact entries and their
+                                            # versions (after a version change)
+
+Measured 2026-12-22 on the 2 shared cores, one seed alone: drum-small 26 s, heap-small
+33 s (with its drum), avalanche-small 25 s, incline-small 7 s; avalanche-small's 6 seeds
+with 2 workers 140 s, incline-small's 90 s, ``--exact-only`` of drum-, heap- and
+incline-small 97 s.
 
 A DEM run is chaotic: two seeds give different grains, not slightly different
 ones, so across seeds or versions only statistics are compared.
