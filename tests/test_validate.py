@@ -128,12 +128,36 @@ def test_quick_validation_writes_the_whole_matrix(quick_one_seed):
                                                                         "not calibrated"}
     md = (out / "validation.md").read_text()
     assert "## Headline" in md and "## Findings" in md
+    # the values: one seed, so each source's Γ0 and θ_dyn are that seed's own fit (its seed
+    # scatter undefined, its uncertainty the fit's), the joint source their inverse-variance
+    # weighted mean, and each calibration file carries them with Γ = Γ0·cos²θ_dyn
+    P = result["parameters"]
+    for src in ("drum", "heap"):
+        for key in ("gamma0", "theta_dyn"):
+            e = P[src][key]
+            assert e["n"] == 1 and e["per_seed"] == [e["value"]] and e["seed_sd"] is None
+            assert e["uncertainty"] == e["fit_uncertainty"] and 0 < e["uncertainty"] < abs(e["value"])
+    for key in ("gamma0", "theta_dyn"):
+        a, b, j = P["drum"][key], P["heap"][key], P["joint"][key]
+        wa, wb = a["uncertainty"] ** -2, b["uncertainty"] ** -2
+        assert j["value"] == pytest.approx((wa * a["value"] + wb * b["value"]) / (wa + wb), rel=1e-12)
+        assert j["uncertainty"] == pytest.approx((wa + wb) ** -0.5, rel=1e-12)
+        assert min(a["value"], b["value"]) <= j["value"] <= max(a["value"], b["value"])
+    for src in ("drum", "heap", "joint"):
+        cal = continuum.load_calibration(out / "calibrations" / f"{src}.json")
+        assert cal.gamma0 == pytest.approx(P[src]["gamma0"]["value"], rel=1e-12)
+        assert math.degrees(cal.theta_dyn) == pytest.approx(P[src]["theta_dyn"]["value"], rel=1e-12)
+        assert cal.Gamma == pytest.approx(cal.gamma0 * math.cos(cal.theta_dyn) ** 2, rel=1e-12)
+    # the drum's is the session's drum-small calibration (the same grains and coarse-graining)
+    own = json.loads((out / "grains" / "drum-small" / "seed-1" / "cg" / "calibration.json").read_text())
+    assert P["drum"]["gamma0"]["value"] == pytest.approx(own["gamma0"]["value"], rel=1e-12)
+    assert P["drum"]["theta_dyn"]["value"] == pytest.approx(own["theta_dyn"]["value"], rel=1e-12)
 
 
 @pytest.mark.slow
 def test_quick_validation_grains_agree_with_the_regression_reference(quick_one_seed):
     """Seed 1 of each -small scene, measured by the validation's own code, within the
-    stored tolerance (3 seed standard deviations over six seeds) of the regression means:
+    stored tolerance (the 99 % band of a new seed over six seeds) of the regression means:
     the validation sees the same grains as the rest of the suite."""
     out, result = quick_one_seed
     ref = _reference()["scenes"]
