@@ -11,7 +11,10 @@ once into a temporary directory; each bug replaces one exact text of one file th
 (the text must occur once), runs its tests there (``pytest -q -n 1``, that copy first on
 ``PYTHONPATH``) and restores the file. A bug is *caught* when at least one of its tests
 fails; the result (JSON) lists, per bug, the failing tests, the counts and the time.
-Numba's caches live beside the copied sources, so a planted kernel is recompiled.
+Numba's on-disk caches (``cache=True``) are removed before each run: numba invalidates a
+cached function when its own file changes, not when a function it inlines from another
+file does (continuum/kernels.py inlines continuum/models.py's exchange), so a bug planted
+in models.py and restored would live on in kernels.py's cache and in the next bug's run.
 """
 from __future__ import annotations
 
@@ -134,8 +137,16 @@ def _failures(junit):
     return failed, total
 
 
+def clear_numba_cache(copy):
+    """Remove numba's cache files (index .nbi, data .nbc) under ``copy``."""
+    for pattern in ("*.nbi", "*.nbc"):
+        for f in copy.rglob(pattern):
+            f.unlink()
+
+
 def run_tests(copy, tests, timeout):
     """Run ``tests`` in ``copy``; (return code, failing tests, number of tests, seconds)."""
+    clear_numba_cache(copy)
     junit = copy / "plant-bugs-junit.xml"
     junit.unlink(missing_ok=True)
     env = dict(os.environ, PYTHONPATH=str(copy), MPLBACKEND="Agg")
