@@ -122,13 +122,18 @@ def test_avalanche_small_chain(shared_run):
             assert c[key][e] is not None and np.isfinite(c[key][e]) and c[key][e] >= 0
     assert c["R_max"]["dem_d"] > 0.5 and c["R_max"]["model_d"] > 0.5
     assert c["R_max"]["straight_slope_d"] > 0
-    # the DEM's front runs uphill and its own fit resolves it: the slope's standard error is
-    # 0.20 of the value (measured 0.074 ± 0.015 m/s over 6 frames, seed 1); below half of
-    # it is a front measured at 2σ at least (the measure itself is being reworked: no value)
-    fs = c["front_speed"]["dem"]
-    assert fs["value"] > 0 and fs["frames"] >= 3
-    assert fs["uncertainty"] is not None and 0 < fs["uncertainty"] < 0.5 * fs["value"]
-    assert c["front_speed"]["model"]["value"] > 0
+    # the onset and stop fronts of both sides, at every threshold: the layer switches on
+    # and stops within the record (a stop line at mid-slope between the tilt and the last
+    # frame), on most columns of the region, and its stop front has a resolved slowness
+    fr = c["fronts"]
+    assert set(fr["dem"]) == set(fr["model"]) == {f"{t:g}" for t in ca.FRONT_R_THRESHOLDS_D}
+    t_last = c["times"]["t_last_tau"]
+    for side in ("dem", "model"):
+        e = fr[side][f"{ca.FRONT_R_THRESHOLD_D:g}"]
+        assert e["onset_columns"] >= 3 and e["stop_columns"] >= 3
+        assert 0 < e["stop_time_tau"] < t_last
+        assert e["stop_slowness_err"] < abs(e["stop_slowness"])
+    assert "not a measurement" in c["front_speed"]["note"]
     assert c["smoothing"]["window_tau"] > 0 and "front" in c["definitions"]
     # the DEM pile was tilted above the drum's θ_dyn
     assert c["theta0"]["value"] > c["theta_n"]["value"]
