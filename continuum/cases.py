@@ -175,7 +175,9 @@ def heap(params, model, n_cells, small_slope, *, L=None, Q=None, t_end=None, n_o
     """Heap fed at the top x = L (default 100·d) at the bulk flux Q (m²/s, default
     Γ·(5d)²/2), open foot h(0) = 0, at rest at the neutral angle at t = 0. Exact:
     :func:`continuum.analytic.heap_filling` (a front, a shock for Saint-Venant),
-    then the steady uniform layer."""
+    then the steady uniform layer. ``info["outflow_window"]`` = L/front speed (s) is
+    the shortest window of the steady-outflow criterion
+    (:func:`continuum.runner.solve_steady_outflow`, ``solve(..., steady=True)``)."""
     L = 100 * params.d if L is None else float(L)
     Q = 0.5 * params.Gamma * (5 * params.d) ** 2 if Q is None else float(Q)
     _check_positive(L=L, Q=Q)
@@ -183,8 +185,11 @@ def heap(params, model, n_cells, small_slope, *, L=None, Q=None, t_end=None, n_o
     grid = Grid(0.0, L, n_cells)
     x = grid.x
     exact = None
-    if m.kind == MU_I:  # no steady layer (see continuum.mu_i); the static waves' speed
-        R_in, speed = None, k["rate"]
+    if m.kind == MU_I:  # the uniform layer at the threshold (none for mu_s: continuum.mu_i)
+        from continuum import mu_i
+
+        layer = mu_i.uniform_layer(Q, m.vector(params), small_slope)
+        R_in, speed = (None if layer is None else layer[0]), k["rate"]
     else:
         R_in = analytic.heap_thickness(Q=Q, flux=k["flux"], a=k["a"])
         speed = k["a"] if k["flux"] == "linear" else 0.5 * k["a"] * R_in
@@ -198,7 +203,8 @@ def heap(params, model, n_cells, small_slope, *, L=None, Q=None, t_end=None, n_o
     return dict(grid=grid, boundary=Boundary("open", "inflow", 0.0, Q),
                 h0=_slope(k["theta_n"], small_slope) * x, R0=np.zeros_like(x), source=None,
                 t_end=t_end, n_out=n_out, exact=exact,
-                info=dict(L=L, Q=Q, R_steady=R_in, front_speed=speed),
+                info=dict(L=L, Q=Q, R_steady=R_in, front_speed=speed,
+                          outflow_window=L / speed),
                 description=f"heap fed at Q = {Q:.3g} m^2/s, open foot, L = {L:g} m")
 
 

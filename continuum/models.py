@@ -15,7 +15,7 @@ bcre            −v_d·R         γ·R·(θ − θ_n)                         e
 bcre_saturated  −v_d·R         v_up·(θ − θ_n)·f                      eqs. (4), (5)
 saint_venant    −Γ·R²/2        (g/Γ)·(θ − θ_dyn)·f                   eq. (13), Γ = Γ0·cos²θ_dyn
 bcre_modified   −Γ·R²/2        v_up·(θ − θ_n)·f                      sec. 4.1, v_d(R) = Γ·R
-mu_i            −k·R^(5/2)     (g/Γ_μ)·(tan θ − μ_s)·f               k(s_f): :mod:`continuum.mu_i`
+mu_i            −k·𝓡^(5/2)     (g/Γ_μ)·(tan θ − tan θ_stop)·f        k(s_f): :mod:`continuum.mu_i`
 ============== ============== ===================================== =========================
 
 with the crossover ``f = min(1, R/λ)`` to the linear law below the screening length
@@ -154,10 +154,17 @@ MU_I_MAX = 1.0
 
 
 def mu_i_vector(rheology, d, g, lam=0.0) -> np.ndarray:
-    """The μ(I) kernels' vector ``[mu_s, mu_2, I_0, phi_max, a, d, g, lambda, I_max]``
-    from a :class:`continuum.params.Rheology`, d (m), g (m/s²) and λ (m)."""
+    """The μ(I) kernels' vector ``[mu_s, mu_2, I_0, phi_max, a, d, g, lambda, I_max,
+    mu_stop, A, ell]`` from a :class:`continuum.params.Rheology`, d (m), g (m/s²) and λ (m):
+    the exchange's threshold tan θ_stop(R) = mu_stop + A/(R + ell) (A, ell in m; A = 0 but
+    for the threshold ``h_stop``, :mod:`continuum.mu_i`)."""
     r = rheology
-    return np.array([r.mu_s, r.mu_2, r.I_0, r.phi_max, r.a, d, g, lam, MU_I_MAX], dtype=float)
+    A = ell = 0.0
+    if r.threshold == "h_stop" and r.A_stop > 0.0:
+        A = r.A_stop * d
+        ell = A / (r.mu_2 - r.mu_stop)  # tan θ_stop(0) = μ_2
+    return np.array([r.mu_s, r.mu_2, r.I_0, r.phi_max, r.a, d, g, lam, MU_I_MAX, r.mu_stop, A,
+                     ell], dtype=float)
 
 
 @dataclass(frozen=True)
@@ -193,14 +200,15 @@ class Model:
         return p
 
     def theta_n(self, params) -> float:
-        if self.kind == MU_I:  # the static threshold tan θ = μ_s
-            return math.atan(params.rheology.mu_s)
+        if self.kind == MU_I:  # the static threshold of a thick layer (tan θ_1 or μ_s)
+            return math.atan(params.rheology.mu_stop)
         return float(self.vector(params)[P_THETA_N])
 
     def rate(self, params) -> float:
-        if self.kind == MU_I:  # g/Γ_μ = √(g d/(φ_max cos θ))/I_0 at tan θ = μ_s
+        if self.kind == MU_I:  # g/Γ_μ = √(g d/(φ_max cos θ))/I_0 at the threshold
             r = params.rheology
-            return math.sqrt(params.g * params.d * math.sqrt(1.0 + r.mu_s ** 2) / r.phi_max) / r.I_0
+            return math.sqrt(params.g * params.d * math.sqrt(1.0 + r.mu_stop ** 2)
+                             / r.phi_max) / r.I_0
         return float(self.vector(params)[P_RATE])
 
     def a(self, params) -> float:
@@ -224,7 +232,7 @@ MODELS = {
 #: μ(I) model of :mod:`continuum.mu_i` (its flux depends on the slope: its own kernels)
 ALL_MODELS = dict(MODELS, mu_i=Model(
     "mu_i", MU_I, False, "depth-averaged mu(I), q = -(2/5) I(theta) sqrt(phi g cos theta) "
-    "R^(5/2)/d, E = (g/Gamma_mu)(tan theta - mu_s)"))
+    "(R cos theta)^(5/2)/d, E = (g/Gamma_mu)(tan theta - tan theta_stop)"))
 
 
 def get_model(name) -> Model:

@@ -297,16 +297,28 @@ def get_parameters(calibration=None) -> Parameters:
 # --------------------------------------------------------------------------- the μ(I) law
 #: the fits of ``rheology.json`` the μ(I) model can read (``fits`` -> name)
 RHEOLOGY_FITS = ("mu_I", "mu_I_thick")
+#: the exchange thresholds of the μ(I) model (:mod:`continuum.mu_i`, "The threshold"):
+#: ``theta_1`` tan θ_1, the thick-layer stopping angle of the measured θ_stop(h) (default);
+#: ``h_stop`` tan θ_stop(R), Pouliquen's law of that limit at the layer's own thickness;
+#: ``mu_s`` the law's μ(I → 0)
+THRESHOLDS = ("theta_1", "h_stop", "mu_s")
+#: the fit of ``rheology.json`` the thresholds ``theta_1`` and ``h_stop`` read (θ_1, A)
+STOP_FIT = "h_stop_thick"
 #: the default ``rheology.json``: the one the suite measured (docs/rheology)
 DEFAULT_RHEOLOGY = Path(__file__).resolve().parents[1] / "docs" / "rheology" / "rheology.json"
 
 
 @dataclass(frozen=True)
 class Rheology:
-    """The grains' measured law, μ(I) = μ_s + (μ_2 − μ_s)/(1 + I_0/I), φ(I) = φ_max − a·I.
+    """The grains' measured law, μ(I) = μ_s + (μ_2 − μ_s)/(1 + I_0/I), φ(I) = φ_max − a·I,
+    and the threshold of the μ(I) model's exchange.
 
-    Dimensionless; 0 <= mu_s < mu_2, I_0 > 0, 0 < phi_max <= 1, a >= 0. ``source``
-    names the file and fit.
+    Dimensionless; 0 <= mu_s < mu_2, I_0 > 0, 0 < phi_max <= 1, a >= 0. ``theta_1`` (rad)
+    and ``A_stop`` (in grain diameters d) are the thick-layer limit of the measured
+    stopping angle, tan θ_stop(h) = tan θ_1 + A/h (``rheology.json``'s ``h_stop_thick``;
+    NaN when not measured). ``threshold`` (one of :data:`THRESHOLDS`) chooses the
+    exchange's threshold; ``theta_1`` and ``h_stop`` need θ_1 (and A), μ_s <= tan θ_1 < μ_2.
+    ``source`` names the file and fit.
     """
 
     mu_s: float
@@ -314,6 +326,9 @@ class Rheology:
     I_0: float
     phi_max: float
     a: float = 0.0
+    theta_1: float = float("nan")
+    A_stop: float = float("nan")
+    threshold: str = "theta_1"
     source: str = field(default="dict", compare=False)
 
     def __post_init__(self):
@@ -325,6 +340,31 @@ class Rheology:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
                     or not ok:
                 raise ContinuumError(f"{self.source}: {name} = {v!r}; allowed: {allowed}")
+        if self.threshold not in THRESHOLDS:
+            raise ContinuumError(f"{self.source}: unknown threshold {self.threshold!r}; choose "
+                                 f"one of {', '.join(THRESHOLDS)}")
+        if self.threshold == "mu_s":
+            return
+        needs = ("theta_1", "A_stop") if self.threshold == "h_stop" else ("theta_1",)
+        for name in needs:
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ContinuumError(f"{self.source}: threshold {self.threshold!r} needs "
+                                     f"{name} (fits.{STOP_FIT}), got {v!r}; or threshold='mu_s'")
+        if not self.mu_s <= math.tan(self.theta_1) < self.mu_2:
+            raise ContinuumError(f"{self.source}: tan theta_1 = {math.tan(self.theta_1):.4g}; "
+                                 f"allowed: mu_s <= tan theta_1 < mu_2")
+        if self.threshold == "h_stop" and not self.A_stop >= 0.0:
+            raise ContinuumError(f"{self.source}: A_stop = {self.A_stop!r}; allowed: >= 0")
+
+    @property
+    def mu_stop(self) -> float:
+        """The threshold of a thick layer (the bed's static friction): tan θ_1, or μ_s."""
+        return self.mu_s if self.threshold == "mu_s" else math.tan(self.theta_1)
+
+    def with_threshold(self, threshold) -> "Rheology":
+        """A copy with another exchange threshold (one of :data:`THRESHOLDS`)."""
+        return replace(self, threshold=threshold)
 
 
 def _entry(block, key, where):
@@ -338,15 +378,25 @@ def _entry(block, key, where):
     return float(v)
 
 
-def rheology_from_dict(data: dict, path="rheology", fit="mu_I") -> Rheology:
-    """The law from a parsed ``rheology.json`` (``fits`` -> ``fit`` (μ_s, μ_2, I_0) and
-    the matching ``phi_I`` fit (φ_max, a)) or from a flat dict with the keys mu_s, mu_2,
-    I_0, phi_max and optionally a (numbers or ``{"value": ...}`` entries)."""
+def _flat_number(data, key, path):
+    return _entry(data, key, path) if key in data else float("nan")
+
+
+def rheology_from_dict(data: dict, path="rheology", fit="mu_I", threshold=None) -> Rheology:
+    """The law from a parsed ``rheology.json`` (``fits`` -> ``fit`` (μ_s, μ_2, I_0), the
+    matching ``phi_I`` fit (φ_max, a) and :data:`STOP_FIT` (θ_1 in rad, A in d), which the
+    thresholds ``theta_1`` and ``h_stop`` need) or from a flat dict with the keys mu_s, mu_2,
+    I_0, phi_max and optionally a, theta_1_deg, A_stop (numbers or ``{"value": ...}``
+    entries) and threshold. ``threshold`` (:data:`THRESHOLDS`): default the dict's, else
+    ``theta_1``."""
     if not isinstance(data, dict):
         raise ContinuumError(f"{path}: expected a JSON object at the top level")
     if "fits" not in data:
         vals = {k: _entry(data, k, path) for k in ("mu_s", "mu_2", "I_0", "phi_max")}
         vals["a"] = _entry(data, "a", path) if "a" in data else 0.0
+        vals["theta_1"] = math.radians(_flat_number(data, "theta_1_deg", path))
+        vals["A_stop"] = _flat_number(data, "A_stop", path)
+        vals["threshold"] = threshold or data.get("threshold", "theta_1")
         return Rheology(source=str(path), **vals)
     if fit not in RHEOLOGY_FITS:
         raise ContinuumError(f"unknown rheology fit {fit!r}; choose one of "
@@ -358,12 +408,19 @@ def rheology_from_dict(data: dict, path="rheology", fit="mu_I") -> Rheology:
     where = f"{path}: fits.{fit}"
     mu = {k: _entry(fits.get(fit), k, where) for k in ("mu_s", "mu_2", "I_0")}
     phi = {k: _entry(fits.get(phi_fit), k, f"{path}: fits.{phi_fit}") for k in ("phi_max", "a")}
-    return Rheology(source=f"{path} ({fit})", **mu, **phi)
+    threshold = threshold or "theta_1"
+    stop = {}
+    if threshold != "mu_s":
+        block, where = fits.get(STOP_FIT), f"{path}: fits.{STOP_FIT}"
+        stop = dict(theta_1=_entry(block, "theta_1", where), A_stop=_entry(block, "A", where))
+    return Rheology(source=f"{path} ({fit}, threshold {threshold})", threshold=threshold,
+                    **mu, **phi, **stop)
 
 
-def load_rheology(path=None, fit="mu_I") -> Rheology:
+def load_rheology(path=None, fit="mu_I", threshold=None) -> Rheology:
     """Read ``rheology.json`` (default :data:`DEFAULT_RHEOLOGY`); ContinuumError if
-    missing or bad."""
+    missing or bad. ``threshold``: the exchange threshold (:data:`THRESHOLDS`, default
+    ``theta_1``)."""
     path = Path(DEFAULT_RHEOLOGY if path is None else path)
     if not path.is_file():
         raise ContinuumError(f"{path}: no such rheology file (written by avalanche rheology)")
@@ -371,13 +428,14 @@ def load_rheology(path=None, fit="mu_I") -> Rheology:
         data = json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ContinuumError(f"{path}: not valid JSON ({getattr(exc, 'msg', exc)})") from None
-    return rheology_from_dict(data, path, fit)
+    return rheology_from_dict(data, path, fit, threshold)
 
 
-def get_rheology(rheology=None, fit="mu_I") -> Rheology:
-    """The law from a Rheology, a parsed dict, a path, or None (the default file)."""
+def get_rheology(rheology=None, fit="mu_I", threshold=None) -> Rheology:
+    """The law from a Rheology, a parsed dict, a path, or None (the default file);
+    ``threshold`` replaces a Rheology's own when given."""
     if isinstance(rheology, Rheology):
-        return rheology
+        return rheology if threshold is None else rheology.with_threshold(threshold)
     if isinstance(rheology, dict):
-        return rheology_from_dict(rheology, fit=fit)
-    return load_rheology(rheology, fit)
+        return rheology_from_dict(rheology, fit=fit, threshold=threshold)
+    return load_rheology(rheology, fit, threshold)

@@ -198,8 +198,36 @@ def steady_residual(h, R):
         return float(dist.max() / scale)
 
 
-def solve_steady(case: Case, *, tol=STEADY_TOL, window=None, max_windows=STEADY_MAX_WINDOWS,
+def solve_steady(case: Case, *, tol=None, window=None, max_windows=None, t_max=None,
                  scheme=DEFAULT_SCHEME, cfl=None, progress=False) -> Result:
+    """Run ``case`` to its measured steady state; the steady state is ``[-1]``.
+
+    The drum (:func:`solve_steady_profile`: the profile stops moving; tolerance
+    :data:`STEADY_TOL`, an error when not reached) or the open heap
+    (:func:`solve_steady_outflow`: the outflow at the foot equals the inflow and the
+    layer stops moving; tolerance :data:`OUTFLOW_TOL`; not reached within the budget is
+    a result with ``info["steady"]["reached"]`` False). Either way ``info["steady"]``
+    carries ``reached``, ``criterion`` (text), ``figure`` (the value the criterion
+    measured over the last window), ``tolerance`` and ``t`` (s, the time reached, None
+    when not). ``t_max`` (s): the heap's budget of simulated time besides ``max_windows``.
+    """
+    if "outflow_window" in case.info:
+        return solve_steady_outflow(case, tol=OUTFLOW_TOL if tol is None else tol,
+                                    window=window, t_max=t_max, scheme=scheme, cfl=cfl,
+                                    progress=progress,
+                                    max_windows=OUTFLOW_MAX_WINDOWS if max_windows is None
+                                    else max_windows)
+    if t_max is not None:
+        raise ContinuumError(f"case {case.name!r}: t_max is the heap's budget; the drum's is "
+                             "max_windows")
+    return solve_steady_profile(case, tol=STEADY_TOL if tol is None else tol, window=window,
+                                max_windows=STEADY_MAX_WINDOWS if max_windows is None
+                                else max_windows, scheme=scheme, cfl=cfl, progress=progress)
+
+
+def solve_steady_profile(case: Case, *, tol=STEADY_TOL, window=None,
+                         max_windows=STEADY_MAX_WINDOWS, scheme=DEFAULT_SCHEME, cfl=None,
+                         progress=False) -> Result:
     """Run a steady case (the drum) until its profile stops moving; the steady state is ``[-1]``.
 
     The run goes window by window (``window`` in s, default the case's
@@ -208,7 +236,9 @@ def solve_steady(case: Case, *, tol=STEADY_TOL, window=None, max_windows=STEADY_
     window whose :func:`steady_residual` is below ``tol``: every snapshot of that
     window lies within ``tol`` (relative L1) of the final profile. The Result holds
     the state at t = 0 and at the end of each window; ``info["steady"]`` the
-    criterion, the residual of each window and the time it was reached.
+    criterion, the residual of each window and the time it was reached (the keys of
+    :func:`solve_steady`, ``figure`` the last residual, and ``tol``, ``residual``,
+    ``residuals``, ``window``, ``definition``).
     ContinuumError when it is not reached within ``max_windows`` windows, or when
     nothing rolls (a model that cannot start a flow from the initial state).
     """
@@ -270,7 +300,9 @@ def solve_steady(case: Case, *, tol=STEADY_TOL, window=None, max_windows=STEADY_
     info = dict(case.info, steady=dict(
         reached=True, t=float(t[-1]), tol=float(tol), window=float(window),
         residual=float(residuals[-1]), residuals=[float(r) for r in residuals],
-        snapshots_per_window=STEADY_SNAPSHOTS, definition=STEADY_DEFINITION, unit="s"))
+        snapshots_per_window=STEADY_SNAPSHOTS, definition=STEADY_DEFINITION, unit="s",
+        criterion=f"{STEADY_DEFINITION} < tolerance", figure=float(residuals[-1]),
+        tolerance=float(tol)))
     return Result(case=case.name, model=case.model, scheme=solver.scheme.name, cfl=solver.cfl,
                   small_slope=case.small_slope, params=case.params, t=t, x=case.grid.x, h=h,
                   R=R, theta=theta, h_exact=h_ex, R_exact=R_ex, steps=state.steps,
@@ -278,9 +310,113 @@ def solve_steady(case: Case, *, tol=STEADY_TOL, window=None, max_windows=STEADY_
                   info=info, description=case.description + ", run to its steady state")
 
 
+#: |outflow/inflow − 1| and the layer's movement allowed over the last window of a heap
+OUTFLOW_TOL = 0.01
+#: windows a heap may take before it is returned as not steady
+OUTFLOW_MAX_WINDOWS = 40
+
+OUTFLOW_DEFINITION = ("over the last window W: |outflow at the foot / inflow Q·W − 1| and "
+                      "max over the snapshots of (||R_k - R_end||_1 + ||h_k - h_end||_1) / "
+                      "||R_end||_1; figure = the larger of the two")
+
+
+def _heap_window(case, state, window):
+    """A heap's window (s): ``window``, else the longer of the case's crossing time
+    ``info["outflow_window"]`` and the layer's residence time ΣR·dx/Q (the time its
+    content takes to be renewed)."""
+    if window is not None:
+        return float(window)
+    return max(float(case.info["outflow_window"]),
+               float(np.sum(state.R) * state.grid.dx) / float(case.info["Q"]))
+
+
+def solve_steady_outflow(case: Case, *, tol=OUTFLOW_TOL, window=None,
+                         max_windows=OUTFLOW_MAX_WINDOWS, t_max=None, scheme=DEFAULT_SCHEME,
+                         cfl=None, progress=False) -> Result:
+    """Run an open heap fed at Q until what leaves at its foot is what enters at its top.
+
+    Window by window (``window`` in s, default :func:`_heap_window`, re-evaluated at the
+    start of each window) with :data:`STEADY_SNAPSHOTS` snapshots each; steady at the
+    end of the first window whose outflow through the open foot (the time integral of
+    the foot's flux over the window) is Q·W within ``tol`` relative, and whose
+    :func:`steady_residual` (the layer and the bed stop moving) is below ``tol``
+    (:data:`OUTFLOW_DEFINITION`). The budget is ``max_windows`` windows and ``t_max``
+    (s, simulated; None: no limit but the windows): not steady within it is not an
+    error, the Result is the last state with ``info["steady"]["reached"]`` False,
+    ``t`` None and ``figure`` the last window's. ``info["steady"]`` also holds
+    ``imbalance`` and ``residual`` (the last window's), their lists per window, the
+    windows' ends ``t_windows`` and ``t_end`` (s, where the run stopped). The Result
+    holds the state at t = 0 and at the end of each window.
+    """
+    if not (isinstance(tol, (int, float)) and math.isfinite(tol) and 0 < tol < 1):
+        raise ContinuumError(f"the steady tolerance must be in (0, 1), got {tol!r}")
+    if window is not None and not (isinstance(window, (int, float)) and math.isfinite(window)
+                                   and window > 0):
+        raise ContinuumError(f"the window must be a positive number of s, got {window!r}")
+    if isinstance(max_windows, bool) or not isinstance(max_windows, int) or max_windows < 1:
+        raise ContinuumError(f"max_windows must be an integer >= 1, got {max_windows!r}")
+    if t_max is not None and not (isinstance(t_max, (int, float)) and t_max > 0):
+        raise ContinuumError(f"t_max must be a positive number of s or None, got {t_max!r}")
+    Q = float(case.info["Q"])
+    cases_check_memory(case.grid.n, 2 * STEADY_SNAPSHOTS + 5 * (max_windows + 1))
+    check_can_flow(case)
+    solver = Solver(case.model, case.params, case.boundary, scheme=scheme, cfl=cfl,
+                    small_slope=case.small_slope, source=case.source)
+    state = case.initial.copy()
+    n = case.grid.n
+    hs, Rs, ths, ts = [state.h], [state.R], [solver.theta(state)], [0.0]
+    imbalances, residuals = [], []
+    bar = _progress(t_max or max_windows * _heap_window(case, state, window),
+                    progress, f"{case.name} ({case.model}) to steady")
+    start = _time.perf_counter()
+    reached = False
+    try:
+        for _ in range(max_windows):
+            w = _heap_window(case, state, window)
+            if t_max is not None:
+                w = min(w, t_max - state.t)
+            t0, foot0 = state.t, state.flux_foot
+            snap_h, snap_R = np.empty((STEADY_SNAPSHOTS, n)), np.empty((STEADY_SNAPSHOTS, n))
+            for k in range(STEADY_SNAPSHOTS):
+                state = solver.advance(state, t0 + w * (k + 1) / STEADY_SNAPSHOTS)
+                snap_h[k], snap_R[k] = state.h, state.R
+            if bar:
+                bar.update(w)
+            imbalances.append(abs(-(state.flux_foot - foot0) / (Q * (state.t - t0)) - 1.0))
+            residuals.append(steady_residual(snap_h, snap_R))
+            hs.append(state.h)
+            Rs.append(state.R)
+            ths.append(solver.theta(state))
+            ts.append(state.t)
+            if imbalances[-1] < tol and residuals[-1] < tol:
+                reached = True
+                break
+            if t_max is not None and state.t >= t_max * (1 - 1e-12):
+                break
+    finally:
+        if bar:
+            bar.close()
+    wall = _time.perf_counter() - start
+    figure = max(imbalances[-1], residuals[-1])
+    info = dict(case.info, steady=dict(
+        reached=reached, criterion=OUTFLOW_DEFINITION + " < tolerance",
+        figure=float(figure), tolerance=float(tol), t=float(state.t) if reached else None,
+        t_end=float(state.t), imbalance=float(imbalances[-1]), residual=float(residuals[-1]),
+        imbalances=[float(v) for v in imbalances], residuals=[float(v) for v in residuals],
+        t_windows=[float(v) for v in ts[1:]], snapshots_per_window=STEADY_SNAPSHOTS,
+        max_windows=max_windows, t_max=None if t_max is None else float(t_max), unit="s"))
+    suffix = ", run to its steady outflow" if reached else ", stopped before its steady outflow"
+    return Result(case=case.name, model=case.model, scheme=solver.scheme.name, cfl=solver.cfl,
+                  small_slope=case.small_slope, params=case.params, t=np.array(ts),
+                  x=case.grid.x, h=np.array(hs), R=np.array(Rs), theta=np.array(ths),
+                  h_exact=None, R_exact=None, steps=state.steps, wall_time=wall,
+                  mass_error=solver.mass_budget(case.initial, state), info=info,
+                  description=case.description + suffix)
+
+
 def solve(case, calibration=None, *, model=None, scheme=DEFAULT_SCHEME, n_cells=None, cfl=None,
           small_slope=False, t_end=None, n_out=6, progress=False, steady=None,
-          steady_tol=STEADY_TOL, **geometry) -> Result:
+          steady_tol=None, **geometry) -> Result:
     """Build the case ``case`` (a name of :data:`continuum.cases.CASES`) and run it.
 
     calibration: path of calibration.json, a dict, Parameters or None (defaults);
@@ -288,8 +424,11 @@ def solve(case, calibration=None, *, model=None, scheme=DEFAULT_SCHEME, n_cells=
     name of :data:`continuum.solver.SCHEMES`; n_cells; cfl in (0, 1] and not above
     the scheme's limit; small_slope: θ = ∂h/∂x; t_end (s) and n_out output times.
     steady: run to the measured steady state (:func:`solve_steady`, tolerance
-    ``steady_tol``) instead of to t_end; default: for a steady case (the drum) when
-    no t_end is given. Returns a :class:`Result`.
+    ``steady_tol``, default the case's: :data:`STEADY_TOL` for the drum,
+    :data:`OUTFLOW_TOL` for the heap) instead of to t_end; default: for the drum when
+    no t_end is given (the heap only when asked, ``steady=True``; a dict instead of True
+    passes ``max_windows``, ``t_max`` and ``window`` to :func:`solve_steady`). Returns a
+    :class:`Result`.
     """
     built = case if isinstance(case, Case) else build_case(
         case, calibration, model=model, n_cells=n_cells, small_slope=small_slope, t_end=t_end,
@@ -303,7 +442,8 @@ def _solve_built(built, steady, steady_tol, t_end, **solve_kw):
     if steady is None:
         steady = "steady_window" in built.info and t_end is None
     if steady:
-        return solve_steady(built, tol=steady_tol, **solve_kw)
+        budget = steady if isinstance(steady, dict) else {}
+        return solve_steady(built, tol=steady_tol, **budget, **solve_kw)
     return solve_case(built, **solve_kw)
 
 
@@ -317,7 +457,7 @@ def run_case(case, out_dir, calibration=None, *, force=False, **kwargs) -> Resul
     out_dir = Path(out_dir)
     targets = [out_dir / SOLUTION, out_dir / FIGURE]
     solve_kw = {k: kwargs.pop(k) for k in ("scheme", "cfl", "progress") if k in kwargs}
-    steady, steady_tol = kwargs.pop("steady", None), kwargs.pop("steady_tol", STEADY_TOL)
+    steady, steady_tol = kwargs.pop("steady", None), kwargs.pop("steady_tol", None)
     built = case if isinstance(case, Case) else build_case(case, calibration, **kwargs)
     from continuum.solver import check_cfl, get_scheme
     scheme = get_scheme(solve_kw.get("scheme", DEFAULT_SCHEME))
