@@ -3,9 +3,12 @@ observed order, the exact homogeneous layer, mass to round-off, the CFL limit, t
 grains' law read from rheology.json, and the physics of the threshold μ_s.
 
 The law used here is a test law of the usual shape for glass beads (μ_s = 0.38,
-μ_2 = 0.64, I_0 = 0.28, φ = 0.82 − 0.25 I); the tests re-derive q and E from it in
-numpy, independently of the kernels.
+μ_2 = 0.64, I_0 = 0.28, φ = 0.82 − 0.25 I) with a stopping angle θ_stop(h) of thick-layer
+limit θ_1 = 22° (tan θ_1 = 0.404) and A = 2 d; the tests re-derive q and E from it in
+numpy, independently of the kernels. The exchange's threshold is the default one,
+tan θ_1, unless a test says otherwise.
 """
+import itertools
 import json
 import math
 
@@ -17,8 +20,10 @@ from continuum import Boundary, ContinuumError, Grid, Solver, State, kernels, mu
 from continuum.params import Parameters, Rheology, get_rheology, load_rheology
 from runs.cli import main
 
-LAW = dict(mu_s=0.38, mu_2=0.64, I_0=0.28, phi_max=0.82, a=0.25)
-RH = Rheology(**LAW)
+LAW = dict(mu_s=0.38, mu_2=0.64, I_0=0.28, phi_max=0.82, a=0.25, theta_1_deg=22.0, A_stop=2.0)
+RH = Rheology(**{k: v for k, v in LAW.items() if k != "theta_1_deg"},
+              theta_1=math.radians(LAW["theta_1_deg"]))
+MU_STOP = math.tan(RH.theta_1)
 P = Parameters(rheology=RH)
 D, G = P.d, P.g
 L = 50 * D
@@ -30,16 +35,28 @@ def inertial(s):
     return np.where(s > RH.mu_s, RH.I_0 * (s - RH.mu_s) / (RH.mu_2 - s), 0.0)
 
 
-def bagnold_flux(R, s, small):
-    """|q| = (2/5) I √(φ g cos θ) R^(5/2)/d (GDR MiDi's inclined-plane profile)."""
+def bagnold_flux(R, s, small, sb=None):
+    """|q| = (2/5) I(s_f) √(φ g cos θ) 𝓡^(5/2)/d, 𝓡 = R cos θ, θ the bed's (sb, default
+    the free surface's s): GDR MiDi's inclined-plane profile in the layer-normal thickness."""
     I = inertial(s)
-    c = 1.0 if small else 1.0 / np.sqrt(1.0 + s * s)
-    return 0.4 * I * np.sqrt((RH.phi_max - RH.a * I) * G * c) * R ** 2.5 / D
+    sb = s if sb is None else sb
+    c = 1.0 if small else 1.0 / np.sqrt(1.0 + sb * sb)
+    return 0.4 * I * np.sqrt((RH.phi_max - RH.a * I) * G * c) * (R * c) ** 2.5 / D
 
 
-def exchange(s, small):
+def stop_slope(R, threshold="theta_1"):
+    """tan θ_stop: tan θ_1, μ_s, or Pouliquen's tan θ_1 + (μ_2 − tan θ_1)/(1 + R/ℓ)."""
+    if threshold == "mu_s":
+        return RH.mu_s
+    if threshold == "theta_1":
+        return MU_STOP
+    ell = RH.A_stop * D / (RH.mu_2 - MU_STOP)
+    return MU_STOP + (RH.mu_2 - MU_STOP) / (1 + np.asarray(R) / ell)
+
+
+def exchange(s, small, R=0.0, threshold="theta_1"):
     c = 1.0 if small else 1.0 / np.sqrt(1.0 + s * s)
-    return np.sqrt(G * D / (RH.phi_max * c)) / RH.I_0 * (s - RH.mu_s)
+    return np.sqrt(G * D / (RH.phi_max * c)) / RH.I_0 * (s - stop_slope(R, threshold))
 
 
 def observed_order(errors, grids):
@@ -63,41 +80,60 @@ def _R(x):
     return R0 * (1 + B_R * np.cos(KW * x))
 
 
-def _rolling_source(x, small):
+def _rolling_source(x, small, threshold):
     def q(xx):
-        sf = S0 + A_H * KW * np.cos(KW * xx) - R0 * B_R * KW * np.sin(KW * xx)
-        return -bagnold_flux(_R(xx), sf, small)
+        sb = S0 + A_H * KW * np.cos(KW * xx)
+        sf = sb - R0 * B_R * KW * np.sin(KW * xx)
+        return -bagnold_flux(_R(xx), sf, small, sb)
 
     e = 1e-6 * L
-    return (q(x + e) - q(x - e)) / (2 * e) - exchange(S0 + A_H * KW * np.cos(KW * x), small)
+    return (q(x + e) - q(x - e)) / (2 * e) - exchange(S0 + A_H * KW * np.cos(KW * x), small,
+                                                      _R(x), threshold)
 
 
-def manufactured_error(scheme, n, small, T=0.02):
+def manufactured_error(scheme, n, small, T=0.02, threshold="theta_1"):
     sc = continuum.SCHEMES[scheme]
     grid = Grid(0.0, L, n)
     x, dx = grid.x, grid.dx
     h0, R_star = _h(x), _R(x)
     codes = Boundary("periodic", "periodic", h_period=S0 * L).codes()
-    p = mu_i.vector(RH, D, G)
+    p = mu_i.vector(RH.with_threshold(threshold), D, G)
     slope = kernels.angles(h0, R_star, dx, sc.limiter, True, *codes)
     S = np.array([mu_i.exchange(R_star[i], slope[i], small, p) for i in range(n)])
     h, R, t, steps, _, _, status = mu_i.advance(
-        h0, R_star, S, _rolling_source(x, small), dx, 0.0, T, 0.9 * sc.cfl_max, 10**7, p,
+        h0, R_star, S, _rolling_source(x, small, threshold), dx, 0.0, T, 0.9 * sc.cfl_max,
+        10**7, p,
         sc.order, sc.limiter, small, *codes)
     assert status == kernels.OK and t == T
-    assert np.max(np.abs(h - h0)) < 1e-15  # the bed is held exactly
-    return float(np.sum(np.abs(R - R_star)) * dx)
+    if threshold != "h_stop":  # E does not depend on R: the bed is held exactly
+        assert np.max(np.abs(h - h0)) < 1e-15
+    # with h_stop E follows R's own error, and so does the bed: both are measured
+    return float((np.sum(np.abs(R - R_star)) + np.sum(np.abs(h - h0))) * dx)
 
 
 @pytest.mark.parametrize("small", [True, False], ids=["small-slope", "exact-angle"])
 @pytest.mark.parametrize("scheme,min_order", [("upwind", 0.95), ("muscl-minmod", 1.9),
                                               ("muscl-vanleer", 1.9)])
 def test_manufactured_solution_order(scheme, min_order, small):
-    """Both slopes vary (bed 24-27°, free surface 22-28°, all above μ_s = 20.8°), so the
-    flux's dependence on the slope and its diffusive part are exercised. Measured on
-    25-200 cells: orders 1.02 (upwind), 2.01 (minmod), 1.94 (van Leer), both forms."""
+    """Both slopes vary (bed 24-27°, free surface 22-28°, all above μ_s = 20.8° and
+    θ_1 = 22°), so the flux's dependence on both slopes and its diffusive part are
+    exercised. Measured on 25-200 cells: orders 1.02 (upwind), 2.01 (minmod), 1.94 (van
+    Leer), both forms (flux in R cos θ of the bed, threshold tan θ_1)."""
     grids = (25, 50, 100, 200)
     e = np.array([manufactured_error(scheme, n, small) for n in grids])
+    assert np.all(np.diff(e) < 0), e
+    order = observed_order(e, grids)
+    assert order >= min_order, f"observed order {order:.3f} < {min_order} ({e})"
+
+
+@pytest.mark.parametrize("threshold", ["h_stop", "mu_s"])
+@pytest.mark.parametrize("scheme,min_order", [("upwind", 0.95), ("muscl-minmod", 1.9)])
+def test_manufactured_solution_order_other_thresholds(scheme, min_order, threshold):
+    """The same with the threshold of the layer's own thickness (tan θ_stop(R) varies
+    with R along the slope; the bed then moves with R's error, and the error counts
+    both) and with μ_s."""
+    grids = (25, 50, 100, 200)
+    e = np.array([manufactured_error(scheme, n, False, threshold=threshold) for n in grids])
     assert np.all(np.diff(e) < 0), e
     order = observed_order(e, grids)
     assert order >= min_order, f"observed order {order:.3f} < {min_order} ({e})"
@@ -111,7 +147,7 @@ def test_homogeneous_layer_is_exact(scheme, small):
     r = continuum.solve("homogeneous", model="mu_i", rheology=LAW, scheme=scheme, n_cells=20,
                         small_slope=small)
     s = np.tan(continuum.get_model("mu_i").theta_n(r.params) + r.info["dtheta"])
-    s = s if not small else math.atan(RH.mu_s) + r.info["dtheta"]
+    s = s if not small else RH.theta_1 + r.info["dtheta"]
     np.testing.assert_allclose(r.R[:, 0], r.info["R0"] + exchange(s, small) * r.t, rtol=1e-13)
     assert np.max(np.abs(r.R - r.R_exact)) < 1e-15
     assert np.max(np.abs(r.h - r.h_exact)) < 1e-15
@@ -133,7 +169,7 @@ def test_steady_flux_is_the_bagnold_flux_of_the_law():
 
 def test_below_mu_s_a_layer_stops_and_deposits():
     """On a bed gentler than μ_s the layer does not move (q = 0) and deposits at
-    (g/Γ_μ)(μ_s − tan θ): gone at t = R0/(that rate); above μ_s a bare bed erodes."""
+    (g/Γ_μ)(tan θ_1 − tan θ): gone at t = R0/(that rate); above θ_1 a bare bed erodes."""
     s = 0.30
     grid = Grid(0.0, L, 20)
     # upwind: forward Euler stops the layer exactly (SSP-RK2 halves the last remainder)
@@ -147,7 +183,7 @@ def test_below_mu_s_a_layer_stops_and_deposits():
     end = solver.advance(st0, 1.01 * t_stop)
     assert np.all(end.R == 0.0)
     np.testing.assert_allclose(end.h, st0.h + R0, rtol=0, atol=1e-16)
-    # a bare bed: still below μ_s, eroding above it
+    # a bare bed: still below θ_1, eroding above it (0.42 > tan θ_1 = 0.404)
     bare = State(grid, s * grid.x, np.zeros(20))
     assert np.all(solver.advance(bare, 0.1).R == 0.0)
     steep = State(grid, 0.42 * grid.x, np.zeros(20))
@@ -213,18 +249,20 @@ def test_cases_build_and_run(case):
 
 def test_drum_reaches_a_steady_bent_bed():
     """The drum (walls, feed S = ω x) settles where ∂h/∂t = 0, E(θ) = ω x: the bed
-    steeper than μ_s uphill (erosion), gentler downhill (deposition), with the layer
-    still flowing there (its free surface steeper than μ_s)."""
-    c = continuum.build_case("drum", model="mu_i", rheology=LAW, n_cells=40, t_end=3.0,
-                             n_out=4)
+    steeper than its threshold tan θ_1 uphill (erosion), gentler downhill (deposition),
+    with the layer still flowing there (its free surface steeper than μ_s). (Run to 5 s:
+    with the flux in R cos θ and the threshold θ_1 it settles later than with μ_s; from
+    2 to 3 s it still moved by 1.3e-4 of R_max.)"""
+    c = continuum.build_case("drum", model="mu_i", rheology=LAW, n_cells=40, t_end=5.0,
+                             n_out=6)
     r = continuum.solve_case(c)
-    assert np.max(np.abs(r.R[-1] - r.R[-2])) < 1e-4 * r.R[-1].max()  # t = 2 s to 3 s
+    assert np.max(np.abs(r.R[-1] - r.R[-2])) < 1e-4 * r.R[-1].max()  # t = 4 s to 5 s
     x, s = r.x, np.tan(r.theta[-1])
     omega, half = r.info["omega"], r.info["L"]
     inner = np.abs(x) < 0.8 * half
     assert np.max(np.abs(exchange(s, False) - omega * x)[inner]) < 0.02 * omega * half
-    assert np.all(s[inner & (x > 0.1 * half)] > RH.mu_s)
-    assert np.all(s[inner & (x < -0.1 * half)] < RH.mu_s)
+    assert np.all(s[inner & (x > 0.1 * half)] > MU_STOP)
+    assert np.all(s[inner & (x < -0.1 * half)] < MU_STOP)
     assert np.all(r.R[-1][inner] > 0)
 
 
@@ -264,6 +302,43 @@ def test_rheology_from_the_file_and_its_errors(tmp_path):
         Solver("mu_i", Parameters(), Boundary("wall", "wall"))
 
 
+def test_threshold_from_the_file_and_its_errors(tmp_path):
+    """The default threshold is tan θ_1 of fits.h_stop_thick; the others are chosen by
+    name; a law without θ_1 needs threshold 'mu_s'; θ_1 must lie in [μ_s, μ_2)."""
+    fits = json.loads(continuum.params.DEFAULT_RHEOLOGY.read_text())["fits"]
+    doc = load_rheology(fit="mu_I_thick")
+    assert doc.threshold == "theta_1" and doc.theta_1 == fits["h_stop_thick"]["theta_1"]["value"]
+    assert doc.A_stop == fits["h_stop_thick"]["A"]["value"]
+    assert doc.mu_stop == math.tan(doc.theta_1)
+    model = continuum.get_model("mu_i")
+    assert model.theta_n(Parameters(rheology=doc)) == pytest.approx(doc.theta_1, rel=1e-15)
+    mus = load_rheology(fit="mu_I_thick", threshold="mu_s")
+    assert mus.mu_stop == mus.mu_s and model.theta_n(Parameters(rheology=mus)) == math.atan(
+        mus.mu_s)
+    p = mu_i.vector(doc.with_threshold("h_stop"), D, G)
+    assert mu_i.threshold(0.0, p) == pytest.approx(doc.mu_2, rel=1e-14)  # thin limit μ_2
+    # thick limit: tan θ_1 + A d/R
+    R = 1e4 * D
+    assert mu_i.threshold(R, p) - doc.mu_stop == pytest.approx(doc.A_stop * D / R, rel=1e-3)
+    no_stop = {k: v for k, v in LAW.items() if k not in ("theta_1_deg", "A_stop")}
+    with pytest.raises(ContinuumError, match="threshold 'theta_1' needs theta_1"):
+        get_rheology(no_stop)
+    assert get_rheology(no_stop, threshold="mu_s").mu_stop == LAW["mu_s"]
+    with pytest.raises(ContinuumError, match="threshold 'h_stop' needs A_stop"):
+        get_rheology(dict(no_stop, theta_1_deg=22.0), threshold="h_stop")
+    with pytest.raises(ContinuumError, match="unknown threshold 'base'"):
+        get_rheology(LAW, threshold="base")
+    with pytest.raises(ContinuumError, match="allowed: mu_s <= tan theta_1 < mu_2"):
+        get_rheology(dict(LAW, theta_1_deg=10.0))
+    data = json.loads(continuum.params.DEFAULT_RHEOLOGY.read_text())
+    del data["fits"]["h_stop_thick"]
+    f = tmp_path / "rheology.json"
+    f.write_text(json.dumps(data))
+    with pytest.raises(ContinuumError, match="fits.h_stop_thick: missing key 'theta_1'"):
+        load_rheology(f, fit="mu_I_thick")
+    assert load_rheology(f, fit="mu_I_thick", threshold="mu_s").threshold == "mu_s"
+
+
 def test_cli(tmp_path, capsys):
     law = tmp_path / "law.json"
     law.write_text(json.dumps(LAW))
@@ -284,7 +359,7 @@ def test_cli(tmp_path, capsys):
 
 
 # ----------------------------------------------------------------- naive reference code
-def naive_mu_i_euler(h, R, S, dx, dt, lam, limiter, small, bc):
+def naive_mu_i_euler(h, R, S, dx, dt, lam, limiter, small, bc, threshold="theta_1"):
     """One forward-Euler stage of the μ(I) model, one Python loop per face and cell, the
     boundaries spelled out; written from the module docstring, not from the kernels."""
     n = len(h)
@@ -311,16 +386,18 @@ def naive_mu_i_euler(h, R, S, dx, dt, lam, limiter, small, bc):
             return R[i % n]
         return R[0] if i < 0 else R[n - 1]
 
-    def k_of(s):
-        I = mu_i.I_MAX if s >= RH.mu_2 else min(float(inertial(s)), mu_i.I_MAX)
-        c = 1.0 if small else 1.0 / math.sqrt(1 + s * s)
-        return 0.4 * I * math.sqrt(max(RH.phi_max - RH.a * I, 0.0) * G * c) / D
+    def k_of(sf, sb):
+        I = mu_i.I_MAX if sf >= RH.mu_2 else min(float(inertial(sf)), mu_i.I_MAX)
+        c = 1.0 if small else 1.0 / math.sqrt(1 + sb * sb)
+        return 0.4 * I * math.sqrt(max(RH.phi_max - RH.a * I, 0.0) * G * c) * c ** 2.5 / D
 
     F = []
     for j in range(n + 1):  # face between cells j-1 and j: the uphill cell j
         RR = Rval(j) - 0.5 * lim(Rval(j) - Rval(j - 1), Rval(j + 1) - Rval(j))
-        sf = (hval(j) + Rval(j) - hval(j - 1) - Rval(j - 1)) / dx
-        F.append(-k_of(sf) * max(RR, 0.0) ** 2.5)
+        js = 1 if (j == 0 and left == "open") else j  # the open foot: face 1's slopes
+        sb = (hval(js) - hval(js - 1)) / dx
+        sf = (hval(js) + Rval(js) - hval(js - 1) - Rval(js - 1)) / dx
+        F.append(-k_of(sf, sb) * max(RR, 0.0) ** 2.5)
     if left == "wall":
         F[0] = 0.0
     if right == "wall":
@@ -332,7 +409,7 @@ def naive_mu_i_euler(h, R, S, dx, dt, lam, limiter, small, bc):
         up = hval(i) + 0.5 * lim(hval(i) - hval(i - 1), hval(i + 1) - hval(i))
         down = hval(i - 1) + 0.5 * lim(hval(i - 1) - hval(i - 2), hval(i) - hval(i - 1))
         s = (up - down) / dx
-        e = float(exchange(s, small))
+        e = float(exchange(s, small, R[i], threshold))
         if e < 0 and lam > 0 and R[i] < lam:
             e *= R[i] / lam
         rs = R[i] - dt / dx * (F[i + 1] - F[i])
@@ -349,35 +426,34 @@ NAIVE_BCS = [("open", 0.0, "inflow", 1e-4, 0.0), ("wall", 0.0, "wall", 0.0, 0.0)
 
 def compare_naive(tol=1e-13):
     """Max relative difference of one kernel step against the naive code, over every
-    scheme, boundary kind, slope form and λ, on random piles around μ_s."""
+    scheme, boundary kind, slope form, λ and threshold, on random piles around μ_s."""
     worst = 0.0
     for seed, (scheme, sc) in enumerate(continuum.SCHEMES.items()):
-        for bc in NAIVE_BCS:
-            for small in (True, False):
-                for lam in (0.0, 2 * D):
-                    rng = np.random.default_rng(seed)
-                    n = 16
-                    x = (np.arange(n) + 0.5) * 0.002
-                    h = 0.45 * x + rng.normal(0, 0.0005, n)
-                    R = np.abs(rng.normal(0.004, 0.003, n))
-                    R[rng.random(n) < 0.3] = 0.0
-                    S = rng.normal(0, 0.01, n)
-                    p = mu_i.vector(RH, D, G, lam)
-                    codes = Boundary(bc[0], bc[2], bc[1], bc[3], bc[4]).codes()
-                    dt = mu_i.stable_dt(h, R, 0.002, 0.5 * sc.cfl_max, p, small, *codes,
-                                        np.empty(n + 4), np.empty(n + 4), np.empty(n))
-                    out = mu_i.advance(h, R, S, np.zeros(n), 0.002, 0.0, dt, 0.5 * sc.cfl_max,
-                                       1, p, sc.order, sc.limiter, small, *codes)
-                    h1, R1 = naive_mu_i_euler(h, R, S, 0.002, dt, lam, sc.limiter, small, bc)
-                    if sc.order == 2:
-                        h2, R2 = naive_mu_i_euler(h1, R1, S, 0.002, dt, lam, sc.limiter, small,
-                                                  bc)
-                        h1, R1 = 0.5 * (h + h2), 0.5 * (R + R2)
-                    assert out[3] == 1
-                    err = max(np.max(np.abs(out[0] - h1)) / np.max(np.abs(h1)),
-                              np.max(np.abs(out[1] - R1)) / np.max(R1))
-                    assert err < tol, (scheme, bc, small, lam, err)
-                    worst = max(worst, err)
+        for bc, small, lam, threshold in itertools.product(
+                NAIVE_BCS, (True, False), (0.0, 2 * D), continuum.params.THRESHOLDS):
+            rng = np.random.default_rng(seed)
+            n = 16
+            x = (np.arange(n) + 0.5) * 0.002
+            h = 0.45 * x + rng.normal(0, 0.0005, n)
+            R = np.abs(rng.normal(0.004, 0.003, n))
+            R[rng.random(n) < 0.3] = 0.0
+            S = rng.normal(0, 0.01, n)
+            p = mu_i.vector(RH.with_threshold(threshold), D, G, lam)
+            codes = Boundary(bc[0], bc[2], bc[1], bc[3], bc[4]).codes()
+            dt = mu_i.stable_dt(h, R, 0.002, 0.5 * sc.cfl_max, p, small, *codes,
+                                np.empty(n + 4), np.empty(n + 4), np.empty(n))
+            out = mu_i.advance(h, R, S, np.zeros(n), 0.002, 0.0, dt, 0.5 * sc.cfl_max,
+                               1, p, sc.order, sc.limiter, small, *codes)
+            args = (0.002, dt, lam, sc.limiter, small, bc, threshold)
+            h1, R1 = naive_mu_i_euler(h, R, S, *args)
+            if sc.order == 2:
+                h2, R2 = naive_mu_i_euler(h1, R1, S, *args)
+                h1, R1 = 0.5 * (h + h2), 0.5 * (R + R2)
+            assert out[3] == 1
+            err = max(np.max(np.abs(out[0] - h1)) / np.max(np.abs(h1)),
+                      np.max(np.abs(out[1] - R1)) / np.max(R1))
+            assert err < tol, (scheme, bc, small, lam, threshold, err)
+            worst = max(worst, err)
     return worst
 
 
