@@ -177,7 +177,10 @@ def heap(params, model, n_cells, small_slope, *, L=None, Q=None, t_end=None, n_o
     :func:`continuum.analytic.heap_filling` (a front, a shock for Saint-Venant),
     then the steady uniform layer. ``info["outflow_window"]`` = L/front speed (s) is
     the shortest window of the steady-outflow criterion
-    (:func:`continuum.runner.solve_steady_outflow`, ``solve(..., steady=True)``)."""
+    (:func:`continuum.runner.solve_steady_outflow`, ``solve(..., steady=True)``), and
+    ``info["fill_time"]`` (s) the longer of it and R_steady·L/Q (the steady layer's
+    residence time; the crossing time alone where there is no steady layer), the unit of
+    its default budget."""
     L = 100 * params.d if L is None else float(L)
     Q = 0.5 * params.Gamma * (5 * params.d) ** 2 if Q is None else float(Q)
     _check_positive(L=L, Q=Q)
@@ -204,7 +207,8 @@ def heap(params, model, n_cells, small_slope, *, L=None, Q=None, t_end=None, n_o
                 h0=_slope(k["theta_n"], small_slope) * x, R0=np.zeros_like(x), source=None,
                 t_end=t_end, n_out=n_out, exact=exact,
                 info=dict(L=L, Q=Q, R_steady=R_in, front_speed=speed,
-                          outflow_window=L / speed),
+                          outflow_window=L / speed,
+                          fill_time=max(L / speed, (R_in or 0.0) * L / Q)),
                 description=f"heap fed at Q = {Q:.3g} m^2/s, open foot, L = {L:g} m")
 
 

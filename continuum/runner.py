@@ -314,6 +314,8 @@ def solve_steady_profile(case: Case, *, tol=STEADY_TOL, window=None,
 OUTFLOW_TOL = 0.01
 #: windows a heap may take before it is returned as not steady
 OUTFLOW_MAX_WINDOWS = 40
+#: the heap's default budget of simulated time, in its ``info["fill_time"]``
+OUTFLOW_BUDGET_FILLS = 50.0
 
 OUTFLOW_DEFINITION = ("over the last window W: |outflow at the foot / inflow Q·W − 1| and "
                       "max over the snapshots of (||R_k - R_end||_1 + ||h_k - h_end||_1) / "
@@ -341,7 +343,8 @@ def solve_steady_outflow(case: Case, *, tol=OUTFLOW_TOL, window=None,
     the foot's flux over the window) is Q·W within ``tol`` relative, and whose
     :func:`steady_residual` (the layer and the bed stop moving) is below ``tol``
     (:data:`OUTFLOW_DEFINITION`). The budget is ``max_windows`` windows and ``t_max``
-    (s, simulated; None: no limit but the windows): not steady within it is not an
+    (s, simulated; default :data:`OUTFLOW_BUDGET_FILLS` times the case's
+    ``info["fill_time"]``, the windows growing with the layer): not steady within it is not an
     error, the Result is the last state with ``info["steady"]["reached"]`` False,
     ``t`` None and ``figure`` the last window's. ``info["steady"]`` also holds
     ``imbalance`` and ``residual`` (the last window's), their lists per window, the
@@ -358,6 +361,8 @@ def solve_steady_outflow(case: Case, *, tol=OUTFLOW_TOL, window=None,
     if t_max is not None and not (isinstance(t_max, (int, float)) and t_max > 0):
         raise ContinuumError(f"t_max must be a positive number of s or None, got {t_max!r}")
     Q = float(case.info["Q"])
+    if t_max is None:
+        t_max = OUTFLOW_BUDGET_FILLS * float(case.info["fill_time"])
     cases_check_memory(case.grid.n, 2 * STEADY_SNAPSHOTS + 5 * (max_windows + 1))
     check_can_flow(case)
     solver = Solver(case.model, case.params, case.boundary, scheme=scheme, cfl=cfl,
@@ -366,15 +371,13 @@ def solve_steady_outflow(case: Case, *, tol=OUTFLOW_TOL, window=None,
     n = case.grid.n
     hs, Rs, ths, ts = [state.h], [state.R], [solver.theta(state)], [0.0]
     imbalances, residuals = [], []
-    bar = _progress(t_max or max_windows * _heap_window(case, state, window),
-                    progress, f"{case.name} ({case.model}) to steady")
+    bar = _progress(t_max, progress, f"{case.name} ({case.model}) to steady")
     start = _time.perf_counter()
     reached = False
     try:
         for _ in range(max_windows):
             w = _heap_window(case, state, window)
-            if t_max is not None:
-                w = min(w, t_max - state.t)
+            w = min(w, t_max - state.t)
             t0, foot0 = state.t, state.flux_foot
             snap_h, snap_R = np.empty((STEADY_SNAPSHOTS, n)), np.empty((STEADY_SNAPSHOTS, n))
             for k in range(STEADY_SNAPSHOTS):
@@ -391,7 +394,7 @@ def solve_steady_outflow(case: Case, *, tol=OUTFLOW_TOL, window=None,
             if imbalances[-1] < tol and residuals[-1] < tol:
                 reached = True
                 break
-            if t_max is not None and state.t >= t_max * (1 - 1e-12):
+            if state.t >= t_max * (1 - 1e-12):
                 break
     finally:
         if bar:
@@ -404,7 +407,7 @@ def solve_steady_outflow(case: Case, *, tol=OUTFLOW_TOL, window=None,
         t_end=float(state.t), imbalance=float(imbalances[-1]), residual=float(residuals[-1]),
         imbalances=[float(v) for v in imbalances], residuals=[float(v) for v in residuals],
         t_windows=[float(v) for v in ts[1:]], snapshots_per_window=STEADY_SNAPSHOTS,
-        max_windows=max_windows, t_max=None if t_max is None else float(t_max), unit="s"))
+        max_windows=max_windows, t_max=float(t_max), unit="s"))
     suffix = ", run to its steady outflow" if reached else ", stopped before its steady outflow"
     return Result(case=case.name, model=case.model, scheme=solver.scheme.name, cfl=solver.cfl,
                   small_slope=case.small_slope, params=case.params, t=np.array(ts),
