@@ -348,7 +348,8 @@ def solve_steady_outflow(case: Case, *, tol=OUTFLOW_TOL, window=None,
     error, the Result is the last state with ``info["steady"]["reached"]`` False,
     ``t`` None and ``figure`` the last window's. ``info["steady"]`` also holds
     ``imbalance`` and ``residual`` (the last window's), their lists per window, the
-    windows' ends ``t_windows`` and ``t_end`` (s, where the run stopped). The Result
+    windows' ends ``t_windows`` and ``t_end`` (s, where the run stopped), and the drum's
+    ``tol``, ``window`` (the last one, s) and ``definition``. The Result
     holds the state at t = 0 and at the end of each window.
     """
     if not (isinstance(tol, (int, float)) and math.isfinite(tol) and 0 < tol < 1):
@@ -407,7 +408,8 @@ def solve_steady_outflow(case: Case, *, tol=OUTFLOW_TOL, window=None,
         t_end=float(state.t), imbalance=float(imbalances[-1]), residual=float(residuals[-1]),
         imbalances=[float(v) for v in imbalances], residuals=[float(v) for v in residuals],
         t_windows=[float(v) for v in ts[1:]], snapshots_per_window=STEADY_SNAPSHOTS,
-        max_windows=max_windows, t_max=float(t_max), unit="s"))
+        max_windows=max_windows, t_max=float(t_max), unit="s", tol=float(tol),
+        window=float(ts[-1] - ts[-2]), definition=OUTFLOW_DEFINITION))
     suffix = ", run to its steady outflow" if reached else ", stopped before its steady outflow"
     return Result(case=case.name, model=case.model, scheme=solver.scheme.name, cfl=solver.cfl,
                   small_slope=case.small_slope, params=case.params, t=np.array(ts),

@@ -131,3 +131,22 @@ def test_heap_without_steady_is_unchanged_and_drum_record_has_the_same_keys():
     st = drum.info["steady"]
     assert KEYS <= set(st) and st["reached"] and st["tolerance"] == st["tol"] == STEADY_TOL
     assert st["figure"] == st["residual"] < STEADY_TOL and st["t"] == drum.t[-1]
+
+
+def test_one_reader_serves_the_drum_and_the_heap():
+    """The comparisons' reader of a steady record (runs.compare.common.model_steady_state)
+    takes the heap's as it takes the drum's, and refuses a heap that was not steady."""
+    import json
+
+    from continuum.io import json_ready
+    from runs.compare.common import NotSteadyError, model_steady_state
+
+    heap = continuum.solve("heap", n_cells=20, steady=True)
+    drum = continuum.solve("drum", n_cells=20)
+    for res in (heap, drum):
+        got = model_steady_state({"info": json.dumps(json_ready(res.info))}, "solution.h5")
+        assert got["t"] == res.info["steady"]["t"] == res.t[-1]
+        assert got["residual"] == res.info["steady"]["residual"]
+    short = continuum.solve("heap", n_cells=20, steady=dict(max_windows=1))
+    with pytest.raises(NotSteadyError, match="not a measured steady state"):
+        model_steady_state({"info": json.dumps(json_ready(short.info))}, "solution.h5")
