@@ -1,7 +1,9 @@
 """The runner: owns time and output (PyClaw's Controller).
 
 :func:`solve` builds a case, steps it through the requested times with a
-:class:`continuum.solver.Solver` and returns a :class:`Result`;
+:class:`continuum.solver.Solver` and returns a :class:`Result`, or runs it to its
+measured steady state (:func:`solve_steady`: the drum's profile stops moving, the open
+heap's outflow equals its inflow);
 :func:`run_case` does the same and writes ``solution.h5`` and ``solution.png`` into
 a folder, refusing to overwrite them unless ``force``.
 """
