@@ -51,7 +51,8 @@ import time
 from pathlib import Path
 
 from runs.validate.common import (DRUM_CELLS, HEAP_CELLS, HEAP_STEADY_TOL, MEASURES_VERSION,
-                                  MODELS, OBSERVABLES, RHEOLOGY_FIT, SCENES, SOURCES, Z_WITHIN,
+                                  MODELS, MU_I_THRESHOLDS, OBSERVABLES, RHEOLOGY_FIT, SCENES,
+                                  SOURCES, Z_WITHIN,
                                   ValidationError, sources_of)
 from runs.validate.grains import GrainTask, _measure_file, grain_task
 from runs.validate.models import (ModelTask, build_matrix, calibration_file, dem_statistics,
@@ -180,11 +181,12 @@ def run_validation(out=None, *, quick=False, seeds=None, workers=2, scheduler=No
     # 3. the models
     t2 = time.perf_counter()
     def calibration(src):
-        return cal_dir / ("heap.json" if src == "incline" else f"{src}.json")
+        return cal_dir / ("heap.json" if src in MU_I_THRESHOLDS else f"{src}.json")
 
     mtasks = [ModelTask(kind, model, src, str(calibration(src)),
                         tuple(json.dumps(m, sort_keys=True) for m in by_kind[kind]),
-                        rheology=str(cal_dir / "rheology.json") if src == "incline" else None)
+                        rheology=str(cal_dir / "rheology.json") if src in MU_I_THRESHOLDS
+                        else None, threshold=MU_I_THRESHOLDS.get(src))
               for kind in ("drum", "heap", "avalanche") for model in MODELS
               for src in sources_of(model)]
 

@@ -11,11 +11,16 @@ DRUM_CELLS = 50
 SCENES = {"full": ("drum", "heap", "avalanche"),
           "quick": ("drum-small", "heap-small", "avalanche-small")}
 MODELS = ("bcre", "bcre_saturated", "saint_venant", "bcre_modified", "mu_i")
-SOURCES = ("drum", "heap", "joint", "incline")
+SOURCES = ("drum", "heap", "joint", "incline", "incline-h_stop", "incline-mu_s")
 #: the sources of each model: the review's four take Γ0, θ_dyn, v_d and γ from the drum,
 #: the heap or both; the μ(I) model takes its law only from the rough incline
 #: (rheology.json, :mod:`runs.rheology`), none of whose runs is a scene it predicts
-MODEL_SOURCES = {"mu_i": ("incline",)}
+MODEL_SOURCES = {"mu_i": ("incline", "incline-h_stop", "incline-mu_s")}
+#: the μ(I) model's exchange threshold of each of its sources (continuum.load_rheology's
+#: ``threshold``): ``incline`` is the model's default (θ_1 of the measured θ_stop(h)); the
+#: other two are the alternatives its docstring weighs, so the matrix shows how the verdict
+#: moves with the choice
+MU_I_THRESHOLDS = {"incline": "theta_1", "incline-h_stop": "h_stop", "incline-mu_s": "mu_s"}
 #: the fit of rheology.json that the μ(I) model takes (continuum.params.RHEOLOGY_FITS)
 RHEOLOGY_FIT = "mu_I_thick"
 
@@ -76,7 +81,8 @@ SEED_AGREEMENT = 0.5
 #: the runs each calibration source is fitted on (the scenes' kinds); a model that takes a
 #: parameter from another scene's runs adds that scene (:data:`MODEL_RUNS`)
 SOURCE_RUNS = {"drum": ("drum",), "heap": ("heap",), "joint": ("drum", "heap"),
-               "incline": ("incline",)}
+               "incline": ("incline",), "incline-h_stop": ("incline",),
+               "incline-mu_s": ("incline",)}
 #: the runs a model takes a parameter from, whatever its source: BCRE's γ is fitted on the
 #: avalanche's growing layer (:func:`runs.validate.models.fit_gamma_per_source`)
 MODEL_RUNS = {"bcre": ("avalanche",)}

@@ -125,6 +125,7 @@ class ModelTask:
     calibration: str
     measures: tuple          # JSON texts of the scene's seeds' measures
     rheology: str | None = None   # rheology.json of the μ(I) model (its d and g: calibration's)
+    threshold: str | None = None  # its exchange threshold (continuum.load_rheology)
 
     @property
     def name(self):
@@ -150,7 +151,8 @@ def model_task(task: ModelTask) -> dict:
     if task.rheology is not None:
         from runs.validate.common import RHEOLOGY_FIT
 
-        params = params.with_(rheology=continuum.load_rheology(task.rheology, fit=RHEOLOGY_FIT))
+        params = params.with_(rheology=continuum.load_rheology(task.rheology, fit=RHEOLOGY_FIT,
+                                                               threshold=task.threshold))
     missing = [n for n in NEEDS.get(task.model, ()) if n in params.invented]
     if missing:  # never an invented default in the matrix
         return dict(status="not calibrated", message=f"{', '.join(missing)}: no positive value "

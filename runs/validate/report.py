@@ -495,10 +495,10 @@ def observables_figure(result, path):
                 r = [r for r in result["matrix"] if r["observable"] == name
                      and r["model"] == model and r["source"] == src]
                 if r and r[0]["value"] is not None:
-                    xs.append(i + 0.18 * (j - 1.5))
+                    xs.append(i + 0.12 * (j - (len(SOURCES) - 1) / 2))
                     ys.append(r[0]["value"])
             if xs:
-                ax.plot(xs, ys, "os^D"[j], color=f"C{j}", label=src, ms=4)
+                ax.plot(xs, ys, "os^Dv<>"[j % 7], color=f"C{j}", label=src, ms=4)
         ax.set_xticks(range(len(MODELS)), [MODEL_LABELS[m].replace(" ", "\n") for m in MODELS],
                       fontsize=6)
         ax.set_title(f"{name} ({st['unit']})", fontsize=8)
