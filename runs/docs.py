@@ -354,7 +354,12 @@ def _validation_timings(t):
                    f"min, fits {full['fits_s']:.0f} s = {100 * full['fits_share']:.0f} % of the "
                    f"total, models {full['models_s'] / 60:.1f} min).")
     else:
-        out.append("No run time from nothing cached is stored for this validation.")
+        out.append("No run time from nothing cached is stored for this validation (its DEM "
+                   "runs were made by an earlier, interrupted run of it).")
+    if t.get("dem_wall_s"):
+        out.append(f"The {t['grain_tasks']} DEM runs' own recorded wall times add up to "
+                   f"{t['dem_wall_s'] / 60:.1f} min (each run's summary; on the shared "
+                   "machine).")
     if full != {k: v for k, v in t.items() if k != "from_scratch"}:
         out.append(f"The stored tables were made by a rerun that computed "
                    f"{t['grain_tasks_computed']} of {t['grain_tasks']} grain runs and "
@@ -457,16 +462,19 @@ def _law_readings_lines(readings):
            "each reading of the layer's inertial number: "
            + "; ".join(f"*{k.replace('_', ' ')}*: {v}" for k, v in READINGS.items())
            + " (q = ω·L²/2, the flux through the middle of the chord). A reading holds at a "
-           "drum when it is within 2 seed s.d. of its θ_dyn.", ""]
+           "drum when it is within 2 seed s.d. of its θ_dyn, the s.d. pooled over the sweep's "
+           "grid points (two seeds each: one point's own s.d. is too rough a yardstick).", ""]
     names = list(READINGS)
     for sweep, r in readings.items():
+        sds = [p["theta_dyn"]["sd"] for p in r["points"] if p["theta_dyn"]["sd"] is not None]
+        pooled = math.sqrt(sum(v * v for v in sds) / len(sds)) if sds else 0.0
         out += [f"| {sweep}: {r['x']} | θ_dyn (°, mean ± s.d.) | "
                 + " | ".join(n.replace("_", " ") + " (°)" for n in names) + " |",
                 "|---" * (len(names) + 2) + "|"]
         held = {n: 0 for n in names}
         for p in r["points"]:
             th = p["theta_dyn"]
-            tol = 2 * (th["sd"] or 0.0)
+            tol = 2 * pooled
             cells = []
             for n in names:
                 v = p["readings"].get(n)
@@ -475,8 +483,9 @@ def _law_readings_lines(readings):
                 cells.append("—" if v is None else f"{v:.1f}" + (" ✓" if ok else ""))
             out.append(f"| {_fmt_value(p['x'])} | {th['mean']:.1f} ± {_fmt_value(th['sd'])} | "
                        + " | ".join(cells) + " |")
-        out += ["", f"{sweep}: " + ", ".join(f"{n.replace('_', ' ')} holds at {held[n]} of "
-                                            f"{len(r['points'])}" for n in names) + ".", ""]
+        out += ["", f"{sweep} (pooled seed s.d. {pooled:.2f}°): " + ", ".join(
+            f"{n.replace('_', ' ')} holds at {held[n]} of {len(r['points'])}" for n in names)
+            + ".", ""]
     return out
 
 

@@ -139,6 +139,14 @@ def test_verdict_changes_name_the_reason():
     assert ch[("mu_i", "heap.theta_deg")]["reason"].startswith("the model did not converge")
     assert ch[("saint_venant", "heap.surface_theta_deg")]["new"].startswith("not measured")
     assert verdict_changes(new, new) == []
+    from runs.validate.report import changes_markdown
+
+    md = changes_markdown(old, new, verdict_changes(old, new))
+    # ✓ before: Saint-Venant's three, μ(I)'s θ and surface slope; now two fits, the
+    # unmeasured surface slope and μ(I)'s two unconverged cells no longer within
+    assert "5 of those a ✓: 2 are now fits of their scene to itself" in md
+    assert "3 no longer within" in md
+    assert "| heap | Saint-Venant (heap) | R_perp_mean_d ✓, theta_deg ✓ |" in md
 
 
 # --------------------------------------------------------------------------- μ(I) readings

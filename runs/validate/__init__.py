@@ -85,8 +85,8 @@ def _law_parameters(law, path):
 
 
 def _executor_map(fn, tasks, workers, scheduler, desc, progress, store):
-    """Run ``fn`` over ``tasks`` on the pool or cluster; (results by task name, how many
-    were computed by this call).
+    """Run ``fn`` over ``tasks`` on the pool or cluster; (results by task name, the names
+    of those computed by this call).
 
     ``store(task)``: the JSON file of a finished task (a rerun reads it instead).
     """
@@ -110,7 +110,7 @@ def _executor_map(fn, tasks, workers, scheduler, desc, progress, store):
             results[t.name] = res
     finally:
         runs.close()   # the pool shut down, its pending tasks cancelled
-    return results, len(todo)
+    return results, {t.name for t in todo}
 
 
 def run_validation(out=None, *, quick=False, seeds=None, workers=2, scheduler=None,
@@ -153,12 +153,17 @@ def run_validation(out=None, *, quick=False, seeds=None, workers=2, scheduler=No
     order = sorted(scenes, key=lambda s: ("heap" not in s, "avalanche" in s))
     tasks = [GrainTask(s, k, str(out / "grains" / s / f"seed-{k}")) for s in order
              for k in range(1, n_seeds + 1)]
-    measures, timings["grain_tasks_computed"] = _executor_map(
+    measures, computed = _executor_map(
         grain_task, tasks, workers, scheduler, "validate: grains", show, _measure_file)
+    timings["grain_tasks_computed"] = len(computed)
+    # a task whose DEM stages were cached computed its measures only: it is no run from
+    # nothing; the DEM runs' own wall times (their summaries') say what those cost
+    timings["dem_runs_computed"] = sum(bool(measures[n].get("dem_ran")) for n in computed)
+    timings["dem_wall_s"] = sum(measures[t.name].get("dem_wall_time_s") or 0.0 for t in tasks)
     timings["grains_s"] = time.perf_counter() - t0
     by_kind = {}
-    for t in tasks:
-        m = measures[t.name]
+    for t in tasks:   # what the DEM run cost is no measure: the model cells' keys leave it out
+        m = {k: v for k, v in measures[t.name].items() if k not in ("dem_ran", "dem_wall_time_s")}
         by_kind.setdefault(m["kind"], []).append(m)
 
     # 2. the parameters
@@ -198,8 +203,9 @@ def run_validation(out=None, *, quick=False, seeds=None, workers=2, scheduler=No
                                       heap_steady_tol=HEAP_STEADY_TOL)))
         return out / "models" / t.kind / t.model / t.source / f"cell-{k}.json"
 
-    results, timings["model_cells_computed"] = _executor_map(
+    results, computed = _executor_map(
         model_task, mtasks, workers, scheduler, "validate: models", show, store)
+    timings["model_cells_computed"] = len(computed)
     cells = {(t.kind, t.model, t.source): results[t.name] for t in mtasks}
     timings["models_s"] = time.perf_counter() - t2
 
@@ -243,8 +249,8 @@ def run_validation(out=None, *, quick=False, seeds=None, workers=2, scheduler=No
 
 def write_timings(path, timings):
     """timings.json: the phases' wall times of the run that last computed something, and under
-    ``from_scratch`` those of the latest run that computed every grain task and model cell
-    (kept from the file when this run computed less). A rerun that computed nothing (it only
+    ``from_scratch`` those of the latest run that computed every grain task (its DEM run
+    included) and model cell (kept from the file when this run computed less). A rerun that computed nothing (it only
     made the tables again) leaves the file as it is."""
     import json
 
@@ -254,7 +260,8 @@ def write_timings(path, timings):
     if old is not None and not (timings["grain_tasks_computed"]
                                 or timings["model_cells_computed"]):
         return
-    complete = (timings["grain_tasks_computed"] == timings["grain_tasks"]
+    complete = (timings.get("dem_runs_computed", timings["grain_tasks_computed"])
+                == timings["grain_tasks"]
                 and timings["model_cells_computed"] == timings["model_cells"])
     latest = {k: v for k, v in timings.items() if k != "from_scratch"}
     scratch = latest if complete else (old or {}).get("from_scratch")

@@ -49,9 +49,13 @@ def grain_task(task: GrainTask) -> dict:
     out = Path(task.out)
     # out is DIR/grains/SCENE/seed-K: the scenes' piles are kept in DIR/grains/piles, where
     # an avalanche takes the pile of the heap of its seed (dem.loop: the same key)
-    for stage in grain_stages(scene, out, piles=out.parents[1] / "piles"):
-        stage.execute()
-    return MEASURES[scene.scene.kind](out, scene)
+    stages = grain_stages(scene, out, piles=out.parents[1] / "piles")
+    ran = [stage.execute()[0] for stage in stages]
+    measures = MEASURES[scene.scene.kind](out, scene)
+    # whether this task ran the DEM, and the DEM run's own wall time (its summary's, also
+    # when it was cached): the validation's timings say what a run from nothing costs
+    return dict(measures, dem_ran=bool(ran[0]),
+                dem_wall_time_s=stages[0].summary().get("wall_time"))
 
 
 def _entry(cal, key):

@@ -188,6 +188,8 @@ def findings(result, by_kind):
                      "model; only a separate fit of v_up and θ_n would tell them apart.")
     lines += _law_at_the_scenes(result, d, g)
     lines += _mu_i_against_saint_venant(result)
+    lines += _mu_i_thresholds(result)
+    lines += _fronts_finding(result, d, g)
     seen = set()
     for key, c in sorted(result["cells"].items()):
         scene, model, _ = key.split("/")
@@ -304,6 +306,50 @@ def _mu_i_against_saint_venant(result):
             "scatter): " + "; ".join(parts) + "."]
 
 
+def _mu_i_thresholds(result):
+    """How the μ(I) model's verdicts move with its exchange threshold (its three sources)."""
+    from runs.validate.common import MU_I_THRESHOLDS
+
+    parts = []
+    for src, thr in MU_I_THRESHOLDS.items():
+        per = []
+        for scene in ("drum", "heap", "avalanche"):
+            rows = [r for r in result["matrix"] if r["scene"] == scene and r["model"] == "mu_i"
+                    and r["source"] == src]
+            if not rows:
+                continue
+            w, n, _ = pair_score(rows)
+            per.append(f"{scene} {w}/{n}" + (" (not steady)" if any(
+                r["status"] == "not steady" for r in rows) else ""))
+        if per:
+            parts.append(f"{thr} ({src}): " + ", ".join(per))
+    if not parts:
+        return []
+    return ["**The μ(I) model's exchange threshold moves its verdicts** (scored observables "
+            "within the scatter per scene): " + "; ".join(parts) + "."]
+
+
+def _fronts_finding(result, d, g):
+    """What the threshold fronts say of the grains' avalanche, with their seed scatter."""
+    dem = result["dem"]
+    on, off, ts = (dem.get(f"avalanche.{k}") for k in ("onset_slowness", "stop_slowness",
+                                                        "stop_time_tau"))
+    if not on or on.get("mean") is None or not off or off.get("mean") is None:
+        return []
+    region = [x for x in (result.get("fronts") or {}).get("DEM", {})]
+    txt = (f"**The grains' avalanche sets off everywhere at once and stops from the top "
+           f"down**: the onset times' slowness is {on['mean']:.3g} ± {_f(on['sd'], '.2g')} τ/d "
+           "(mean ± seed s.d.: the whole region within about that × its length, in τ), the "
+           f"stop times' {off['mean']:.3g} ± {_f(off['sd'], '.2g')} τ/d (a stop front running "
+           f"downhill at {1 / abs(off['mean']):.2g} √(g d) on average), the stop at mid-slope "
+           f"at {ts['mean']:.3g} ± {_f(ts['sd'], '.2g')} τ. With {on.get('n')} seeds neither "
+           "slowness is a measurement by the seed rule (an onset slowness that is zero cannot "
+           "be, by that rule; the stop's seeds scatter by more than half its mean), so only "
+           "the stop time is scored; thresholds of 0.5 and 2 d give the same within the "
+           "scatter (table above).")
+    return [txt] if region else []
+
+
 def markdown(result, by_kind):
     prov = result["provenance"]
     d, g = by_kind["drum"][0]["d"], by_kind["drum"][0]["g"]
@@ -375,8 +421,9 @@ def _convergence_text(result, scene, model, src):
         return "—"
     fig = _f(c.get("figure"), ".2g")
     tol = c.get("tolerance")
-    return (("yes" if c.get("reached") else "**no**") + f": {fig}"
-            + (f" (tol. {tol:g})" if tol is not None else ""))
+    if tol is None:   # a transient: nothing to converge to, its mass budget
+        return f"transient (mass error {fig} d²)"
+    return ("yes" if c.get("reached") else "**no**") + f": {fig} (tol. {tol:g})"
 
 
 def _fronts_lines(result):
@@ -541,7 +588,8 @@ def verdict_changes(old, new):
     """The verdicts of ``new`` (validation.json) that differ from those of ``old``, with
     the reason: a cell now not steady, an observable now not measured, a cell now a fit of
     its scene to itself (counted before), an observable added or gone, or the value moved
-    across the edge of the scatter. Returns a list of dicts (key, old, new, reason)."""
+    (across the edge of the scatter, or by more than 1 in z or r on the same side).
+    Returns a list of dicts (key, old, new, reason)."""
     def rows(result):
         return {(r["scene"], r["model"], r["source"], r["observable"]): r
                 for r in result.get("matrix", [])}
@@ -553,12 +601,16 @@ def verdict_changes(old, new):
         ma, mb = _mark(ra), _mark(rb)
         was_counted = ra is not None and ra.get("prediction", True)
         now_fit = rb is not None and rb.get("prediction") is False
-        if ma == mb and not (was_counted and now_fit and ma in ("within", "outside")):
+        moved = (ma == mb and ma in ("within", "outside") and ra.get("note") == rb.get("note")
+                 and ra.get("score") is not None and rb.get("score") is not None
+                 and abs(rb["score"] - ra["score"]) > 1.0)
+        if ma == mb and not moved and not (was_counted and now_fit and ma in ("within",
+                                                                               "outside")):
             continue
         if rb is None:
-            reason = "observable removed"
+            reason = "cell removed (its observable or source is gone)"
         elif ra is None:
-            reason = "observable added"
+            reason = "cell added (a new observable or source)"
         elif mb == "not steady":
             reason = "the model did not converge: " + (rb.get("note") or "")
         elif mb == "not measured":
@@ -575,22 +627,48 @@ def verdict_changes(old, new):
 
 
 def changes_markdown(old, new, changes):
-    """changes.md: what the new validation's verdicts changed against the last published."""
+    """changes.md: what the new validation's verdicts changed against the last published:
+    every verdict that was scored before and moved (fits grouped per model and source), and
+    the cells of observables added or removed counted."""
     from collections import Counter
 
     counted = [c for c in changes if c["old"] in ("within", "outside")]
-    lost = [c for c in counted if c["old"] == "within"]
+    was = [c for c in counted if c["old"] == "within"]
+    now_fit = [c for c in was if c["reason"].startswith("a fit of the scene")]
+    lost = [c for c in was if c not in now_fit and c["new"] != "within"]
+    prev = old.get("provenance", {})
     out = ["# Verdicts changed against the previous publication", "",
-           f"Previous: `{old.get('provenance', {}).get('command')}` (suite "
-           f"{old.get('provenance', {}).get('suite_version')}); new: "
-           f"`{new['provenance']['command']}`. {len(changes)} cells changed; "
-           f"{len(counted)} of them were scored verdicts before, {len(lost)} of those a ✓.", ""]
+           f"Previous: `{prev.get('command')}` (suite {prev.get('suite_version')}); new: "
+           f"`{new['provenance']['command']}`. {len(changes)} cells changed; {len(counted)} of "
+           f"them were scored verdicts before, {len(was)} of those a ✓: {len(now_fit)} are now "
+           f"fits of their scene to itself (no longer counted as predictions), {len(lost)} no "
+           "longer within.", ""]
     why = Counter(c["reason"].split(":")[0] for c in changes)
     out += ["| reason | cells |", "|---|---|"] + [f"| {k} | {v} |" for k, v in why.most_common()]
-    out += ["", "| scene | model (source) | observable | before | now | reason |",
+
+    def label(c):
+        return f"{MODEL_LABELS.get(c['model'], c['model'])} ({c['source']})"
+
+    fits, rest = {}, []
+    for c in counted:
+        if c["reason"].startswith("a fit of the scene"):
+            fits.setdefault((c["scene"], label(c)), []).append(c)
+        else:
+            rest.append(c)
+    out += ["", "## Scored verdicts that moved", "",
+            "| scene | model (source) | observable | before | now | reason |",
             "|---|---|---|---|---|---|"]
-    for c in changes:
-        out.append(f"| {c['scene']} | {MODEL_LABELS.get(c['model'], c['model'])} ({c['source']}) "
-                   f"| {c['observable'].split('.', 1)[1]} | {c['old']} | {c['new']} | "
-                   f"{c['reason']} |")
+    out += [f"| {c['scene']} | {label(c)} | {c['observable'].split('.', 1)[1]} | {c['old']} | "
+            f"{c['new']} | {c['reason']} |" for c in rest]
+    out += ["", "## Verdicts now fits of their scene to itself (no longer counted)", "",
+            "| scene | model (source) | verdicts before |", "|---|---|---|"]
+    out += [f"| {scene} | {lab} | " + ", ".join(
+        f"{c['observable'].split('.', 1)[1]} {'✓' if c['old'] == 'within' else '✗'}"
+        for c in cs) + " |" for (scene, lab), cs in sorted(fits.items())]
+    others = Counter((c["scene"], c["observable"], c["reason"].split(":")[0]) for c in changes
+                     if c not in counted)
+    out += ["", "## Cells added or removed (new observables and sources, the front speed gone)", "",
+            "| scene | observable | change | cells |", "|---|---|---|---|"]
+    out += [f"| {sc} | {ob.split('.', 1)[1]} | {r} | {n} |"
+            for (sc, ob, r), n in sorted(others.items())]
     return "\n".join(out) + "\n"
