@@ -25,13 +25,13 @@ def _plt():
 
 
 def _save(fig, path):
-    from coarse_grain.io import _atomic_path
+    from coarse_grain.io import _atomic_path, replace
 
     path = Path(path)
     tmp = _atomic_path(path)
     try:
         fig.savefig(tmp, format="png", dpi=120, bbox_inches="tight")
-        os.replace(tmp, path)
+        replace(tmp, path)
     finally:
         if tmp.exists():
             tmp.unlink()

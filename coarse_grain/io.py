@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from coarse_grain.errors import CoarseGrainError
+from dem.atomic import replace  # the suite's one rename: never over a device or a FIFO
 from coarse_grain.fields import FieldSet, trajectory_id  # noqa: F401  (trajectory_id re-exported)
 
 _MEANS = {
@@ -91,7 +92,7 @@ def _atomic(path):
     try:
         yield tmp
         _fsync(tmp)
-        os.replace(tmp, path)
+        replace(tmp, path)
         with contextlib.suppress(OSError):
             _fsync(path.parent)
     finally:

@@ -11,11 +11,44 @@ numpy scalars and arrays are written as plain numbers and lists.
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import math
 import os
+import stat
 import tempfile
 from pathlib import Path
+
+
+def check_replaceable(path):
+    """Refuse to replace ``path`` when it is there and not a regular file.
+
+    Every atomic writer renames its temporary file over ``path``: over a device
+    node (``/dev/full``), a FIFO or a socket that rename would swap the special
+    file for a regular one (as root, a device node of the system), so none is
+    ever replaced. A directory is left to the rename, which refuses it itself.
+    A symbolic link is judged by what it points to.
+
+    Raises
+    ------
+    OSError
+        ``path`` is a device, a FIFO or a socket (``filename`` is ``path``).
+    """
+    try:
+        mode = os.stat(path).st_mode
+    except (FileNotFoundError, NotADirectoryError):
+        return
+    if not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
+        raise OSError(errno.EINVAL, "not a regular file (never replaced)", os.fspath(path))
+
+
+def replace(tmp, path):
+    """``os.replace(tmp, path)`` unless ``path`` is a special file (:func:`check_replaceable`).
+
+    The one rename of every atomic writer of the suite.
+    """
+    check_replaceable(path)
+    os.replace(tmp, path)
 
 
 def write_atomic(path, write, *, binary=False, sync=False):
@@ -27,6 +60,7 @@ def write_atomic(path, write, *, binary=False, sync=False):
     On an error the temporary file is removed and ``path`` is left as it was.
     """
     path = Path(path)
+    check_replaceable(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb" if binary else "w") as fh:
@@ -37,7 +71,7 @@ def write_atomic(path, write, *, binary=False, sync=False):
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
+        replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)

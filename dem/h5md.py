@@ -65,7 +65,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from dem.atomic import dumps_json
+from dem.atomic import dumps_json, replace
 from dem.errors import TrajectoryError
 
 H5MD_VERSION = (1, 1)
@@ -323,7 +323,7 @@ class TrajectoryWriter:
             w._f.close()
             tmp.unlink()
             raise
-        os.replace(tmp, path)       # HDF5 keeps writing through its open descriptor
+        replace(tmp, path)          # HDF5 keeps writing through its open descriptor
         w.path = path
         return w
 

@@ -165,6 +165,9 @@ def check_out_file(path, force=False):
     if existing != parent:
         raise FileNotFoundError(errno.ENOENT, "no such directory", str(parent))
     _writable(parent)
+    from dem.atomic import check_replaceable
+
+    check_replaceable(path)         # a device or a FIFO is never renamed over, --force or not
     if path.exists() and not force:
         raise FileExistsError(f"{path} exists; pass --force to overwrite it")
     return path

@@ -16,7 +16,7 @@ from pathlib import Path
 
 # the suite's JSON writer for the composition layer: the DEM stage's (all or nothing,
 # synced; NaN and ±inf written as null, "not measured / undefined")
-from dem.atomic import write_json_atomic  # noqa: F401  (re-exported)
+from dem.atomic import replace, write_json_atomic  # noqa: F401  (re-exported)
 
 
 def stage_file(name):
@@ -41,7 +41,7 @@ def publish(tmp, path):
     umask = os.umask(0)
     os.umask(umask)
     os.chmod(tmp, 0o666 & ~umask)
-    os.replace(tmp, path)
+    replace(tmp, path)     # never over a device or a FIFO (dem.atomic.check_replaceable)
 
 
 @dataclasses.dataclass
