@@ -34,6 +34,7 @@ import dataclasses
 import difflib
 import json
 import math
+import re
 import tomllib
 import typing
 from pathlib import Path
@@ -45,17 +46,27 @@ from dem.errors import SceneError
 KINDS = ("drum", "heap", "avalanche", "incline")
 
 
-def _f(default, *, lo=None, hi=None, lo_open=False, hi_open=False, choices=None, doc=""):
-    """A dataclass field with its allowed range, used by the validator."""
+#: what may name a file or directory an output is written to (the run's directory is
+#: ``out/<scene.name>``): nothing that leads outside it; the sweeps' rule too
+SAFE_NAME = re.compile(r"[A-Za-z0-9_+\-][A-Za-z0-9_.+\-]{0,199}")
+SAFE_NAME_RULE = "letters, digits and _ . + - (not starting with ., at most 200)"
+
+
+def _f(default, *, lo=None, hi=None, lo_open=False, hi_open=False, choices=None, pattern=None,
+       doc=""):
+    """A dataclass field with its allowed range (or ``pattern``: ``(regex, rule)``), used by
+    the validator."""
     return dataclasses.field(default=default, metadata=dict(
-        lo=lo, hi=hi, lo_open=lo_open, hi_open=hi_open, choices=choices, doc=doc))
+        lo=lo, hi=hi, lo_open=lo_open, hi_open=hi_open, choices=choices, pattern=pattern,
+        doc=doc))
 
 
 @dataclasses.dataclass(frozen=True)
 class SceneInfo:
     """``[scene]``: what is simulated."""
     kind: str = _f("drum", choices=KINDS, doc="scene builder")
-    name: str = _f("", doc="free label (defaults to the file's stem)")
+    name: str = _f("", pattern=(SAFE_NAME, SAFE_NAME_RULE),
+                   doc="label, names the run's directory out/NAME (defaults to the file's stem)")
     seed: int = _f(1, lo=0, hi=2**63 - 1, doc="seed of every random choice")
 
 
@@ -283,6 +294,11 @@ class Run:
                        choices=("position", "velocity", "angular_velocity"),
                        doc="recorded per-grain fields")
     stresses: bool = _f(False, doc="record the contact forces of every frame (for stresses)")
+
+    @classmethod
+    def fields_choices(cls):
+        """The per-grain fields a run can record (``run.fields``' choices)."""
+        return next(f for f in dataclasses.fields(cls) if f.name == "fields").metadata["choices"]
     checkpoint_interval: float = _f(
         500.0, lo=0.0, hi=1e8, doc="simulated time between checkpoints (τ; 0 = none); a run "
         "goes on from its restored checkpoint, so this value is part of the trajectory")
@@ -324,7 +340,11 @@ class Scene:
 
     @property
     def name(self):
-        return self.scene.name or Path(self.path).stem or self.scene.kind
+        """``scene.name``, else the file's stem (else the kind): it names ``out/NAME``."""
+        stem = Path(self.path).stem
+        if not SAFE_NAME.fullmatch(stem):    # "..", ".hidden", a stem too long: not a name
+            stem = ""
+        return self.scene.name or stem or self.scene.kind
 
     @property
     def tau(self):
@@ -393,6 +413,8 @@ def _closest(key, known):
 
 
 def _allowed(meta):
+    if meta.get("pattern"):
+        return meta["pattern"][1]
     if meta["choices"]:
         return "one of " + ", ".join(repr(c) for c in meta["choices"])
     lo, hi = meta["lo"], meta["hi"]
@@ -435,6 +457,8 @@ def _convert(value, ftype, where, meta):
 def _in_range(value, meta):
     if isinstance(value, bool):
         return True
+    if meta.get("pattern"):     # the empty string: the default (the file's stem)
+        return value == "" or meta["pattern"][0].fullmatch(value) is not None
     if meta["choices"]:
         vals = value if isinstance(value, tuple) else (value,)
         return all(v in meta["choices"] for v in vals)
@@ -462,7 +486,8 @@ def _build(cls, data, path, table):
         where = f"{path}: {table}.{key}"
         value = _convert(value, hints[key], where, meta)
         if not _in_range(value, meta):
-            raise SceneError(f"{where} = {value!r} is out of range; allowed: {_allowed(meta)}")
+            what = "cannot name a file or directory" if meta.get("pattern") else "is out of range"
+            raise SceneError(f"{where} = {value!r} {what}; allowed: {_allowed(meta)}")
         kwargs[key] = value
     return cls(**kwargs)
 
@@ -493,6 +518,10 @@ def _check_scene(scene, path):
                          "frames; allowed: at most 1e6")
     if "position" not in r.fields:
         raise SceneError(f"{path}: run.fields must include 'position'")
+    twice = next((f for k, f in enumerate(r.fields) if f in r.fields[:k]), None)
+    if twice is not None:       # each names a group of the trajectory: one of each
+        raise SceneError(f"{path}: run.fields lists {twice!r} twice; allowed: each of "
+                         f"{', '.join(Run.fields_choices())} at most once")
     if scene.engine.threads > 1 and scene.engine.solver != "baseline":
         raise SceneError(f"{path}: engine.threads = {scene.engine.threads} runs Chipmunk's "
                          "threaded space, which has only the baseline contact solver; set "

@@ -81,3 +81,37 @@ def test_S5_export_force_never_replaces_a_fifo_or_a_device(tmp_path, capsys):
     rc, _, err = _main(["export", traj, "-o", link, "--force"], capsys)
     assert rc == 2 and "not a regular file" in err and link.is_symlink()
     assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
+
+
+# --- S3: scene.name names out/NAME: only a file-name-safe label -----------------------------------
+
+@pytest.mark.parametrize("name", ["../hx", "../../etc/x", "/tmp/abs", ".hidden", "a b/c", "x" * 300])
+def test_S3_scene_name_that_leads_outside_out_is_refused(tmp_path, capsys, monkeypatch, name):
+    monkeypatch.chdir(tmp_path)
+    scene = edited_scene("drum-small", {"[scene]\n": f"[scene]\nname = {name!r}\n"},
+                         tmp_path / "sc.toml")
+    for argv in (["run", scene], ["simulate", scene, "-o", "o"]):
+        rc, _, err = _main(argv, capsys)
+        line = _one_line(err)
+        assert rc == 2 and "sc.toml: scene.name = " in line, line
+        assert "allowed: letters, digits and _ . + -" in line
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["sc.toml"]
+
+
+def test_S3_a_scene_file_stem_that_is_not_a_name_is_not_used():
+    from dem.scene import parse_scene
+
+    assert parse_scene('[scene]\nkind = "drum"\n', "....toml").name == "drum"
+    assert parse_scene('[scene]\nkind = "drum"\n', "d/ok-1.toml").name == "ok-1"
+
+
+# --- T3: run.fields with a field twice is refused when the scene is read -------------------------
+
+def test_T3_run_fields_duplicates_refused_at_load(tmp_path, capsys):
+    scene = edited_scene("drum-small", {"[run]\n": '[run]\nfields = ["position", "position", '
+                                                   '"velocity"]\n'}, tmp_path / "sc.toml")
+    rc, _, err = _main(["simulate", scene, "-o", tmp_path / "o"], capsys)
+    assert rc == 2 and _one_line(err).endswith("sc.toml: run.fields lists 'position' twice; "
+                                               "allowed: each of position, velocity, "
+                                               "angular_velocity at most once")
+    assert not (tmp_path / "o").exists()
