@@ -115,3 +115,147 @@ def test_T3_run_fields_duplicates_refused_at_load(tmp_path, capsys):
                                                "allowed: each of position, velocity, "
                                                "angular_velocity at most once")
     assert not (tmp_path / "o").exists()
+
+
+# --- the LAMMPS dump import: S1, S2, T1, T2, M3 ----------------------------------------------------
+
+def dump_text(n=4, steps=(0, 100, 200), edit=None):
+    """A LAMMPS text dump of ``n`` grains inside drum-small (grain units), one snapshot per step;
+    ``edit(k, step, rows)`` may change a snapshot's rows (lists of strings) or its header."""
+    out = []
+    for k, step in enumerate(steps):
+        rows = [[str(i + 1), "0.5", f"{-3.0 + 1.5 * i}", "-5.0", "0.1", "0.0", "0.2"]
+                for i in range(n)]
+        head = {"atoms": str(n), "time": None}
+        if edit:
+            edit(k, step, rows, head)
+        out += ["ITEM: TIMESTEP", str(step)]
+        if head["time"] is not None:
+            out += ["ITEM: TIME", head["time"]]
+        out += ["ITEM: NUMBER OF ATOMS", head["atoms"], "ITEM: BOX BOUNDS ff ff pp",
+                "-12 12", "-12 12", "-0.5 0.5", "ITEM: ATOMS id radius x y vx vy omegaz"]
+        out += [" ".join(r) for r in rows]
+    return "\n".join(out) + "\n"
+
+
+def _import(tmp_path, capsys, text, name="d.dump"):
+    dump = tmp_path / name
+    if isinstance(text, bytes):
+        dump.write_bytes(text)
+    else:
+        dump.write_text(text)
+    out = tmp_path / "o"
+    rc, stdout, err = _main(["import", dump, "--scene", "drum-small", "-o", out], capsys)
+    return rc, (_one_line(err) if rc else stdout), out
+
+
+def test_S1_a_valid_dump_imports(tmp_path, capsys):
+    from dem.h5md import TrajectoryReader
+
+    rc, line, out = _import(tmp_path, capsys, dump_text())
+    assert rc == 0 and "3 frames from" in line
+    with TrajectoryReader(out / "trajectory.h5") as tr:
+        assert len(tr) == 3 and tr.parameters["summary"]["completed"]
+    assert sorted(p.name for p in out.iterdir()) == ["trajectory.h5"]
+
+
+def _set(row_col, value, snapshot=1):
+    def edit(k, step, rows, head):
+        if k == snapshot:
+            r, c = row_col
+            rows[r][c] = value
+    return edit
+
+
+@pytest.mark.parametrize("where, value, expect", [
+    ((1, 2), "nan", "x = nan is not finite"),
+    ((1, 4), "NaN", "vx = NaN is not finite"),
+    ((1, 6), "inf", "omegaz = inf is not finite"),
+    ((2, 1), "-0.5", "radius = -0.5 must be > 0"),
+    ((2, 1), "0", "radius = 0 must be > 0"),
+    ((2, 1), "50", "atom id 3 (radius 50 d) reaches"),
+    ((3, 2), "1e6", "atom id 4 (radius 0.5 d) reaches 1e+06 d from the drum's centre, outside its "
+                    "wall at 12 d"),
+])
+def test_S1_bad_values_are_refused_with_line_and_step(tmp_path, capsys, where, value, expect):
+    rc, line, out = _import(tmp_path, capsys, dump_text(edit=_set(where, value)))
+    # snapshot 1 starts at line 10 of the 2nd block (each block: 9 header lines + 4 rows)
+    assert rc == 2 and f"d.dump:{13 + 10 + where[0]}: step 100: " in line and expect in line, line
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("steps, times, expect", [
+    ((300, 200, 100), None, "step 200: time"),
+    ((0, 100, 100), None, "step 100: time"),
+    ((0, 0, 0), None, "step 0: time"),
+    ((0, 100, 200), ("2.8", "2.9", "2.7"), "step 200: time"),
+])
+def test_S1_times_must_increase(tmp_path, capsys, steps, times, expect):
+    def edit(k, step, rows, head):
+        if times:
+            head["time"] = times[k]
+    rc, line, out = _import(tmp_path, capsys, dump_text(steps=steps, edit=edit))
+    assert rc == 2 and expect in line and "allowed: snapshots in increasing time, each once" in line
+    assert not out.exists()
+
+
+def test_S2_a_failed_import_leaves_no_trajectory(tmp_path, capsys):
+    from dem.h5md import TrajectoryReader
+
+    def late(k, step, rows, head):
+        if k == 20:
+            head["atoms"] = "many"
+    text = dump_text(steps=range(0, 2500, 100), edit=late)
+    rc, line, out = _import(tmp_path, capsys, text)
+    assert rc == 2 and "NUMBER OF ATOMS must be an integer, got 'many'" in line
+    assert not out.exists()
+    # --force over a good trajectory: a refused dump leaves the old one as it was
+    rc, _, out = _import(tmp_path, capsys, dump_text())
+    assert rc == 0
+    dump = tmp_path / "bad.dump"
+    dump.write_text(dump_text(edit=lambda k, s, rows, h: rows.pop() if k == 1 else None))
+    rc, _, err = _main(["import", dump, "--scene", "drum-small", "-o", out, "--force"], capsys)
+    assert rc == 2
+    with TrajectoryReader(out / "trajectory.h5") as tr:
+        assert len(tr) == 3 and tr.parameters["summary"]["completed"]
+    assert sorted(p.name for p in out.iterdir()) == ["trajectory.h5"]
+
+
+def test_T1_binary_files_are_not_text_dumps(tmp_path, capsys):
+    traj = small_trajectory(tmp_path / "t.h5")
+    for text in (traj.read_bytes(), b"ITEM: TIMESTEP\n0\n\x00\x01\x02",
+                 dump_text().encode() + b"\xff\xfe" * 5000):
+        rc, line, out = _import(tmp_path, capsys, text)
+        assert rc == 2 and line.endswith("d.dump: not a LAMMPS text dump (binary data)"), line
+        assert not out.exists()
+
+
+@pytest.mark.parametrize("n", ["0", "-3"])
+def test_T2_number_of_atoms_below_one(tmp_path, capsys, n):
+    def edit(k, step, rows, head):
+        head["atoms"] = n
+        rows.clear()
+    rc, line, out = _import(tmp_path, capsys, dump_text(edit=edit))
+    assert rc == 2 and line.endswith(f"d.dump:4: NUMBER OF ATOMS must be >= 1, got {n}"), line
+    assert not out.exists()
+
+
+def test_M3_truncated_snapshots_and_non_integer_ids(tmp_path, capsys):
+    text = dump_text()
+    rc, line, _ = _import(tmp_path, capsys, text.rsplit("\n", 3)[0] + "\n")   # 2 rows cut
+    assert rc == 2 and line.endswith("the dump ends in the middle of a snapshot (step 200: 4 "
+                                     "atoms announced, 2 rows)"), line
+    rc, line, _ = _import(tmp_path, capsys, dump_text(edit=lambda k, s, rows, h: rows.pop()
+                                                       if k == 0 else h.update(atoms="4")))
+    assert rc == 2 and "step 0: 4 atoms announced, 3 rows before 'ITEM: TIMESTEP'" in line, line
+    rc, line, out = _import(tmp_path, capsys, dump_text(edit=_set((1, 0), "1.5", 0)))
+    assert rc == 2 and line.endswith("d.dump:11: step 0: id = 1.5 is not an integer"), line
+    rc, line, out = _import(tmp_path, capsys, dump_text(edit=_set((1, 0), "1", 0)))
+    assert rc == 2 and line.endswith("d.dump:11: step 0: atom id 1 appears twice"), line
+    assert not out.exists()
+
+
+def test_S1_a_grain_keeps_its_radius(tmp_path, capsys):
+    rc, line, out = _import(tmp_path, capsys, dump_text(edit=_set((2, 1), "0.45", 2)))
+    assert rc == 2 and "step 200: atom id 3 has radius 0.45 d, 0.5 d in the first snapshot" in line
+    assert not out.exists()
