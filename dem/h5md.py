@@ -542,6 +542,29 @@ class TrajectoryReader:
         """The scene's geometry numbers (kind, g, d, density, drum centre, omega...)."""
         return self.parameters.get("geometry", {})
 
+    def require_geometry(self):
+        """The geometry, refused when it cannot say where the grains are (one line).
+
+        The analyses take d, g and the frame from ``/parameters/geometry`` (a drum's centre
+        and ω: the rotating wall's velocity is subtracted); without them they would guess d
+        from the radii and drop the rotation, giving other numbers with no warning.
+        """
+        geo = self.geometry
+        if not geo:
+            raise TrajectoryError(f"{self.path}: no /parameters/geometry: d, g and the "
+                                  "container (a drum's centre and ω) are unknown; write the "
+                                  "trajectory with its parameters (avalanche import makes "
+                                  "them from a scene)")
+        need = ("kind", "d", "g") + (("center_x", "center_y", "omega")
+                                     if geo.get("kind") == "drum" else ())
+        missing = [k for k in need if k not in geo]
+        if missing:
+            raise TrajectoryError(f"{self.path}: /parameters/geometry has no "
+                                  f"{', '.join(missing)}: the "
+                                  f"{'drum' if geo.get('kind') == 'drum' else 'scene'} is "
+                                  "not known well enough to coarse-grain")
+        return geo
+
     @property
     def observable_names(self):
         return tuple(self._f["observables"].keys()) if "observables" in self._f else ()

@@ -1,6 +1,8 @@
 """``avalanche coarse-grain TRAJECTORY -o DIR`` and ``avalanche calibrate DIR``."""
 from __future__ import annotations
 
+from pathlib import Path
+
 from runs.argcheck import check_out_dir, finite_float, fraction, positive_float, positive_int
 
 
@@ -57,7 +59,12 @@ def register(subparsers):
 def run_coarse_grain(args):
     import coarse_grain
 
+    from dem.h5md import TrajectoryReader
+
     check_out_dir(args.out)
+    if Path(args.trajectory).exists():
+        with TrajectoryReader(args.trajectory) as tr:   # no guessing of d or of the frame
+            tr.require_geometry()
     cg = coarse_grain.coarse_grain_trajectory(
         args.trajectory, args.out, kernel=args.kernel, width_d=args.width,
         spacing_d=args.spacing, window=args.window, stride=args.stride, n_blocks=args.blocks,

@@ -259,3 +259,23 @@ def test_S1_a_grain_keeps_its_radius(tmp_path, capsys):
     rc, line, out = _import(tmp_path, capsys, dump_text(edit=_set((2, 1), "0.45", 2)))
     assert rc == 2 and "step 200: atom id 3 has radius 0.45 d, 0.5 d in the first snapshot" in line
     assert not out.exists()
+
+
+# --- S7: a trajectory without /parameters is refused, not guessed --------------------------------
+
+def test_S7_trajectory_without_parameters_is_refused(tmp_path, capsys):
+    traj = small_trajectory(tmp_path / "t.h5", parameters=False)
+    rc, _, err = _main(["coarse-grain", traj, "-o", tmp_path / "cg"], capsys)
+    line = _one_line(err)
+    assert rc == 2 and line.endswith(f"{traj}: no /parameters/geometry: d, g and the container "
+                                     "(a drum's centre and ω) are unknown; write the trajectory "
+                                     "with its parameters (avalanche import makes them from a "
+                                     "scene)")
+    assert not (tmp_path / "cg").exists()
+    import h5py
+
+    with h5py.File(traj, "a") as f:
+        geo = f["parameters"].require_group("geometry")
+        geo.attrs.update(dict(kind="drum", d=D, g=9.81))
+    rc, _, err = _main(["coarse-grain", traj, "-o", tmp_path / "cg"], capsys)
+    assert rc == 2 and "geometry has no center_x, center_y, omega: the drum" in _one_line(err)
