@@ -279,3 +279,42 @@ def test_S7_trajectory_without_parameters_is_refused(tmp_path, capsys):
         geo.attrs.update(dict(kind="drum", d=D, g=9.81))
     rc, _, err = _main(["coarse-grain", traj, "-o", tmp_path / "cg"], capsys)
     assert rc == 2 and "geometry has no center_x, center_y, omega: the drum" in _one_line(err)
+
+
+# --- T12: a file or folder named `cal` in the working directory breaks no figure -----------------
+
+T12_SCRIPT = r"""
+import numpy as np
+import matplotlib
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+
+# a figure made before the suite's figure module is imported, saved through it
+fig, ax = plt.subplots()
+ax.set_ylabel(r"$\mathcal{R}$ / d")
+from runs.figures import save_figure_atomic
+save_figure_atomic(fig, "early.png")
+
+# the comparison's drum figure, the signatures' figure: as the commands draw them
+from runs.compare.drum import _drum_figure
+X = np.linspace(-10, 10, 21) * 0.002
+_drum_figure(X, X * 0 + 0.01, (X * 0 + 0.009, X * 0 + 0.011), X * 0 + 0.4, X * 0 + 0.4,
+             X, X * 0 + 0.01, X * 0 + 0.4, 0.01, 0.002, "drum.png")
+from runs.validate.signatures import figure
+res = dict(dem=dict(points=[dict(x=1.0, mean=2.0, sd=0.1), dict(x=2.0, mean=3.0, sd=None)],
+                    seeds=[1], exponent=None, exponent_uncertainty=None),
+           bands={}, models={}, x="froude", label=r"largest $\mathcal{R}$ / d", title="t")
+figure(res, "signature.png")
+print("ok")
+"""
+
+
+@pytest.mark.parametrize("kind", ["file", "folder"])
+def test_T12_a_cal_in_the_cwd_breaks_no_figure(tmp_path, kind):
+    (tmp_path / "cal").mkdir() if kind == "folder" else (tmp_path / "cal").write_text("x")
+    env = dict(os.environ, PYTHONPATH=str(ROOT), MPLBACKEND="Agg")
+    r = subprocess.run([sys.executable, "-c", T12_SCRIPT], cwd=tmp_path, env=env,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr[-2000:]
+    for name in ("early.png", "drum.png", "signature.png"):
+        assert (tmp_path / name).stat().st_size > 1000

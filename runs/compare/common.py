@@ -97,13 +97,11 @@ def model_steady_state(attrs, path):
 
 
 def _pyplot():
-    """matplotlib's pyplot on the non-interactive Agg backend (imported only when drawing)."""
-    import matplotlib
+    """matplotlib's pyplot on the non-interactive Agg backend (imported only when drawing),
+    with labels that do not depend on the working directory (:func:`runs.figures.pyplot`)."""
+    from runs.figures import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+    return pyplot()
 
 
 def _save(fig, path):
