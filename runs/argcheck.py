@@ -70,6 +70,21 @@ finite_float = _ranged(float, what="a finite number")
 #: a fraction in [0, 1]
 fraction = float_range(0.0, 1.0)
 
+def scheduler_address(text):
+    """An argparse type: the address of a dask.distributed scheduler, refused when Dask is
+    not installed (one line with the install hint, before any work)."""
+    import importlib.util
+
+    if importlib.util.find_spec("dask") is None or importlib.util.find_spec("distributed") is None:
+        raise argparse.ArgumentTypeError("needs Dask: pip install -e '.[sweep]'")
+    if not text.strip():
+        raise argparse.ArgumentTypeError("an empty address; e.g. tcp://host:8786")
+    return text
+
+
+scheduler_address.__name__ = "address"
+
+
 def add_pool_arguments(parser, *, what="results", example="docs/NAME"):
     """``--workers``, ``--scheduler``, ``--publish DIR`` (copy the ``what`` there) and
     ``--no-progress``: the options of a command that runs tasks on the pool or Dask."""
@@ -77,8 +92,9 @@ def add_pool_arguments(parser, *, what="results", example="docs/NAME"):
 
     parser.add_argument("--workers", type=positive_int, default=2,
                         help="local worker processes (default 2)")
-    parser.add_argument("--scheduler", metavar="ADDRESS",
-                        help="address of a dask.distributed scheduler, e.g. tcp://host:8786")
+    parser.add_argument("--scheduler", metavar="ADDRESS", type=scheduler_address,
+                        help="address of a dask.distributed scheduler, e.g. tcp://host:8786 "
+                             "(needs Dask: pip install -e '.[sweep]')")
     parser.add_argument("--publish", type=Path, metavar="DIR", default=None,
                         help=f"also copy the {what} into DIR (e.g. {example})")
     parser.add_argument("--no-progress", action="store_true")

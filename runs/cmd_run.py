@@ -4,7 +4,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from runs import scene_path
-from runs.argcheck import check_out_dir, positive_int
+from runs.argcheck import check_out_dir, positive_int, scheduler_address
 
 
 def register(subparsers):
@@ -23,21 +23,52 @@ def register(subparsers):
                         "combine them (default: the scene's run.replicas, 1 unless set)")
     p.add_argument("--workers", type=positive_int,
                    help="local worker processes for the replicas (default: min(N, CPUs))")
-    p.add_argument("--scheduler", metavar="ADDRESS",
-                   help="run the replicas on a dask.distributed scheduler, e.g. tcp://host:8786")
+    p.add_argument("--scheduler", metavar="ADDRESS", type=scheduler_address,
+                   help="run the replicas on a dask.distributed scheduler, e.g. tcp://host:8786 "
+                        "(needs Dask: pip install -e '.[sweep]'; a single run runs here)")
     p.add_argument("--force", action="store_true", help="rerun every stage")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
 
 
+#: what the chain's stages after the DEM read of each grain (coarse-graining: φ and u)
+CHAIN_FIELDS = ("position", "velocity")
+
+
+def check_chain_scene(scene):
+    """Refuse, before any simulation, a scene the whole chain cannot run through.
+
+    An incline has no continuum counterpart (its use is ``avalanche rheology``), and
+    coarse-graining needs the velocities (``run.fields``).
+    """
+    from dem.errors import SceneError
+
+    where = scene.path or "<scene>"
+    if scene.scene.kind == "incline":
+        raise SceneError(f"{where}: scene.kind = 'incline' has no continuum counterpart; its "
+                         "use is avalanche rheology (or avalanche simulate for its DEM alone)")
+    missing = [f for f in CHAIN_FIELDS if f not in scene.run.fields]
+    if missing:
+        raise SceneError(f"{where}: run.fields = {list(scene.run.fields)}: avalanche run needs "
+                         f"run.fields to include {', '.join(map(repr, missing))} (the "
+                         "coarse-graining reads it); add it, or use avalanche simulate")
+
+
 def run(args):
+    import sys
+
     from dem.scene import load_scene
     from runs.pipeline import run_pipeline
 
     check_out_dir(args.out)
-    scene = scene_path(args.scene)
+    scene = load_scene(scene_path(args.scene))
     if args.replicas is not None:
-        scene = load_scene(scene).replace(run={"replicas": args.replicas})
+        scene = scene.replace(run={"replicas": args.replicas})
+    check_chain_scene(scene)
+    if args.scheduler is not None and scene.run.replicas == 1:
+        print(f"avalanche run: note: --scheduler {args.scheduler} is not used: a single run "
+              "(run.replicas = 1) runs here; pass --replicas N to run N replicas there",
+              file=sys.stderr)
     res = run_pipeline(scene, args.out, calibration=args.calibration, force=args.force,
                        progress=False if args.no_progress else None, workers=args.workers,
                        scheduler=args.scheduler)

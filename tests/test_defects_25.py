@@ -318,3 +318,65 @@ def test_T12_a_cal_in_the_cwd_breaks_no_figure(tmp_path, kind):
     assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr[-2000:]
     for name in ("early.png", "drum.png", "signature.png"):
         assert (tmp_path / name).stat().st_size > 1000
+
+
+# --- T4, S4, M9: a trajectory with only positions recorded ----------------------------------------
+
+def test_M9_run_refuses_a_scene_without_velocities_before_simulating(tmp_path, capsys):
+    scene = edited_scene("drum-small", {"[run]\n": '[run]\nfields = ["position"]\n'},
+                         tmp_path / "novel.toml")
+    rc, _, err = _main(["run", scene, "-o", tmp_path / "o"], capsys)
+    assert rc == 2 and _one_line(err).endswith(
+        "novel.toml: run.fields = ['position']: avalanche run needs run.fields to include "
+        "'velocity' (the coarse-graining reads it); add it, or use avalanche simulate")
+    assert not (tmp_path / "o").exists()
+
+
+# --- T8: an incline through avalanche run ----------------------------------------------------------
+
+def test_T8_run_of_an_incline_is_one_line(tmp_path, capsys):
+    rc, _, err = _main(["run", "incline-small", "-o", tmp_path / "o"], capsys)
+    assert rc == 2 and _one_line(err).endswith(
+        "incline-small.toml: scene.kind = 'incline' has no continuum counterpart; its use is "
+        "avalanche rheology (or avalanche simulate for its DEM alone)")
+    assert not (tmp_path / "o").exists()
+
+
+# --- T6, S10: --scheduler without Dask; a single run ignoring --scheduler --------------------------
+
+@pytest.mark.parametrize("argv", [["validate", "--quick"], ["sweep", "S.toml"],
+                                  ["rheology", "--quick"], ["run", "drum-small", "--replicas", "2"]])
+def test_T6_scheduler_without_dask_is_one_line_with_the_hint(tmp_path, capsys, monkeypatch, argv):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: None if name.split(".")[0] in ("dask", "distributed")
+                        else real(name, *a))
+    with pytest.raises(SystemExit) as info:
+        _main(argv + ["--scheduler", "tcp://127.0.0.1:1", "--out", tmp_path / "o"]
+              if argv[0] != "run" else argv + ["--scheduler", "tcp://127.0.0.1:1"], capsys)
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert err.strip().splitlines()[-1].endswith(
+        "argument --scheduler: needs Dask: pip install -e '.[sweep]'")
+    assert "Traceback" not in err
+
+
+def test_S10_a_single_run_says_it_ignores_the_scheduler(tmp_path, capsys, monkeypatch):
+    import runs.pipeline
+
+    class Stop(Exception):
+        pass
+
+    def stub(scene, out, **kw):
+        assert kw["scheduler"] == "tcp://127.0.0.1:1"
+        raise Stop
+    monkeypatch.setattr(runs.pipeline, "run_pipeline", stub)
+    with pytest.raises(Stop):
+        _main(["run", "drum-small", "--scheduler", "tcp://127.0.0.1:1", "-o", tmp_path / "o"],
+              capsys)
+    err = capsys.readouterr().err
+    assert _one_line(err) == ("avalanche run: note: --scheduler tcp://127.0.0.1:1 is not used: a "
+                              "single run (run.replicas = 1) runs here; pass --replicas N to run "
+                              "N replicas there")
