@@ -2,14 +2,17 @@
 
 Extended XYZ: one block per frame, the grain count then a comment line of
 ``key=value`` pairs (``Lattice``, ``Properties``, ``Time``, ``pbc``), then one
-line per present grain: ``X x y z vx vy vz radius id`` in SI (species X, ASE's placeholder element; z = 0: the
-disks lie in the x-z plane of the fixed frame, written as the x-y plane).
+line per present grain (a finite position): ``X x y z vx vy vz radius id`` in SI (species X,
+ASE's placeholder element; z = 0: the disks lie in the x-z plane of the fixed frame, written
+as the x-y plane); ``vx vy vz`` only when the run recorded velocities (``run.fields``).
+The movie colours the grains by speed, or draws them in one colour without velocities.
 """
 from __future__ import annotations
 
 import json
 import os
 import shutil
+import sys
 import tempfile
 from pathlib import Path
 
@@ -129,27 +132,38 @@ def _phi_at(trajectory, method, time):
         return None
 
 
+def drawable_frames(reader, stride=1):
+    """The indices of every ``stride``-th committed frame, refused when there is nothing to
+    draw: no committed frame, or no grain with a finite position in any of them."""
+    from dem.errors import TrajectoryError
+
+    idx = list(range(0, reader.n_frames, stride))
+    if not idx:
+        raise TrajectoryError(f"{reader.path}: no committed frame (nothing to write)")
+    if not any(np.isfinite(reader.frame(i).position).all(axis=1).any() for i in idx):
+        raise TrajectoryError(f"{reader.path}: no present grain in any frame (no finite "
+                              "position)")
+    return idx
+
+
 def write_extxyz(reader, path, stride=1):
-    """Write the present grains of every ``stride``-th frame of ``reader`` to ``path``."""
+    """Write the present grains of every ``stride``-th frame of ``reader`` to ``path``.
+
+    A grain is written when its position is finite; velocities only when the run
+    recorded them (``run.fields``): ``Properties`` then has no ``velo``.
+    """
     path = Path(path)
+    idx = drawable_frames(reader, stride)
+    has_velocity = "velocity" in reader.fields
+    props = "species:S:1:pos:R:3" + (":velo:R:3" if has_velocity else "") + ":radius:R:1:id:I:1"
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
     n_frames = 0
     try:
         with os.fdopen(fd, "w") as fh:
-            for fr in reader.frames(stride=stride):
-                pos = fr.position
-                lo, hi = pos.min(axis=0) - fr.radius.max(), pos.max(axis=0) + fr.radius.max()
-                size = hi - lo
-                vel = fr.velocity if fr.velocity is not None else np.zeros_like(pos)
-                fh.write(f"{len(pos)}\n")
-                fh.write(f'Lattice="{size[0]:.9g} 0 0 0 {size[1]:.9g} 0 0 0 {2 * fr.radius.max():.9g}" '
-                         f'Origin="{lo[0]:.9g} {lo[1]:.9g} {-fr.radius.max():.9g}" '
-                         'Properties=species:S:1:pos:R:3:velo:R:3:radius:R:1:id:I:1 '
-                         f'Time={fr.time:.9g} step={fr.step} units=SI pbc="F F F"\n')
-                block = np.column_stack([pos[:, 0], pos[:, 1], np.zeros(len(pos)),
-                                         vel[:, 0], vel[:, 1], np.zeros(len(pos)), fr.radius])
-                for row, gid in zip(block, fr.id):
-                    fh.write("X " + " ".join(f"{v:.9g}" for v in row) + f" {gid}\n")
+            for i in idx:
+                fr = reader.frame(i)
+                ok = np.isfinite(fr.position).all(axis=1)
+                _write_block(fh, fr, ok, props, has_velocity)
                 n_frames += 1
         publish(tmp, path)
     except BaseException:
@@ -157,6 +171,26 @@ def write_extxyz(reader, path, stride=1):
             os.unlink(tmp)
         raise
     return n_frames
+
+
+def _write_block(fh, fr, ok, props, has_velocity):
+    """One extended-XYZ block: the grains ``ok`` of frame ``fr``."""
+    pos, radius, ids = fr.position[ok], fr.radius[ok], fr.id[ok]
+    r_max = float(radius.max()) if len(radius) else float(fr.radius.max())
+    lo = pos.min(axis=0) - r_max if len(pos) else np.zeros(2)
+    size = (pos.max(axis=0) + r_max - lo) if len(pos) else np.zeros(2)
+    fh.write(f"{len(pos)}\n")
+    fh.write(f'Lattice="{size[0]:.9g} 0 0 0 {size[1]:.9g} 0 0 0 {2 * r_max:.9g}" '
+             f'Origin="{lo[0]:.9g} {lo[1]:.9g} {-r_max:.9g}" Properties={props} '
+             f'Time={fr.time:.9g} step={fr.step} units=SI pbc="F F F"\n')
+    zero = np.zeros(len(pos))
+    cols = [pos[:, 0], pos[:, 1], zero]
+    if has_velocity:
+        vel = fr.velocity[ok]
+        cols += [vel[:, 0], vel[:, 1], zero]
+    block = np.column_stack(cols + [radius])
+    for row, gid in zip(block, ids):
+        fh.write("X " + " ".join(f"{v:.9g}" for v in row) + f" {gid}\n")
 
 
 def run_export(args):
@@ -185,6 +219,17 @@ def _overlay_lines(fields_path):
         return found or None
 
 
+def _speed_max(tr, idx):
+    """The 99th percentile of the grains' speed over about 20 of the frames ``idx`` (m/s)."""
+    vmax = 0.0
+    for i in idx[:: max(1, len(idx) // 20)]:
+        v = np.hypot(*tr.frame(i).velocity.T)
+        v = v[np.isfinite(v)]
+        if v.size:
+            vmax = max(vmax, float(np.percentile(v, 99)))
+    return vmax
+
+
 def run_movie(args):
     import matplotlib
 
@@ -210,23 +255,20 @@ def run_movie(args):
         check_fields_source(args.fields, args.trajectory)
     overlay = _overlay_lines(args.fields) if args.fields else None
     with TrajectoryReader(args.trajectory) as tr:
-        idx = list(range(0, tr.n_frames, args.stride))
-        if not idx:
-            from dem.errors import TrajectoryError
-
-            raise TrajectoryError(f"{args.trajectory}: no frame to render")
+        idx = drawable_frames(tr, args.stride)
+        speed = "velocity" in tr.fields
+        if not speed:
+            print(f"{args.trajectory}: no velocities recorded (run.fields): the grains are "
+                  "drawn in one colour", file=sys.stderr)
         first = tr.frame(idx[0])
         allpos = tr.read("position", stride=args.stride)
         lo = np.nanmin(allpos, axis=(0, 1)) - 2 * tr.radius.max()
         hi = np.nanmax(allpos, axis=(0, 1)) + 2 * tr.radius.max()
-        vmax = 0.0
-        for i in idx[:: max(1, len(idx) // 20)]:
-            v = tr.frame(i).velocity
-            vmax = max(vmax, float(np.percentile(np.hypot(*v.T), 99)))
         fig, ax = plt.subplots(figsize=(6.5, 5.5))
         coll = EllipseCollection(2 * first.radius, 2 * first.radius, 0, units="xy",
                                  offsets=first.position, offset_transform=ax.transData,
-                                 cmap="viridis", clim=(0, vmax or 1.0))
+                                 **(dict(cmap="viridis", clim=(0, _speed_max(tr, idx) or 1.0))
+                                    if speed else dict(facecolors="C0")))
         ax.add_collection(coll)
         geo = tr.geometry
         if geo.get("kind") == "drum":
@@ -244,7 +286,8 @@ def run_movie(args):
         ax.set_aspect("equal")
         ax.set_xlabel("x (m)")
         ax.set_ylabel("z (m)")
-        fig.colorbar(coll, ax=ax, label="speed (m/s)", shrink=0.8)
+        if speed:
+            fig.colorbar(coll, ax=ax, label="speed (m/s)", shrink=0.8)
         title = ax.set_title("")
         if overlay:
             ax.legend(loc="upper left", fontsize=7)
@@ -252,7 +295,8 @@ def run_movie(args):
         def draw(k):
             fr = tr.frame(idx[k])
             coll.set_offsets(fr.position)
-            coll.set_array(np.hypot(*fr.velocity.T))
+            if speed:
+                coll.set_array(np.hypot(*fr.velocity.T))
             if len(fr.radius) != len(coll.get_offsets()):
                 coll.set_widths(2 * fr.radius)
             title.set_text(f"t = {fr.time:.3f} s")

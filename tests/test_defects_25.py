@@ -380,3 +380,54 @@ def test_S10_a_single_run_says_it_ignores_the_scheduler(tmp_path, capsys, monkey
     assert _one_line(err) == ("avalanche run: note: --scheduler tcp://127.0.0.1:1 is not used: a "
                               "single run (run.replicas = 1) runs here; pass --replicas N to run "
                               "N replicas there")
+
+
+def test_T4_movie_of_positions_only_draws_one_colour(tmp_path, capsys):
+    traj = small_trajectory(tmp_path / "t.h5", fields=("position",))
+    rc, out, err = _main(["movie", traj, "-o", tmp_path / "m.gif"], capsys)
+    assert rc == 0 and "wrote 3 frames" in out
+    assert _one_line(err) == (f"{traj}: no velocities recorded (run.fields): the grains are "
+                              "drawn in one colour")
+    assert (tmp_path / "m.gif").stat().st_size > 100
+
+
+def test_S4_export_of_positions_only_has_no_velo(tmp_path, capsys):
+    traj = small_trajectory(tmp_path / "t.h5", fields=("position",))
+    rc, out, _ = _main(["export", traj, "-o", tmp_path / "e.xyz"], capsys)
+    assert rc == 0 and "wrote 3 frames" in out
+    lines = (tmp_path / "e.xyz").read_text().splitlines()
+    assert "Properties=species:S:1:pos:R:3:radius:R:1:id:I:1 " in lines[1]
+    assert len(lines[2].split()) == 1 + 3 + 1 + 1        # X x y z radius id
+    full = small_trajectory(tmp_path / "f.h5")
+    assert _main(["export", full, "-o", tmp_path / "f.xyz"], capsys)[0] == 0
+    line = (tmp_path / "f.xyz").read_text().splitlines()[1]
+    assert "Properties=species:S:1:pos:R:3:velo:R:3:radius:R:1:id:I:1 " in line
+
+
+# --- T5, S8: all-NaN and zero-frame trajectories ---------------------------------------------------
+
+def test_T5_movie_of_all_nan_positions_is_refused(tmp_path, capsys):
+    traj = small_trajectory(tmp_path / "nan_all.h5", position=np.full((6, 2), np.nan))
+    rc, _, err = _main(["movie", traj, "-o", tmp_path / "m.gif"], capsys)
+    assert rc == 2 and _one_line(err).endswith(f"{traj}: no present grain in any frame (no "
+                                               "finite position)")
+    assert not (tmp_path / "m.gif").exists()
+
+
+def test_S8_export_refuses_zero_frames_and_all_nan(tmp_path, capsys):
+    nan = small_trajectory(tmp_path / "nan_all.h5", position=np.full((6, 2), np.nan))
+    zero = small_trajectory(tmp_path / "zero_frames.h5", frames=0)
+    for traj, why in ((nan, "no present grain in any frame (no finite position)"),
+                      (zero, "no committed frame (nothing to write)")):
+        for cmd in ("export", "movie"):
+            rc, _, err = _main([cmd, traj, "-o", tmp_path / f"e.{'gif' if cmd == 'movie' else 'xyz'}"],
+                               capsys)
+            assert rc == 2 and _one_line(err).endswith(f"{traj}: {why}"), err
+    assert not list(tmp_path.glob("e.*")) and not list(tmp_path.glob(".e*"))
+    # a frame with some NaN grains: only the finite ones are written
+    pos = np.full((6, 2), 0.001)
+    pos[2] = np.nan
+    part = small_trajectory(tmp_path / "part.h5", position=pos)
+    assert _main(["export", part, "-o", tmp_path / "p.xyz"], capsys)[0] == 0
+    text = (tmp_path / "p.xyz").read_text()
+    assert text.splitlines()[0] == "5" and "nan" not in text
