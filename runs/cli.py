@@ -40,9 +40,10 @@ def _user_errors():
     from continuum.errors import ContinuumError
     from dem.errors import DEMError
     from runs.sweep import SweepError
+    from runs.report import ReportError
     from runs.validate import ValidationError
 
-    return (DEMError, CoarseGrainError, ContinuumError, SweepError, ValidationError)
+    return (DEMError, CoarseGrainError, ContinuumError, SweepError, ValidationError, ReportError)
 
 
 def build_parser() -> Parser:

@@ -71,6 +71,26 @@ def _run_directory(directory):
     raise FileNotFoundError(errno.ENOENT, "no such run directory", str(directory))
 
 
+class ReportError(ValueError):
+    """A result file of the run directory that the page cannot show (one line, exit 2)."""
+
+
+def _json_object(p, what):
+    """The JSON object of the result file ``p`` (a ``what``), refused in one line when the
+    file is not JSON text or not an object."""
+    try:
+        data = json.loads(p.read_text(encoding="utf-8"))
+    except UnicodeDecodeError:
+        raise ReportError(f"{p}: not valid JSON (binary data)") from None
+    except json.JSONDecodeError as exc:
+        raise ReportError(f"{p}: not valid JSON ({exc.msg} at line {exc.lineno} column "
+                          f"{exc.colno})") from None
+    if not isinstance(data, dict):
+        raise ReportError(f"{p}: not a {what} (expected an object, got a "
+                          f"{type(data).__name__})")
+    return data
+
+
 def _image(p, directory):
     b64 = base64.b64encode(p.read_bytes()).decode()
     return (f"<h2>{html.escape(str(p.relative_to(directory)))}</h2>"
@@ -101,7 +121,7 @@ def build_report(directory: Path) -> str:
                         ("summary.json", "Simulation summary")):
         for p in sorted(directory.rglob(name)):
             found = True
-            data = json.loads(p.read_text())
+            data = _json_object(p, title.lower().replace("simulation ", ""))
             parts.append(f"<h2>{title} <small>({html.escape(str(p.relative_to(directory)))})"
                          f"</small></h2>{_table(_flatten(data))}")
     for p in sorted(directory.rglob("*.png")):
@@ -111,7 +131,7 @@ def build_report(directory: Path) -> str:
     if stages:
         rows = []
         for p in stages:
-            s = json.loads(p.read_text())
+            s = _json_object(p, "stage record")
             rows.append((s.get("stage", "?"), s.get("hash", ""), f"version {s.get('version', '')}"))
         parts.append("<h2>Stages</h2>" + _table(rows))
     if not found:

@@ -431,3 +431,19 @@ def test_S8_export_refuses_zero_frames_and_all_nan(tmp_path, capsys):
     assert _main(["export", part, "-o", tmp_path / "p.xyz"], capsys)[0] == 0
     text = (tmp_path / "p.xyz").read_text()
     assert text.splitlines()[0] == "5" and "nan" not in text
+
+
+# --- T7, S11: a report over a result file that is not a JSON object -------------------------------
+
+@pytest.mark.parametrize("text, why", [
+    ("{broken", "not valid JSON (Expecting property name enclosed in double quotes at line 1 "
+                "column 2)"),
+    ("[1,2]", "not a comparison (expected an object, got a list)"),
+])
+def test_T7_S11_report_with_a_bad_comparison_json(tmp_path, capsys, text, why):
+    run = tmp_path / "fakerun"
+    (run / "report").mkdir(parents=True)
+    (run / "report" / "comparison.json").write_text(text)
+    rc, _, err = _main(["report", run], capsys)
+    assert rc == 2 and _one_line(err).endswith(f"{run}/report/comparison.json: {why}"), err
+    assert not (run / "report.html").exists()
