@@ -218,6 +218,9 @@ def check_sweep(sweep: Sweep):
         base = load_scene(sweep.base)
     except DEMError as exc:
         raise SweepError(f"{path}: sweep.base: {str(exc).splitlines()[0]}") from None
+    if sweep.stages == "run" and base.scene.kind == "incline":   # no continuum counterpart
+        raise SweepError(f"{path}: sweep.stages = 'run' needs a drum, heap or avalanche base; "
+                         "an incline sweeps with stages = 'simulate'")
     if not isinstance(sweep.fixed, dict):
         raise SweepError(f"{path}: [set] must be a table of 'table.key' = value")
     for key in sweep.fixed:

@@ -447,3 +447,16 @@ def test_T7_S11_report_with_a_bad_comparison_json(tmp_path, capsys, text, why):
     rc, _, err = _main(["report", run], capsys)
     assert rc == 2 and _one_line(err).endswith(f"{run}/report/comparison.json: {why}"), err
     assert not (run / "report.html").exists()
+
+
+# --- T9: a sweep of an incline with stages = "run" -------------------------------------------------
+
+def test_T9_sweep_of_an_incline_through_the_chain_is_one_line(tmp_path, capsys):
+    sweep = tmp_path / "inc.toml"
+    sweep.write_text('[sweep]\nbase = "incline-small"\nstages = "run"\n'
+                     '[grid]\n"incline.angle_deg" = [24.0]\n')
+    rc, _, err = _main(["sweep", sweep, "--out", tmp_path / "o"], capsys)
+    assert rc == 2 and _one_line(err).endswith(
+        "inc.toml: sweep.stages = 'run' needs a drum, heap or avalanche base; an incline sweeps "
+        "with stages = 'simulate'"), err
+    assert not (tmp_path / "o").exists()
