@@ -118,8 +118,21 @@ def _not_a_directory(path):
     return NotADirectoryError(errno.ENOTDIR, "exists and is not a directory", str(path))
 
 
+#: bytes of one file or directory name the file systems take (NAME_MAX)
+NAME_MAX = 255
+
+
+def check_name_lengths(path):
+    """Refuse a path with a component longer than NAME_MAX bytes (it could never be made:
+    found now, not when the results are written)."""
+    for part in Path(path).parts:
+        if len(os.fsencode(part)) > NAME_MAX:
+            raise OSError(errno.ENAMETOOLONG, os.strerror(errno.ENAMETOOLONG), str(path))
+
+
 def _nearest_existing(path):
     """The path itself or its nearest ancestor that exists (every one is checked on the way)."""
+    check_name_lengths(path)
     p = Path(path)
     for q in (p, *p.parents):
         if q.exists():
@@ -193,6 +206,7 @@ def missing_dirs(path):
     """The directories among ``path`` and its ancestors that do not exist yet (deepest first)."""
     if path is None:
         return []
+    check_name_lengths(path)
     out = []
     for q in (Path(path), *Path(path).parents):
         if q.exists() or q.is_symlink():

@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 
 from runs import __version__
-from runs.argcheck import Parser, missing_dirs, remove_if_empty
+from runs.argcheck import NAME_MAX, Parser, missing_dirs, remove_if_empty
 
 #: Modules that add a sub-command (each defines ``register(subparsers)``).
 COMMANDS = [
@@ -78,6 +78,8 @@ def os_error_message(exc):
         return text.splitlines()[0] if text else type(exc).__name__
     name = os.fsdecode(name)
     reason = exc.strerror or type(exc).__name__
+    if exc.errno == errno.ENAMETOOLONG:
+        name = _shortened(name)
     standard = exc.errno is not None and reason == os.strerror(exc.errno)
     if exc.errno == errno.ENOTDIR and standard:
         name, reason = _blocking_file(name), "exists and is not a directory"
@@ -87,6 +89,12 @@ def os_error_message(exc):
     if reason[:1].isupper() and not reason[1:2].isupper():   # "No such file" -> "no such file"
         reason = reason[:1].lower() + reason[1:]
     return f"{name}: {reason}"
+
+
+def _shortened(name, keep=40):
+    """``name`` with each component longer than NAME_MAX cut to ``keep`` characters and "…"."""
+    parts = [p if len(os.fsencode(p)) <= NAME_MAX else p[:keep] + "…" for p in name.split("/")]
+    return "/".join(parts)
 
 
 def _blocking_file(name):
@@ -104,13 +112,27 @@ def _message(exc):
     return text.splitlines()[0] if text else type(exc).__name__
 
 
+def _command_name(argv):
+    """The sub-command named by ``argv`` (before it is parsed: for an interrupt then)."""
+    argv = sys.argv[1:] if argv is None else argv
+    return next((str(a) for a in argv if not str(a).startswith("-")), "")
+
+
 def main(argv=None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    created = missing_dirs(getattr(args, "out", None))
-    name = " ".join(str(v) for v in (args.command, getattr(args, "stage", None)) if v)
+    # Ctrl-C is answered in one line from the first moment: the sub-commands' imports
+    # (numba, h5py, matplotlib...) take a second or two before anything else runs
+    name, created = _command_name(argv), []
     try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
+        name = " ".join(str(v) for v in (args.command, getattr(args, "stage", None)) if v)
+        created = missing_dirs(getattr(args, "out", None))   # a name too long: an OSError
         return int(args.func(args) or 0)
+    except KeyboardInterrupt:       # first: the clauses below import the stages' errors
+        remove_if_empty(created)
+        print(f"avalanche {name}: interrupted".replace("avalanche :", "avalanche:"),
+              file=sys.stderr)
+        return 130
     except (*_user_errors(), OSError) as exc:
         remove_if_empty(created)   # a failed command leaves no empty output directory
         print(f"avalanche {name}: error: {_message(exc)}", file=sys.stderr)
@@ -120,9 +142,6 @@ def main(argv=None) -> int:
         print(f"avalanche {name}: error: out of memory ({_message(exc)})",
               file=sys.stderr)
         return EXIT_USAGE
-    except KeyboardInterrupt:
-        print(f"avalanche {name}: interrupted", file=sys.stderr)
-        return 130
 
 
 if __name__ == "__main__":

@@ -460,3 +460,53 @@ def test_T9_sweep_of_an_incline_through_the_chain_is_one_line(tmp_path, capsys):
         "inc.toml: sweep.stages = 'run' needs a drum, heap or avalanche base; an incline sweeps "
         "with stages = 'simulate'"), err
     assert not (tmp_path / "o").exists()
+
+
+# --- T10: a file name longer than NAME_MAX ---------------------------------------------------------
+
+@pytest.mark.parametrize("argv", [["continuum", "heap", "-o"], ["simulate", "drum-small", "-o"],
+                                  ["coarse-grain", "t.h5", "-o"]])
+def test_T10_file_name_too_long_is_one_line_before_any_work(tmp_path, capsys, monkeypatch, argv):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "o").mkdir()
+    long = "x" * 300
+    for out in (f"o/{long}", f"missing/{long}/deeper"):
+        rc, _, err = _main(argv + [out], capsys)
+        line = _one_line(err)
+        assert rc == 2 and line.endswith(f"{out.split('x')[0]}{'x' * 40}…"
+                                         + ("/deeper" if "deeper" in out else "")
+                                         + ": file name too long"), line
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["o"] and not list((tmp_path / "o").iterdir())
+
+
+# --- T11: Ctrl-C during start-up ---------------------------------------------------------------------
+
+def test_T11_interrupt_while_the_commands_are_imported(capsys, monkeypatch):
+    import importlib
+
+    import runs.cli
+
+    def interrupted(name, *a):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(importlib, "import_module", interrupted)
+    assert runs.cli.main(["simulate", "sc/ck.toml", "-o", "o/ckC"]) == 130
+    assert capsys.readouterr().err == "avalanche simulate: interrupted\n"
+    assert runs.cli.main([]) == 130
+    assert capsys.readouterr().err == "avalanche: interrupted\n"
+
+
+def test_T11_sigint_early_in_a_real_process(tmp_path):
+    import signal
+    import time
+
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    for delay in (0.3, 0.8):
+        proc = subprocess.Popen([sys.executable, "-m", "runs.cli", "simulate", "drum-small",
+                                 "-o", str(tmp_path / "o")], cwd=tmp_path, env=env,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+        time.sleep(delay)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=120)
+        assert "Traceback" not in err, err
+        assert proc.returncode == 130 and err.strip().splitlines()[-1].endswith("interrupted"), err
