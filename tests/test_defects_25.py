@@ -510,3 +510,30 @@ def test_T11_sigint_early_in_a_real_process(tmp_path):
         out, err = proc.communicate(timeout=120)
         assert "Traceback" not in err, err
         assert proc.returncode == 130 and err.strip().splitlines()[-1].endswith("interrupted"), err
+
+
+# --- S6, H2: bench dem --parts; --report-only simulates nothing -------------------------------------
+
+def test_S6_bench_dem_unknown_part_is_refused(tmp_path, capsys):
+    with pytest.raises(SystemExit) as info:
+        _main(["bench", "dem", "--parts", "nope", "--out", tmp_path / "b1"], capsys)
+    assert info.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.endswith("argument --parts: no part nope (of size, knobs, averaging, checkpoint)")
+    assert not (tmp_path / "b1").exists()
+
+
+def test_H2_bench_dem_report_only_simulates_nothing(tmp_path, capsys, monkeypatch):
+    import runs.bench.dem as bench_dem
+
+    def no_run(*a, **k):
+        raise AssertionError("--report-only started a simulation")
+    monkeypatch.setattr(bench_dem, "_measure", no_run)
+    monkeypatch.setattr(bench_dem, "_checkpoint_cost", no_run)
+    rc, out, err = _main(["bench", "dem", "--report-only", "--quick", "--out", tmp_path / "e"],
+                         capsys)
+    assert rc == 0, err
+    rc, _, err = _main(["bench", "dem", "--report-only", "--parts", "size", "--out",
+                        tmp_path / "f"], capsys)
+    assert rc == 2 and _one_line(err).endswith(
+        "--report-only tabulates the knobs part; --parts size has none (give --parts knobs)")

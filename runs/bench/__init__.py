@@ -18,6 +18,22 @@ from pathlib import Path
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
+def parts_type(parts):
+    """An argparse type for ``--parts``: comma-separated names among ``parts`` (one line
+    naming an unknown one and the choices, before any work)."""
+    import argparse
+
+    def check(text):
+        unknown = sorted(set(text.split(",")) - set(parts))
+        if unknown:
+            raise argparse.ArgumentTypeError(f"no part {', '.join(unknown)} "
+                                             f"(of {', '.join(parts)})")
+        return text
+
+    check.__name__ = "parts"
+    return check
+
+
 def default_out(name):
     """Where benchmark ``name`` writes unless told: ``out/bench/NAME`` in the current directory."""
     return Path("out") / "bench" / name

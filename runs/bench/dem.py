@@ -33,13 +33,19 @@ from pathlib import Path
 import numpy as np
 
 
+#: the parts of the benchmark (--parts)
+PARTS = ("size", "knobs", "averaging", "checkpoint")
+
+
 def add_arguments(parser):
     parser.add_argument("--quick", action="store_true",
                         help="small drum and short runs (a couple of minutes)")
     from runs.bench import add_out_arguments
 
     add_out_arguments(parser, "dem", "bench_dem.json")
-    parser.add_argument("--parts", default="size,knobs,averaging,checkpoint",
+    from runs.bench import parts_type
+
+    parser.add_argument("--parts", default=",".join(PARTS), type=parts_type(PARTS),
                         help="comma-separated parts to run (size, knobs, averaging, checkpoint)")
     parser.add_argument("--seeds", type=int, nargs="+", default=None,
                         help="knobs: N (seeds 1..N) or a list of seeds (default 4; 2 with --quick); "
@@ -52,7 +58,7 @@ def add_arguments(parser):
                              "runs/bench/knobs.py")
     parser.add_argument("--report-only", action="store_true",
                         help="knobs: tabulate the finished tasks stored in DIR, run none (a "
-                             "setting then has the seeds it has)")
+                             "setting then has the seeds it has); no other part runs")
 
 
 def _diameter_for(n, base):
@@ -123,6 +129,13 @@ def run(args):
     from runs import SCENES
 
     parts = set(args.parts.split(","))
+    if args.report_only:          # tabulates stored knobs tasks: nothing is simulated
+        if "knobs" not in parts:
+            from dem.errors import DEMError
+
+            raise DEMError(f"--report-only tabulates the knobs part; --parts {args.parts} "
+                             "has none (give --parts knobs)")
+        parts = {"knobs"}
     base = load_scene(SCENES / ("drum-small.toml" if args.quick else "drum.toml"))
     if "knobs" in parts:
         from runs.bench import knobs

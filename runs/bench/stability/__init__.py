@@ -85,12 +85,9 @@ PARTS = ("drum", "avalanche", "full-size", "continuum")
 
 def _parts(text):
     """argparse type of --parts: comma-separated names of :data:`PARTS`."""
-    import argparse
+    from runs.bench import parts_type
 
-    unknown = sorted(set(text.split(",")) - set(PARTS))
-    if unknown:
-        raise argparse.ArgumentTypeError(f"no part {', '.join(unknown)} (of {', '.join(PARTS)})")
-    return text
+    return parts_type(PARTS)(text)
 
 
 def run(args):
