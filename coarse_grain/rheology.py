@@ -45,6 +45,12 @@ tan θ_stop(h) = tan θ_1 + (tan θ_2 − tan θ_1)/(1 + h/(ℓ·d)) (Pouliquen,
 Fluids 11, 542, 1999; Jop et al. 2006). μ = tan θ is exact for a steady flow;
 the error is in I, so each point's weight is its effective variance
 σ_I²·(dμ/dI)² (iterated once from the first fit).
+
+A fit whose data cannot constrain a parameter says so (:class:`Fit`'s
+``not_constrained``): a relative uncertainty above :data:`MAX_RELATIVE_ERROR`, an
+uncertainty that could not be computed, or a value at a bound of the fit. Such a fit
+is not a law: :mod:`runs.rheology` reports it "not constrained" and keeps its numbers
+out of rheology.json's laws.
 """
 from __future__ import annotations
 
@@ -343,14 +349,58 @@ def _v(value, unc, unit):
 # -------------------------------------------------------------------------- the fits
 
 
-def _lsq(fun, x0, bounds=(-np.inf, np.inf)):
+#: a parameter whose uncertainty exceeds this fraction of its value is not constrained
+MAX_RELATIVE_ERROR = 1.0
+#: a parameter within this fraction of its bounds' span of a bound is at it
+AT_BOUND = 1e-6
+
+
+class Fit(dict):
+    """A fit's parameters, ``{name: (value, error)}``, with ``not_constrained``: the names
+    of those the data cannot constrain, each with its reason (``{name: reason}``; empty
+    for a fit that is a law)."""
+
+    def __init__(self, params, not_constrained=None):
+        super().__init__(params)
+        self.not_constrained = dict(not_constrained or {})
+
+    @property
+    def constrained(self):
+        return not self.not_constrained
+
+
+def not_constrained(names, p, err, bounds=(-np.inf, np.inf)):
+    """``{name: reason}`` for the parameters of a least-squares fit that its data do not
+    constrain: an uncertainty not finite or above :data:`MAX_RELATIVE_ERROR` of the value,
+    or a value at one of ``bounds`` (where the covariance means nothing)."""
+    lo, hi = (np.broadcast_to(np.asarray(b, float), np.shape(p)) for b in bounds)
+    out = {}
+    for k, name in enumerate(names):
+        v, e = float(p[k]), float(err[k])
+        span = hi[k] - lo[k] if np.isfinite(hi[k] - lo[k]) else max(abs(v), 1.0)
+        for b in (lo[k], hi[k]):
+            if np.isfinite(b) and abs(v - b) <= AT_BOUND * span:
+                out[name] = f"at its bound {b:g}"
+        if name in out:
+            continue
+        if not np.isfinite(e):
+            out[name] = "no uncertainty (singular fit)"
+        elif e > MAX_RELATIVE_ERROR * abs(v):
+            out[name] = (f"uncertainty {e:.2g} above {MAX_RELATIVE_ERROR:g}× its value "
+                         f"{v:.3g}")
+    return out
+
+
+def _lsq(fun, x0, bounds=(-np.inf, np.inf), weighted=True):
     """least_squares with the covariance (JᵀJ)⁻¹·max(1, χ²_red); returns (p, errors, chi2_red).
 
     The residuals are weighted by the points' own uncertainties, so (JᵀJ)⁻¹ is the
     covariance those uncertainties give; it is scaled up by χ²_red when the points
     scatter more than their uncertainties say, never down (θ_stop's brackets, whose
     midpoints scatter far less than their widths, would otherwise shrink the errors
-    below the brackets' own).
+    below the brackets' own). Unweighted residuals (``weighted=False``: points without
+    uncertainties, each counted as 1) say nothing of the scale: the covariance is then
+    (JᵀJ)⁻¹·χ²_red, the points' own scatter (``curve_fit``'s default).
     """
     from scipy.optimize import least_squares
 
@@ -359,7 +409,7 @@ def _lsq(fun, x0, bounds=(-np.inf, np.inf)):
     dof = max(n - p, 1)
     chi2 = float(res.fun @ res.fun) / dof
     try:
-        cov = np.linalg.inv(res.jac.T @ res.jac) * max(1.0, chi2)
+        cov = np.linalg.inv(res.jac.T @ res.jac) * (max(1.0, chi2) if weighted else chi2)
         err = np.sqrt(np.maximum(np.diag(cov), 0.0))
     except np.linalg.LinAlgError:
         err = np.full(p, np.nan)
@@ -386,11 +436,13 @@ def fit_mu_I(I, mu, I_err=None):
     sig = np.ones_like(I)
     p = np.array(p0)
     for _ in range(2 if I_err is not None else 1):
-        p, err, chi2 = _lsq(lambda q: (mu_I(I, *q) - mu) / sig, p, bounds)
+        p, err, chi2 = _lsq(lambda q: (mu_I(I, *q) - mu) / sig, p, bounds,
+                            weighted=I_err is not None)
         if I_err is not None:
             slope = (p[1] - p[0]) * p[2] / (I + p[2]) ** 2
             sig = np.maximum(np.abs(slope) * np.asarray(I_err, float), 1e-3 * mu)
-    return dict(mu_s=(p[0], err[0]), mu_2=(p[1], err[1]), I_0=(p[2], err[2])), chi2
+    names = ("mu_s", "mu_2", "I_0")
+    return Fit(zip(names, zip(p, err)), not_constrained(names, p, err, bounds)), chi2
 
 
 def fit_linear_mu(I, mu, I_err=None):
@@ -401,10 +453,11 @@ def fit_linear_mu(I, mu, I_err=None):
     sig = np.ones_like(I)
     p = np.array([float(mu.min()), 1.0])
     for _ in range(2 if I_err is not None else 1):
-        p, err, chi2 = _lsq(lambda q: (q[0] + q[1] * I - mu) / sig, p)
+        p, err, chi2 = _lsq(lambda q: (q[0] + q[1] * I - mu) / sig, p, weighted=I_err is not None)
         if I_err is not None:
             sig = np.maximum(abs(p[1]) * np.asarray(I_err, float), 1e-3 * mu)
-    return dict(mu_min=(p[0], err[0]), b=(p[1], err[1])), chi2
+    names = ("mu_min", "b")
+    return Fit(zip(names, zip(p, err)), not_constrained(names, p, err)), chi2
 
 
 def fit_phi_I(I, phi, phi_err=None):
@@ -413,8 +466,10 @@ def fit_phi_I(I, phi, phi_err=None):
     if len(I) < 3:
         raise CoarseGrainError(f"φ(I) needs at least 3 flowing points, got {len(I)}")
     sig = np.ones_like(I) if phi_err is None else np.maximum(np.asarray(phi_err, float), 1e-4)
-    p, err, chi2 = _lsq(lambda q: (q[0] - q[1] * I - phi) / sig, [float(phi.max()), 0.1])
-    return dict(phi_max=(p[0], err[0]), a=(p[1], err[1])), chi2
+    p, err, chi2 = _lsq(lambda q: (q[0] - q[1] * I - phi) / sig, [float(phi.max()), 0.1],
+                        weighted=phi_err is not None)
+    names = ("phi_max", "a")
+    return Fit(zip(names, zip(p, err)), not_constrained(names, p, err)), chi2
 
 
 def tan_theta_stop(h, tan1, tan2, ell):
@@ -435,7 +490,8 @@ def fit_h_stop_thick(h, theta_stop, theta_err):
     t = np.tan(th)
     p, err, chi2 = _lsq(lambda q: (q[0] + q[1] / h - t) / sig, [float(t.min()), 1.0])
     th1 = math.atan(p[0])
-    return dict(theta_1=(th1, err[0] * math.cos(th1) ** 2), A=(p[1], err[1])), chi2
+    return Fit(dict(theta_1=(th1, err[0] * math.cos(th1) ** 2), A=(p[1], err[1])),
+               not_constrained(("theta_1", "A"), p, err)), chi2
 
 
 def fit_h_stop(h, theta_stop, theta_err):
@@ -445,9 +501,12 @@ def fit_h_stop(h, theta_stop, theta_err):
         raise CoarseGrainError(f"Pouliquen's h_stop law needs at least 3 thicknesses, got {len(h)}")
     sig = np.maximum(np.asarray(theta_err, float) / np.cos(th) ** 2, 1e-4)
     t = np.tan(th)
+    bounds = ([0.0, 0.0, 1e-3], [3.0, 10.0, 1e3])
     p, err, chi2 = _lsq(lambda q: (tan_theta_stop(h, *q) - t) / sig,
-                        [float(t.min()) - 0.02, float(t.max()) + 0.1, 2.0],
-                        ([0.0, 0.0, 1e-3], [3.0, 10.0, 1e3]))
+                        [float(t.min()) - 0.02, float(t.max()) + 0.1, 2.0], bounds)
     th1, th2 = math.atan(p[0]), math.atan(p[1])
-    return dict(theta_1=(th1, err[0] * math.cos(th1) ** 2), theta_2=(th2, err[1] * math.cos(th2) ** 2),
-                ell=(p[2], err[2])), chi2
+    # judged on the fitted tangents (the angles' errors are the same relative to them up to
+    # cos²: θ_2 = 84 ± 3346° is tan θ_2 = 9.6 ± 10^3)
+    return Fit(dict(theta_1=(th1, err[0] * math.cos(th1) ** 2),
+                    theta_2=(th2, err[1] * math.cos(th2) ** 2), ell=(p[2], err[2])),
+               not_constrained(("theta_1", "theta_2", "ell"), p, err, bounds)), chi2

@@ -338,9 +338,11 @@ def analyse(records):
         except CoarseGrainError as exc:
             fits[name] = dict(error=str(exc))
             return
-        fits[name] = {k: _v(v, e, units[k]) for k, (v, e) in p.items()}
-        fits[name]["chi2_reduced"] = chi2
-        fits[name]["points"] = len(args[0])
+        values = {k: _v(v, e, units[k]) for k, (v, e) in p.items()}
+        if getattr(p, "not_constrained", None):     # not a law: kept out of the laws
+            fits[name] = not_constrained_entry(values, p.not_constrained, chi2, len(args[0]))
+            return
+        fits[name] = dict(values, chi2_reduced=chi2, points=len(args[0]))
 
     thin = min((r["thickness_d"] for r in use), default=None)
     thick = [r for r in use if r["thickness_d"] > thin]
@@ -407,6 +409,23 @@ def analyse(records):
         dense=f"fits named *_dense: the thick layers' points with I <= {DENSE_I_MAX} (the "
               "range of da Cruz et al. 2005's linear laws)")
     return dict(method=method, points=rows, fits=fits, checks=checks)
+
+
+def not_constrained_entry(values, reasons, chi2, points):
+    """rheology.json's entry of a fit its data do not constrain
+    (:func:`coarse_grain.rheology.not_constrained`): an ``error`` line saying so, its
+    numbers under ``estimate`` only, so that no reader takes them for the law (a reader
+    of ``fits.NAME.mu_s`` finds none: the μ(I) model refuses the file, the figures draw
+    no curve)."""
+    why = "; ".join(f"{k} = {_fmt_estimate(values[k])}: {r}" for k, r in reasons.items())
+    return dict(error=f"not constrained by its points ({why})", constrained=False,
+                not_constrained=dict(reasons), estimate=values, chi2_reduced=chi2,
+                points=points)
+
+
+def _fmt_estimate(v):
+    unc = v["uncertainty"]
+    return f"{v['value']:.3g} ± {unc:.2g}" if unc is not None else f"{v['value']:.3g}"
 
 
 def law_inertial_number(mu, mu_s, mu_2, I_0):

@@ -537,3 +537,39 @@ def test_H2_bench_dem_report_only_simulates_nothing(tmp_path, capsys, monkeypatc
                         tmp_path / "f"], capsys)
     assert rc == 2 and _one_line(err).endswith(
         "--report-only tabulates the knobs part; --parts size has none (give --parts knobs)")
+
+
+# --- rheology: a fit its points cannot constrain is "not constrained", never the law ---------------
+
+def test_rheology_not_constrained_fits_are_kept_out_of_the_laws():
+    import math
+
+    from continuum.errors import ContinuumError
+    from continuum.params import rheology_from_dict
+    from coarse_grain.rheology import fit_h_stop, fit_linear_mu, fit_mu_I
+    from runs.rheology import not_constrained_entry
+
+    rng = np.random.default_rng(0)
+    # μ rising linearly with I, no plateau: μ(I)'s μ_2 and I_0 run to their bounds
+    I = np.linspace(0.1, 0.5, 8)
+    p, _ = fit_mu_I(I, 0.3 + 0.5 * I + rng.normal(0, 0.005, 8), np.full(8, 0.01))
+    assert not p.constrained and "I_0" in p.not_constrained
+    # θ_stop the same at every thickness: θ_2 and ℓ of Pouliquen's law are not constrained
+    h = np.array([4.0, 8.0, 12.0, 16.0, 20.0])
+    p, _ = fit_h_stop(h, np.radians([20.0, 20.1, 19.9, 20.0, 20.05]), np.full(5, math.radians(0.5)))
+    assert not p.constrained and set(p.not_constrained) & {"theta_2", "ell"}
+    # a fit that is a law stays one (weighted or not)
+    q, _ = fit_h_stop(h, np.arctan(0.3 + 0.3 / (1 + h / 3.0)), np.full(5, math.radians(0.05)))
+    assert q.constrained
+    r, _ = fit_linear_mu(I, 0.26 + 0.9 * I + rng.normal(0, 0.003, 8))
+    assert r.constrained
+    # μ_s = 2.5e-15 ± 0.89 at its bound 0: its entry says so, and no reader takes it for the law
+    values = dict(mu_s=dict(value=2.5e-15, uncertainty=0.89, unit="1"),
+                  mu_2=dict(value=0.6, uncertainty=0.1, unit="1"),
+                  I_0=dict(value=0.3, uncertainty=0.1, unit="1"))
+    entry = not_constrained_entry(values, {"mu_s": "at its bound 0"}, 1.2, 9)
+    assert entry["error"] == "not constrained by its points (mu_s = 2.5e-15 ± 0.89: at its bound 0)"
+    assert "mu_s" not in entry and entry["estimate"]["mu_s"]["value"] == 2.5e-15
+    data = dict(fits=dict(mu_I=entry, phi_I=dict(phi_max=dict(value=0.8), a=dict(value=0.1))))
+    with pytest.raises(ContinuumError, match="fits.mu_I"):
+        rheology_from_dict(data, "rheology.json")
