@@ -49,7 +49,7 @@ def _refuse(paths, force):
         return
     for p in paths:
         if Path(p).exists():
-            raise FileExistsError(f"{p} exists; pass --force (force=True) to overwrite it")
+            raise FileExistsError(f"{p} exists; pass --force to overwrite it")
 
 
 def layer_fields(fields, interface="fit", progress=False):

@@ -393,7 +393,7 @@ class KernelFields:
         idx = idx[:: self.stride]
         if idx.size < self.n_blocks:
             raise CoarseGrainError(f"{idx.size} frames in the window cannot make "
-                                   f"{self.n_blocks} time blocks; lower n_blocks or widen the window")
+                                   f"{self.n_blocks} time blocks; lower --blocks or widen --window")
         return idx
 
     def _grid(self, tr, idx, frame, geometry, c):

@@ -414,6 +414,8 @@ class TrajectoryReader:
 
     def __init__(self, path):
         self.path = Path(path)
+        if self.path.is_dir():
+            raise TrajectoryError(f"{self.path}: is a directory, not a trajectory file")
         if not self.path.exists():
             raise TrajectoryError(f"{self.path}: no such trajectory file")
         if self.path.stat().st_size == 0:

@@ -883,7 +883,7 @@ def simulate(scene, out, *, versions, result, force=False, progress=None, resume
         for path, what in ((traj_path, "a trajectory"), (ck_path, "the checkpoint of a run")):
             if path.exists():
                 raise FileExistsError(
-                    f"{path} exists ({what}); pass --force (force=True) to start again"
+                    f"{path} exists ({what}); pass --force to start again"
                     + (f", or --resume {out} to continue it" if path == ck_path else ""))
     _barrier()                  # every rank has looked before rank 0 writes anything
     setup = build_setup(scene, dt)

@@ -640,7 +640,7 @@ def simulate(scene, out, *, force=False, progress=None, resume=False,
         for path, what in ((traj_path, "a trajectory"), (ck_path, "the checkpoint of a run")):
             if path.exists():
                 raise FileExistsError(
-                    f"{path} exists ({what}); pass --force (force=True) to start again"
+                    f"{path} exists ({what}); pass --force to start again"
                     + (f", or --resume {out} to continue it" if path == ck_path else ""))
     if pile_scene is not None:
         state = _on_pile(scene, pile_scene, out, piles, progress)

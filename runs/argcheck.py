@@ -202,6 +202,20 @@ def check_out_file(path, force=False):
     return path
 
 
+def check_in_file(path, what):
+    """Refuse an input file that is not there, or a directory in its place (one line naming
+    it and the kind of file expected, e.g. ``cg: is a directory, not a calibration file``)."""
+    if path is None:
+        return None
+    path = Path(path)
+    check_name_lengths(path)
+    if path.is_dir():
+        raise IsADirectoryError(errno.EISDIR, f"is a directory, not a {what} file", str(path))
+    if not path.exists():
+        raise FileNotFoundError(errno.ENOENT, f"no such {what} file", str(path))
+    return path
+
+
 def missing_dirs(path):
     """The directories among ``path`` and its ancestors that do not exist yet (deepest first)."""
     if path is None:

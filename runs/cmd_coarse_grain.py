@@ -78,9 +78,30 @@ def run_coarse_grain(args):
     return 0
 
 
+def grid_columns(fields_file):
+    """The number of grid columns (x nodes) of a fields.h5, or None if it cannot be read
+    (the calibration's own reader then says why)."""
+    import h5netcdf
+
+    try:
+        with h5netcdf.File(fields_file, "r") as f:
+            return int(f.dimensions["x"].size)
+    except (OSError, KeyError, ValueError):
+        return None
+
+
 def run_calibrate(args):
     import coarse_grain
+    from coarse_grain.errors import CoarseGrainError
 
+    directory = Path(args.directory)
+    if directory.is_dir():
+        check_out_dir(directory)    # calibration.json goes there: writable, before any fit
+        n_x = grid_columns(directory / coarse_grain.FIELDS_FILE)
+        if n_x is not None and args.profiles > n_x:
+            raise CoarseGrainError(f"--profiles {args.profiles}: more profile positions than "
+                                   f"the {n_x} grid columns of {directory / coarse_grain.FIELDS_FILE}; "
+                                   f"allowed: 1..{n_x}")
     cal = coarse_grain.calibrate_directory(args.directory, interface=args.interface,
                                            band=tuple(args.band), n_profiles=args.profiles,
                                            force=args.force)

@@ -75,9 +75,11 @@ def run(args) -> int:
     from continuum.errors import ContinuumError
     from continuum.cases import build_case
     from continuum.runner import estimate_time, run_case
-    from runs.argcheck import check_out_dir
+    from runs.argcheck import check_in_file, check_out_dir
 
     check_out_dir(args.out)  # a file in the way or an unwritable DIR: refused before solving
+    check_in_file(args.calibration, "calibration")
+    check_in_file(args.rheology, "rheology")
     if (args.rheology is not None or args.rheology_fit != "mu_I") and args.model != "mu_i":
         flag = "--rheology" if args.rheology is not None else "--rheology-fit"
         raise ContinuumError(f"{flag} is for --model mu_i only (got --model {args.model})")

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from runs.argcheck import check_out_file, int_range, positive_int
+from runs.argcheck import check_in_file, check_out_file, int_range, positive_int
 from runs.stages import publish
 
 #: frames per second of a movie: GIF frame times are whole hundredths of a second
@@ -61,11 +61,7 @@ def _target(args, default_name):
 
 
 def _missing_input(path, what):
-    import errno
-
-    if path.exists():
-        raise IsADirectoryError(errno.EISDIR, f"is a directory, not a {what} file", str(path))
-    raise FileNotFoundError(errno.ENOENT, f"no such {what} file", str(path))
+    check_in_file(path, what)
 
 
 def check_fields_source(fields_path, trajectory):

@@ -4,7 +4,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from runs import scene_path
-from runs.argcheck import check_out_dir, positive_float
+from runs.argcheck import check_in_file, check_out_dir, positive_float
 
 
 def register(subparsers):
@@ -33,11 +33,10 @@ def register(subparsers):
 
 
 def run(args):
-    from dem.lammps_dump import DumpError, import_dump
+    from dem.lammps_dump import import_dump
     from dem.scene import load_scene
 
-    if not args.dump.is_file():
-        raise DumpError(f"{args.dump}: no such dump file")
+    check_in_file(args.dump, "dump")
     scene = load_scene(scene_path(args.scene))
     out = check_out_dir(args.out)
     traj, n = import_dump(args.dump, scene, out, units=args.units, dt=args.dt, force=args.force)

@@ -4,7 +4,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from runs import scene_path
-from runs.argcheck import check_out_dir, positive_int, scheduler_address
+from runs.argcheck import check_in_file, check_out_dir, positive_int, scheduler_address
 
 
 def register(subparsers):
@@ -61,6 +61,7 @@ def run(args):
     from runs.pipeline import run_pipeline
 
     check_out_dir(args.out)
+    check_in_file(args.calibration, "calibration")
     scene = load_scene(scene_path(args.scene))
     if args.replicas is not None:
         scene = scene.replace(run={"replicas": args.replicas})

@@ -33,7 +33,7 @@ def test_command_writes_netcdf_and_figure(tmp_path, capsys):
     (["continuum", "drum", "--cfl", "1.5"], "(0, 1]"),
     (["continuum", "drum", "--cfl", "0.9", "--scheme", "muscl-vanleer"], "stable limit"),
     (["continuum", "drum", "--cells", "-4"], "cells"),
-    (["continuum", "drum", "--calibration", "/no/such/calibration.json"], "no such file"),
+    (["continuum", "drum", "--calibration", "/no/such/calibration.json"], "no such calibration file"),
 ])
 def test_bad_input_is_one_line_exit_2(tmp_path, capsys, argv, needle):
     assert main(argv + ["-o", str(tmp_path / "x"), "--quiet"]) == 2

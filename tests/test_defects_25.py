@@ -573,3 +573,65 @@ def test_rheology_not_constrained_fits_are_kept_out_of_the_laws():
     data = dict(fits=dict(mu_I=entry, phi_I=dict(phi_max=dict(value=0.8), a=dict(value=0.1))))
     with pytest.raises(ContinuumError, match="fits.mu_I"):
         rheology_from_dict(data, "rheology.json")
+
+
+# --- H3, M8, M7: calibrate's --profiles bound and its output directory; option names ---------------
+
+@pytest.fixture(scope="module")
+def small_cg(tmp_path_factory):
+    """A coarse-grained directory of a small trajectory written in code (fields.h5 only)."""
+    from runs.cli import main
+
+    root = tmp_path_factory.mktemp("cg")
+    traj = small_trajectory(root / "t.h5", n=40, frames=4)
+    assert main(["coarse-grain", str(traj), "-o", str(root / "cg"), "--blocks", "2",
+                 "--no-progress"]) == 0
+    return root
+
+
+def test_H3_calibrate_profiles_upper_bound(small_cg, capsys):
+    rc, _, err = _main(["calibrate", small_cg / "cg", "--profiles", "100000"], capsys)
+    assert rc == 2 and _one_line(err).endswith(
+        f"--profiles 100000: more profile positions than the 109 grid columns of "
+        f"{small_cg / 'cg' / 'fields.h5'}; allowed: 1..109")
+
+
+def test_M8_calibrate_of_an_unwritable_directory_names_it_before_any_fit(small_cg, capsys,
+                                                                        monkeypatch):
+    import coarse_grain
+    import runs.argcheck
+
+    monkeypatch.setattr(runs.argcheck.os, "access", lambda *a: False)   # no DAC override
+    monkeypatch.setattr(coarse_grain, "calibrate_directory",
+                        lambda *a, **k: pytest.fail("fitted before checking the directory"))
+    rc, _, err = _main(["calibrate", small_cg / "cg"], capsys)
+    assert rc == 2 and _one_line(err).endswith(f"{small_cg / 'cg'}: permission denied")
+
+
+def test_M7_messages_name_the_command_line_options(small_cg, tmp_path, capsys):
+    rc, _, err = _main(["coarse-grain", small_cg / "t.h5", "-o", tmp_path / "c", "--stride",
+                        "100000"], capsys)
+    assert rc == 2 and _one_line(err).endswith("1 frames in the window cannot make 4 time "
+                                               "blocks; lower --blocks or widen --window")
+    (tmp_path / "d").mkdir()
+    (tmp_path / "d" / "trajectory.h5").write_text("x")
+    rc, _, err = _main(["simulate", "drum-small", "-o", tmp_path / "d"], capsys)
+    assert rc == 2 and "pass --force to start again" in err and "force=True" not in err
+
+
+# --- M6: a directory where a file is expected -----------------------------------------------------
+
+def test_M6_a_directory_given_for_a_file_says_so(small_cg, tmp_path, capsys):
+    d = small_cg / "cg"
+    for argv, what in ((["continuum", "drum", "--calibration", d, "-o", tmp_path / "o"],
+                        "calibration"),
+                       (["continuum", "drum", "--model", "mu_i", "--rheology", d, "-o",
+                         tmp_path / "o"], "rheology"),
+                       (["run", "drum-small", "--calibration", d, "-o", tmp_path / "o"],
+                        "calibration"),
+                       (["import", d, "--scene", "drum-small", "-o", tmp_path / "o"], "dump"),
+                       (["coarse-grain", d, "-o", tmp_path / "o"], "trajectory"),
+                       (["export", d, "-o", tmp_path / "e.xyz"], "trajectory")):
+        rc, _, err = _main(argv, capsys)
+        assert rc == 2 and _one_line(err).endswith(f"{d}: is a directory, not a {what} file"), err
+    assert not (tmp_path / "o").exists()
