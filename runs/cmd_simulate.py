@@ -101,8 +101,8 @@ def run(args):
         else:
             result = dem.simulate(scene, out, force=args.force, progress=progress)
     except KeyboardInterrupt:
-        print(f"avalanche simulate: interrupted; {out / 'trajectory.h5'} is closed and reads up "
-              f"to its last frame. {_how_to_go_on(out)}", file=sys.stderr)
+        print(f"avalanche simulate: {_interrupted_state(out)} {_how_to_go_on(out)}",
+              file=sys.stderr)
         return 130
     if lammps:
         from dem.lammps_engine import mpi_world
@@ -147,6 +147,15 @@ def _under_mpiexec(args):
     if args.engine is not None:
         argv += ["--engine", args.engine]
     return subprocess.call(argv, env=dict(os.environ, **{MPI_CHILD: "1"}))
+
+
+def _interrupted_state(out):
+    """What an interrupted run left: a trajectory that reads up to its last frame, or none
+    yet (interrupted while the scene was built, before the first recorded frame)."""
+    traj = out / "trajectory.h5"
+    if traj.is_file():
+        return f"interrupted; {traj} is closed and reads up to its last frame."
+    return "interrupted before recording (no trajectory.h5 yet)."
 
 
 def _how_to_go_on(out):

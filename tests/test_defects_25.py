@@ -635,3 +635,19 @@ def test_M6_a_directory_given_for_a_file_says_so(small_cg, tmp_path, capsys):
         rc, _, err = _main(argv, capsys)
         assert rc == 2 and _one_line(err).endswith(f"{d}: is a directory, not a {what} file"), err
     assert not (tmp_path / "o").exists()
+
+
+# --- M4: an interrupt before the first frame does not speak of a trajectory -----------------------
+
+def test_M4_interrupt_before_recording(tmp_path, capsys, monkeypatch):
+    import dem
+
+    def interrupted(scene, out, **kw):
+        out.mkdir(parents=True, exist_ok=True)
+        raise KeyboardInterrupt
+    monkeypatch.setattr(dem, "simulate", interrupted)
+    rc, _, err = _main(["simulate", "drum-small", "-o", tmp_path / "o", "--no-progress"], capsys)
+    assert rc == 130
+    line = _one_line(err)
+    assert line.startswith("avalanche simulate: interrupted before recording (no trajectory.h5 "
+                           "yet).") and "reads up to its last frame" not in line
