@@ -7,9 +7,15 @@ against the exact solution where one exists).
 """
 from __future__ import annotations
 
+import functools
+
+
+#: the most output times (--times): each is a stored snapshot and a stop of the solver
+MAX_TIMES = 1000
+
 
 def register(subparsers):
-    from runs.argcheck import float_range
+    from runs.argcheck import float_range, int_range
     from continuum.cases import CASES
     from continuum.models import ALL_MODELS
     from continuum.params import RHEOLOGY_FITS
@@ -38,7 +44,8 @@ def register(subparsers):
     p.add_argument("--cfl", type=float, default=None,
                    help="CFL number in (0, 1], not above the scheme's limit (default 0.9 of it)")
     p.add_argument("--t-end", type=float, default=None, help="end time in s (default per case)")
-    p.add_argument("--times", type=int, default=6, help="number of output times (default 6)")
+    p.add_argument("--times", type=int_range(2, MAX_TIMES), default=6,
+                   help=f"number of output times, 2 to {MAX_TIMES} (default 6)")
     p.add_argument("--small-slope", action="store_true",
                    help="use theta = dh/dx instead of arctan(dh/dx) (the exact solutions' form)")
     p.add_argument("--start", choices=["rest", "steady"], default=None,
@@ -73,7 +80,6 @@ def run(args) -> int:
     import numpy as np
 
     from continuum.errors import ContinuumError
-    from continuum.cases import build_case
     from continuum.runner import estimate_time, run_case
     from runs.argcheck import check_in_file, check_out_dir
 
@@ -91,11 +97,18 @@ def run(args) -> int:
     if source:
         print(f"geometry from {source}: "
               + ", ".join(f"{k} = {v:.4g}" for k, v in geometry.items() if k != "start"))
-    case = build_case(args.case, args.calibration, model=args.model, n_cells=args.cells,
-                      small_slope=args.small_slope, t_end=args.t_end, n_out=args.times,
-                      **law, **geometry)  # refuses a grid that does not fit in memory
+    def build(**geo):   # refuses a grid that does not fit in memory, and implausible cases
+        return plausible_case(args.case, args.calibration, model=args.model,
+                              n_cells=args.cells, small_slope=args.small_slope,
+                              t_end=args.t_end, n_out=args.times, **law, **geo)
+
+    try:
+        case = build(**geometry)
+    except ContinuumError as exc:
+        raise _flag_at_fault(args, geometry, build, exc) from None
     steady = "steady_window" in case.info and args.t_end is None
-    seconds = estimate_time(case, scheme=args.scheme, cfl=args.cfl, steady=steady)
+    seconds = max(estimate_time(case, scheme=args.scheme, cfl=args.cfl, steady=steady),
+                  timed_estimate(case, scheme=args.scheme, cfl=args.cfl, steady=steady))
     if seconds > MAX_RUN_S:
         raise ContinuumError(
             f"this run would take about {_duration(seconds)} (extrapolated from its first "
@@ -128,6 +141,39 @@ def run(args) -> int:
     return 0
 
 
+#: wall time (s) of the timed probe of :func:`timed_estimate`
+PROBE_WALL_S = 2.0
+#: ... which stops earlier once it has run this fraction of the model time
+PROBE_FRACTION = 0.02
+
+
+def timed_estimate(case, *, scheme=None, cfl=None, steady=False, windows=3):
+    """Seconds of wall time the run would take, from the model time a timed probe covers.
+
+    :func:`continuum.runner.estimate_time` extrapolates the first 20 steps' time step,
+    which the μ(I) drum's shrinks by orders of magnitude as its layer starts to flow
+    (7.6 s estimated for about 2 h); this probe runs the case itself for up to
+    PROBE_WALL_S s of wall time (or PROBE_FRACTION of its model time) and extrapolates
+    the model time it covered. Still a lower estimate when the step keeps shrinking.
+    """
+    import time
+
+    from continuum.solver import DEFAULT_SCHEME, Solver
+
+    solver = Solver(case.model, case.params, case.boundary, scheme=scheme or DEFAULT_SCHEME,
+                    cfl=cfl, small_slope=case.small_slope, source=case.source)
+    t_end = windows * case.info["steady_window"] if steady else case.t_end
+    state = case.initial.copy()
+    solver.advance(state, t_end, max_steps=2)   # compile (the state is not advanced)
+    t0, start = state.t, time.perf_counter()
+    chunk = 1e-3 * (t_end - t0)
+    while (time.perf_counter() - start < PROBE_WALL_S
+           and state.t - t0 < PROBE_FRACTION * (t_end - t0)):
+        state = solver.advance(state, min(t_end, state.t + chunk))
+    wall = time.perf_counter() - start
+    return 0.0 if state.t <= t0 else wall * (t_end - t0) / (state.t - t0)
+
+
 #: a run estimated to take longer than this (s) is announced with its estimate
 LONG_RUN_S = 60.0
 #: and one estimated to take longer than this (s) is refused
@@ -139,6 +185,118 @@ def _duration(seconds):
         if seconds >= size:
             return f"{seconds / size:.3g} {unit}"
     return f"{seconds:.3g} s"
+
+
+#: a slope (or a drum's chord half-length) shorter than this many d holds no continuum
+MIN_LENGTH_D = 5.0
+
+
+def _implausible():
+    from continuum.errors import ContinuumError
+
+    class ImplausibleCase(ContinuumError):
+        """A case that builds but means nothing (its message says why, plainly)."""
+
+    return ImplausibleCase
+
+
+def plausible_case(name, calibration, **kwargs):
+    """:func:`continuum.cases.build_case`, refused (ContinuumError) when the case has no
+    meaning: a number that is not finite on the way (numpy's invalid and divide become
+    errors, not warnings), a slope shorter than MIN_LENGTH_D d, or an exact rolling layer
+    thicker than its pile is high."""
+    import numpy as np
+
+    from continuum.cases import build_case
+    from continuum.errors import ContinuumError
+
+    ImplausibleCase = IMPLAUSIBLE()
+    try:
+        with np.errstate(invalid="raise", divide="raise"):
+            case = build_case(name, calibration, **kwargs)
+    except (FloatingPointError, ZeroDivisionError, OverflowError) as exc:
+        raise ContinuumError(f"the case has no finite solution ({exc})") from None
+    d, L = case.params.d, case.info.get("L")
+    if L is not None and L < MIN_LENGTH_D * d:
+        raise ImplausibleCase(f"a slope of {L / d:.3g} d holds no continuum (it needs at "
+                              f"least {MIN_LENGTH_D:g} d)")
+    if case.exact is not None:
+        with np.errstate(all="ignore"):
+            h, R = case.exact(case.grid.x, case.t_end)
+        span = float(np.nanmax(h) - np.nanmin(h))
+        if np.all(np.isfinite(R)) and np.all(np.isfinite(h)) and float(R.max()) > span:
+            raise ImplausibleCase(f"its rolling layer (R_max = {R.max() / d:.3g} d) would be "
+                                 f"thicker than its pile is high ({span / d:.3g} d)")
+    return case
+
+
+IMPLAUSIBLE = functools.cache(_implausible)
+
+#: why a geometry flag beyond its bound has no case (when the error there does not say it
+#: plainly): (flag, too large) -> reason
+BOUND_REASONS = {
+    ("dtheta_deg", True): "θ_n + Δθ must stay below 90°",
+    ("froude", True): "no steady layer (θ_n + ω·x/v_up reaches 90° at the chord's ends)",
+    ("omega", True): "no steady layer (θ_n + ω·x/v_up reaches 90° at the chord's ends)",
+    ("length", True): "no steady layer (the slope reaches 90° at the chord's ends)",
+}
+
+
+def _flag_at_fault(args, geometry, build, exc):
+    """``exc`` as the error of the geometry flag that caused it, with its allowed range.
+
+    A flag is at fault when the case builds without it; its bound is found by bisection
+    (in log scale) between the given value and the nearest power-of-ten multiple of it
+    with which the case builds. ``exc`` itself when no flag given is at fault.
+    """
+    import math
+
+    from continuum.errors import ContinuumError
+
+    for flag, (key, _cases) in GEOMETRY_FLAGS.items():
+        if getattr(args, flag) is None or key not in geometry:
+            continue
+        others = {k: v for k, v in geometry.items() if k != key}
+        if not _builds(build, others):
+            continue
+        bad = float(geometry[key])
+        good = next((bad * 10.0 ** (s * k) for k in range(1, 16) for s in (-1, 1)
+                     if _builds(build, dict(others, **{key: bad * 10.0 ** (s * k)}))), None)
+        if good is None:
+            continue
+        lo, hi = math.log(good), math.log(bad)
+        for _ in range(40):
+            mid = 0.5 * (lo + hi)
+            if _builds(build, dict(others, **{key: math.exp(mid)})):
+                lo = mid
+            else:
+                hi = mid
+        upper = good < bad
+        bound = math.exp(lo)
+        why = (str(exc).splitlines()[0] if isinstance(exc, IMPLAUSIBLE())
+               else BOUND_REASONS.get((flag, upper)) or str(exc).splitlines()[0])
+        shown = _round_inward(bound, upper)
+        return ContinuumError(f"--{flag.replace('_', '-')} {bad:g}: {why}; allowed: "
+                              f"{'<' if upper else '>='} {shown:.3g}")
+    return exc
+
+
+def _builds(build, geometry):
+    from continuum.errors import ContinuumError
+
+    try:
+        build(**geometry)
+        return True
+    except ContinuumError:
+        return False
+
+
+def _round_inward(x, upper):
+    """``x`` to 3 significant digits, rounded into the allowed side (down for an upper bound)."""
+    import math
+
+    scale = 10.0 ** (math.floor(math.log10(abs(x))) - 2)
+    return (math.floor if upper else math.ceil)(x / scale) * scale
 
 
 #: geometry flag -> (builder keyword, cases it applies to)

@@ -651,3 +651,55 @@ def test_M4_interrupt_before_recording(tmp_path, capsys, monkeypatch):
     line = _one_line(err)
     assert line.startswith("avalanche simulate: interrupted before recording (no trajectory.h5 "
                            "yet).") and "reads up to its last frame" not in line
+
+
+# --- H1, H4, M1, M2, S9: the continuum command's run time and its geometry's bounds -----------------
+
+def test_H1_mu_i_drum_warns_of_its_run_time(tmp_path, capsys, monkeypatch):
+    import continuum.runner
+
+    class Stop(Exception):
+        pass
+
+    def no_run(*a, **k):
+        raise Stop
+    monkeypatch.setattr(continuum.runner, "run_case", no_run)
+    with pytest.raises(Stop):
+        _main(["continuum", "drum", "--model", "mu_i", "--quiet", "-o", tmp_path / "o"], capsys)
+    err = capsys.readouterr().err
+    assert "avalanche continuum: warning: this run may take" in err and "min or more" in err, err
+
+
+def test_H4_continuum_times_upper_bound(tmp_path, capsys):
+    with pytest.raises(SystemExit) as info:
+        _main(["continuum", "avalanche", "--times", "100000", "-o", tmp_path / "o"], capsys)
+    assert info.value.code == 2
+    assert capsys.readouterr().err.strip().splitlines()[-1].endswith(
+        "argument --times: must be in 2..1000, got 100000")
+
+
+@pytest.mark.parametrize("argv, expect", [
+    (["avalanche", "--dtheta-deg", "90"], "--dtheta-deg 90: θ_n + Δθ must stay below 90°; "
+                                          "allowed: < 64.9"),
+    (["drum", "--froude", "2"], "--froude 2: no steady layer (θ_n + ω·x/v_up reaches 90° at the "
+                                "chord's ends); allowed: < 0.152"),
+    (["drum", "--length", "1e9"], "--length 1e+09: no steady layer (the slope reaches 90° at the "
+                                  "chord's ends); allowed: < 3.05"),
+])
+def test_M1_M2_geometry_beyond_its_bound_names_the_flag_and_its_range(tmp_path, capsys, argv,
+                                                                      expect):
+    rc, _, err = _main(["continuum", *argv, "-o", tmp_path / "o"], capsys)
+    assert rc == 2 and _one_line(err).endswith(expect), err      # and no numpy warning lines
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("argv, expect", [
+    (["heap", "--flux", "1e9"], "--flux 1e+09: its rolling layer (R_max = 4.17e+06 d) would be "
+                                "thicker than its pile is high (46.4 d); allowed: < 0.123"),
+    (["heap", "--length", "1e-9"], "--length 1e-09: a slope of 5e-07 d holds no continuum (it "
+                                   "needs at least 5 d); allowed: >= 0.0216"),
+])
+def test_S9_implausible_heap_is_refused(tmp_path, capsys, argv, expect):
+    rc, _, err = _main(["continuum", *argv, "-o", tmp_path / "o"], capsys)
+    assert rc == 2 and _one_line(err).endswith(expect), err
+    assert not (tmp_path / "o").exists()
