@@ -3,13 +3,22 @@
 The bundled scene files live in ``runs/scenes/``; :func:`scene_path` resolves a
 bundled scene by name.
 """
-from importlib.metadata import PackageNotFoundError, version as _version
 from pathlib import Path
 
-try:
-    __version__ = _version("granular-surface-flows")
-except PackageNotFoundError:  # running from a source tree that is not installed
-    __version__ = "0.0.0+unknown"
+
+def __getattr__(name):
+    # __version__ on first use: importlib.metadata takes a noticeable part of the start-up,
+    # before the command line can answer a Ctrl-C in one line (runs.cli)
+    if name == "__version__":
+        from importlib.metadata import PackageNotFoundError, version
+
+        try:
+            value = version("granular-surface-flows")
+        except PackageNotFoundError:  # running from a source tree that is not installed
+            value = "0.0.0+unknown"
+        globals()["__version__"] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 SCENES = Path(__file__).resolve().parent / "scenes"
 

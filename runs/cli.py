@@ -7,13 +7,13 @@ not writable) into one line on stderr and exit status 2.
 """
 from __future__ import annotations
 
+import contextlib
 import errno
 import importlib
 import os
 import sys
 from pathlib import Path
 
-from runs import __version__
 from runs.argcheck import NAME_MAX, Parser, missing_dirs, remove_if_empty
 
 #: Modules that add a sub-command (each defines ``register(subparsers)``).
@@ -47,6 +47,8 @@ def _user_errors():
 
 
 def build_parser() -> Parser:
+    from runs import __version__
+
     parser = Parser(
         prog="avalanche",
         description="DEM reference suite for granular surface flows: simulate bead piles "
@@ -118,13 +120,42 @@ def _command_name(argv):
     return next((str(a) for a in argv if not str(a).startswith("-")), "")
 
 
+@contextlib.contextmanager
+def _start_up_interrupts(name):
+    """Ctrl-C while the sub-commands are imported: one line and exit status 130 at once.
+
+    Python's own KeyboardInterrupt raised inside an extension's import (numpy, numba run
+    code through the C API) marks the interpreter as interrupted for good, so that it
+    kills itself with SIGINT at exit even when the command caught the interrupt; nothing
+    is written yet, so the handler ends the process itself. Left alone when SIGINT is
+    ignored (a job started with nohup) or handled by someone else.
+    """
+    import signal
+
+    if signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+        yield
+        return
+
+    def interrupted(signum, frame):
+        os.write(2, f"avalanche {name}: interrupted\n".replace("avalanche :", "avalanche:")
+                 .encode())
+        os._exit(130)
+
+    signal.signal(signal.SIGINT, interrupted)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
 def main(argv=None) -> int:
     # Ctrl-C is answered in one line from the first moment: the sub-commands' imports
     # (numba, h5py, matplotlib...) take a second or two before anything else runs
     name, created = _command_name(argv), []
     try:
-        parser = build_parser()
-        args = parser.parse_args(argv)
+        with _start_up_interrupts(name):
+            parser = build_parser()
+            args = parser.parse_args(argv)
         name = " ".join(str(v) for v in (args.command, getattr(args, "stage", None)) if v)
         created = missing_dirs(getattr(args, "out", None))   # a name too long: an OSError
         return int(args.func(args) or 0)

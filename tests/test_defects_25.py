@@ -500,7 +500,7 @@ def test_T11_sigint_early_in_a_real_process(tmp_path):
     import time
 
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    for delay in (0.3, 0.8):
+    for delay in (0.3, 0.8, 1.2):
         proc = subprocess.Popen([sys.executable, "-m", "runs.cli", "simulate", "drum-small",
                                  "-o", str(tmp_path / "o")], cwd=tmp_path, env=env,
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
