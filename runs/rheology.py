@@ -106,8 +106,11 @@ def measure_task(task):
     key = digest(dict(scene=task.scene_text, changes=task.changes, measure="incline-flow-4"))
     done = out / FLOW_FILE
     if done.exists():
-        rec = json.loads(done.read_text())
-        if rec.get("key") == key:
+        try:
+            rec = json.loads(done.read_text())
+        except (ValueError, UnicodeDecodeError):     # not this suite's record: measured again
+            rec = None
+        if isinstance(rec, dict) and rec.get("key") == key:
             return dict(rec, cached=True)
     t0 = time.perf_counter()
     run_task(task)

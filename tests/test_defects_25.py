@@ -703,3 +703,21 @@ def test_S9_implausible_heap_is_refused(tmp_path, capsys, argv, expect):
     rc, _, err = _main(["continuum", *argv, "-o", tmp_path / "o"], capsys)
     assert rc == 2 and _one_line(err).endswith(expect), err
     assert not (tmp_path / "o").exists()
+
+
+def test_T7_neighbour_a_damaged_rheology_cache_is_measured_again(tmp_path, monkeypatch):
+    import runs.sweep
+    from runs.rheology import FLOW_FILE, measure_task
+    from runs.sweep import Task
+
+    class Stop(Exception):
+        pass
+
+    def run_task(task):
+        raise Stop
+    monkeypatch.setattr(runs.sweep, "run_task", run_task)
+    (tmp_path / FLOW_FILE).write_text("{broken")
+    task = Task(name="t", scene_text="", scene_path="", changes={}, stages="simulate",
+                out=str(tmp_path), collect={})
+    with pytest.raises(Stop):          # not a JSONDecodeError: the task runs again
+        measure_task(task)
