@@ -78,16 +78,18 @@ def run_coarse_grain(args):
     return 0
 
 
-def grid_columns(fields_file):
-    """The number of grid columns (x nodes) of a fields.h5, or None if it cannot be read
-    (the calibration's own reader then says why)."""
+def fields_header(fields_file):
+    """(grid columns, geometry) of a fields.h5, or (None, None) if it cannot be read (the
+    calibration's own reader then says why)."""
+    import json
+
     import h5netcdf
 
     try:
         with h5netcdf.File(fields_file, "r") as f:
-            return int(f.dimensions["x"].size)
-    except (OSError, KeyError, ValueError):
-        return None
+            return int(f.dimensions["x"].size), json.loads(f.attrs["geometry"])
+    except (OSError, KeyError, ValueError, TypeError):
+        return None, None
 
 
 def run_calibrate(args):
@@ -97,7 +99,13 @@ def run_calibrate(args):
     directory = Path(args.directory)
     if directory.is_dir():
         check_out_dir(directory)    # calibration.json goes there: writable, before any fit
-        n_x = grid_columns(directory / coarse_grain.FIELDS_FILE)
+        fields_file = directory / coarse_grain.FIELDS_FILE
+        n_x, geometry = fields_header(fields_file)
+        if isinstance(geometry, dict) and geometry.get("kind") == "unknown":
+            raise CoarseGrainError(f"{fields_file}: coarse-grained from a trajectory without "
+                                   "/parameters/geometry (d guessed from the radii, no drum "
+                                   "rotation): not calibrated; coarse-grain a trajectory "
+                                   "with its parameters")
         if n_x is not None and args.profiles > n_x:
             raise CoarseGrainError(f"--profiles {args.profiles}: more profile positions than "
                                    f"the {n_x} grid columns of {directory / coarse_grain.FIELDS_FILE}; "

@@ -721,3 +721,16 @@ def test_T7_neighbour_a_damaged_rheology_cache_is_measured_again(tmp_path, monke
                 out=str(tmp_path), collect={})
     with pytest.raises(Stop):          # not a JSONDecodeError: the task runs again
         measure_task(task)
+
+
+def test_S7_calibrate_refuses_fields_of_a_trajectory_without_parameters(tmp_path, capsys):
+    import coarse_grain
+
+    traj = small_trajectory(tmp_path / "t.h5", n=40, frames=4, parameters=False)
+    coarse_grain.coarse_grain_trajectory(traj, tmp_path / "cg", n_blocks=2, figures=False)
+    rc, _, err = _main(["calibrate", tmp_path / "cg"], capsys)
+    assert rc == 2 and _one_line(err).endswith(
+        "cg/fields.h5: coarse-grained from a trajectory without /parameters/geometry (d guessed "
+        "from the radii, no drum rotation): not calibrated; coarse-grain a trajectory with its "
+        "parameters")
+    assert not (tmp_path / "cg" / "calibration.json").exists()
