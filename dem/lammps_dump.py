@@ -216,8 +216,9 @@ def import_dump(dump, scene, out, *, units="grain", dt=None, force=False):
     ``trajectory.h5`` once every snapshot is read and checked, so a dump refused half-way
     (:class:`DumpError`) leaves no trajectory, and an existing one (``force``) as it was.
     Besides :func:`read_snapshots`' checks, refused: snapshots whose times do not
-    increase (a repeated snapshot), atoms not those of the first snapshot, and a grain
-    outside the scene's container (another scene's dump, or other ``units``).
+    increase (a repeated snapshot), atoms not those of the first snapshot, a radius
+    outside the scene's grain sizes or changing, and a grain outside the scene's
+    container (another scene's dump, or other ``units``).
     """
     from dem.atomic import replace
 
@@ -289,6 +290,8 @@ def _write(dump, scene, path, first, snaps, units, dt):
             pos = np.column_stack([cols["x"][order], cols["y"][order]]) * L
             r = (cols["radius"] if "radius" in cols else 0.5 * cols["diameter"])[order] * L
             _check_inside(dump, snap, pos, r, ids, order, geometry, d)
+            if not n:
+                _check_sizes(dump, snap, r, ids, order, scene)
             changed = np.flatnonzero(~np.isclose(r, radius, rtol=1e-6, atol=0.0))
             if changed.size:         # the trajectory keeps one radius per grain
                 k = int(changed[0])
@@ -330,6 +333,24 @@ def _check_columns(dump, snap, fields):
 
 #: how far a grain may reach past the drum's wall (d): soft grains overlap it a little
 WALL_SLACK_D = 1.0
+
+
+#: relative slack on the scene's grain sizes (a dump's radii are printed rounded)
+SIZE_SLACK = 0.02
+
+
+def _check_sizes(dump, snap, radius, ids, order, scene):
+    """Refuse radii outside the scene's grain sizes (``grains.size_min``, ``size_max``)."""
+    g = scene.grains
+    d = g.diameter
+    lo, hi = 0.5 * g.size_min * d * (1 - SIZE_SLACK), 0.5 * g.size_max * d * (1 + SIZE_SLACK)
+    bad = np.flatnonzero((radius < lo) | (radius > hi))
+    if bad.size:
+        k = int(bad[0])
+        raise DumpError(f"{dump}:{snap.first_row + int(order[k])}: step {snap.step}: atom id "
+                        f"{ids[k]} has radius {radius[k] / d:.4g} d; the scene's grains have "
+                        f"{0.5 * g.size_min:g}-{0.5 * g.size_max:g} d (grains.size_min, "
+                        "size_max): a dump of another scene, or in other --units?")
 
 
 def _check_inside(dump, snap, pos, radius, ids, order, geometry, d):

@@ -509,7 +509,8 @@ def test_T11_sigint_early_in_a_real_process(tmp_path):
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=120)
         assert "Traceback" not in err, err
-        assert proc.returncode == 130 and err.strip().splitlines()[-1].endswith("interrupted"), err
+        last = err.strip().splitlines()[-1]
+        assert proc.returncode == 130 and last.startswith("avalanche simulate: interrupted"), err
 
 
 # --- S6, H2: bench dem --parts; --report-only simulates nothing -------------------------------------
@@ -734,3 +735,11 @@ def test_S7_calibrate_refuses_fields_of_a_trajectory_without_parameters(tmp_path
         "from the radii, no drum rotation): not calibrated; coarse-grain a trajectory with its "
         "parameters")
     assert not (tmp_path / "cg" / "calibration.json").exists()
+
+
+def test_S1_radii_outside_the_scene_grain_sizes(tmp_path, capsys):
+    rc, line, out = _import(tmp_path, capsys, dump_text(edit=_set((1, 1), "0.9", 0)))
+    assert rc == 2 and line.endswith(
+        "d.dump:11: step 0: atom id 2 has radius 0.9 d; the scene's grains have 0.45-0.55 d "
+        "(grains.size_min, size_max): a dump of another scene, or in other --units?"), line
+    assert not out.exists()
