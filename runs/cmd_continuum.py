@@ -7,9 +7,6 @@ against the exact solution where one exists).
 """
 from __future__ import annotations
 
-import functools
-
-
 #: the most output times (--times): each is a stored snapshot and a stop of the solver
 MAX_TIMES = 1000
 
@@ -191,13 +188,14 @@ def _duration(seconds):
 MIN_LENGTH_D = 5.0
 
 
-def _implausible():
+def _implausible(message):
+    """The ContinuumError of a case that builds but means nothing (its message says why
+    plainly, so :func:`_flag_at_fault` keeps it)."""
     from continuum.errors import ContinuumError
 
-    class ImplausibleCase(ContinuumError):
-        """A case that builds but means nothing (its message says why, plainly)."""
-
-    return ImplausibleCase
+    exc = ContinuumError(message)
+    exc.implausible = True
+    return exc
 
 
 def plausible_case(name, calibration, **kwargs):
@@ -210,7 +208,6 @@ def plausible_case(name, calibration, **kwargs):
     from continuum.cases import build_case
     from continuum.errors import ContinuumError
 
-    ImplausibleCase = IMPLAUSIBLE()
     try:
         with np.errstate(invalid="raise", divide="raise"):
             case = build_case(name, calibration, **kwargs)
@@ -218,19 +215,17 @@ def plausible_case(name, calibration, **kwargs):
         raise ContinuumError(f"the case has no finite solution ({exc})") from None
     d, L = case.params.d, case.info.get("L")
     if L is not None and L < MIN_LENGTH_D * d:
-        raise ImplausibleCase(f"a slope of {L / d:.3g} d holds no continuum (it needs at "
-                              f"least {MIN_LENGTH_D:g} d)")
+        raise _implausible(f"a slope of {L / d:.3g} d holds no continuum (it needs at "
+                           f"least {MIN_LENGTH_D:g} d)")
     if case.exact is not None:
         with np.errstate(all="ignore"):
             h, R = case.exact(case.grid.x, case.t_end)
         span = float(np.nanmax(h) - np.nanmin(h))
         if np.all(np.isfinite(R)) and np.all(np.isfinite(h)) and float(R.max()) > span:
-            raise ImplausibleCase(f"its rolling layer (R_max = {R.max() / d:.3g} d) would be "
-                                 f"thicker than its pile is high ({span / d:.3g} d)")
+            raise _implausible(f"its rolling layer (R_max = {R.max() / d:.3g} d) would be "
+                               f"thicker than its pile is high ({span / d:.3g} d)")
     return case
 
-
-IMPLAUSIBLE = functools.cache(_implausible)
 
 #: why a geometry flag beyond its bound has no case (when the error there does not say it
 #: plainly): (flag, too large) -> reason
@@ -273,7 +268,7 @@ def _flag_at_fault(args, geometry, build, exc):
                 hi = mid
         upper = good < bad
         bound = math.exp(lo)
-        why = (str(exc).splitlines()[0] if isinstance(exc, IMPLAUSIBLE())
+        why = (str(exc).splitlines()[0] if getattr(exc, "implausible", False)
                else BOUND_REASONS.get((flag, upper)) or str(exc).splitlines()[0])
         shown = _round_inward(bound, upper)
         return ContinuumError(f"--{flag.replace('_', '-')} {bad:g}: {why}; allowed: "
