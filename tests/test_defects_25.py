@@ -1,4 +1,4 @@
-"""The defects of the new-user audit of 2026-12-22 (docs: /work/shared/audits): one test per
+"""The defects of the new-user audit of 2026-12-22 (audits/new-user-2026-12-22.md): one test per
 audit id, named by it. Each reproduces the audit's row on a small input (a trajectory written
 in code, a hand-made dump) and checks what should happen: one line naming the input, exit 2,
 no output left behind."""
@@ -12,7 +12,7 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import ROOT, SCENES, edited_scene
+from conftest import ROOT, edited_scene
 
 D = 0.002          # the bundled scenes' grain diameter (m)
 
