@@ -375,6 +375,8 @@ def write_dump(trajectory, path, *, units="si"):
 
     ``units = "si"`` writes the file's own numbers (the round trip is exact);
     ``"grain"`` divides them by d, τ and ρ·d³ (the units of :mod:`dem.lammps_engine`).
+    Only the recorded fields are written: a run without velocities (``run.fields``) has
+    no ``vx vy`` columns, rather than columns of zeros that read as grains at rest.
     """
     from dem.h5md import TrajectoryReader
 
@@ -383,15 +385,21 @@ def write_dump(trajectory, path, *, units="si"):
         d, g, rho = geo["d"], geo["g"], geo["density"]
         tau = math.sqrt(d / g)
         L, T, M = (d, tau, rho * d**3) if units == "grain" else (1.0, 1.0, 1.0)
+        names = ["id", "radius", "mass"] + [c for fd in NEEDED if fd in tr.fields
+                                              for c in NEEDED[fd]]
+        scale = dict(radius=L, mass=M, x=L, y=L, vx=L / T, vy=L / T, omegaz=1.0 / T)
         for i in range(len(tr)):
             fr = tr.frame(i)
-            n = len(fr.id)
+            cols = dict(id=fr.id + 1, radius=fr.radius, mass=fr.mass)
+            if fr.position is not None:
+                cols.update(x=fr.position[:, 0], y=fr.position[:, 1])
+            if fr.velocity is not None:
+                cols.update(vx=fr.velocity[:, 0], vy=fr.velocity[:, 1])
+            if fr.angular_velocity is not None:
+                cols["omegaz"] = fr.angular_velocity
             f.write(f"ITEM: TIMESTEP\n{fr.step}\nITEM: TIME\n{_g(fr.time / T)}\n"
-                    f"ITEM: NUMBER OF ATOMS\n{n}\nITEM: BOX BOUNDS ff ff pp\n"
-                    f"-1 1\n-1 1\n-0.5 0.5\nITEM: ATOMS id radius mass x y vx vy omegaz\n")
-            w = fr.angular_velocity if fr.angular_velocity is not None else np.zeros(n)
-            v = fr.velocity if fr.velocity is not None else np.zeros((n, 2))
-            for k in range(n):
-                f.write(f"{fr.id[k] + 1} {_g(fr.radius[k] / L)} {_g(fr.mass[k] / M)} "
-                        f"{_g(fr.position[k, 0] / L)} {_g(fr.position[k, 1] / L)} "
-                        f"{_g(v[k, 0] / (L / T))} {_g(v[k, 1] / (L / T))} {_g(w[k] * T)}\n")
+                    f"ITEM: NUMBER OF ATOMS\n{len(fr.id)}\nITEM: BOX BOUNDS ff ff pp\n"
+                    f"-1 1\n-1 1\n-0.5 0.5\nITEM: ATOMS {' '.join(names)}\n")
+            for k in range(len(fr.id)):
+                f.write(" ".join(str(cols[c][k]) if c == "id" else _g(cols[c][k] / scale[c])
+                                 for c in names) + "\n")

@@ -743,3 +743,18 @@ def test_S1_radii_outside_the_scene_grain_sizes(tmp_path, capsys):
         "d.dump:11: step 0: atom id 2 has radius 0.9 d; the scene's grains have 0.45-0.55 d "
         "(grains.size_min, size_max): a dump of another scene, or in other --units?"), line
     assert not out.exists()
+
+
+def test_S4_neighbour_write_dump_writes_only_recorded_fields(tmp_path, capsys):
+    from dem.lammps_dump import read_snapshots, write_dump
+
+    write_dump(small_trajectory(tmp_path / "p.h5", fields=("position",)), tmp_path / "p.dump")
+    snap = next(read_snapshots(tmp_path / "p.dump"))
+    assert list(snap.columns) == ["id", "radius", "mass", "x", "y"]
+    # imported with a scene that records velocities: the missing columns are named
+    rc, _, err = _main(["import", tmp_path / "p.dump", "--scene", "drum-small", "--units", "si",
+                        "-o", tmp_path / "o"], capsys)
+    assert rc == 2 and "the dump has no column vx, vy, omegaz" in _one_line(err)
+    write_dump(small_trajectory(tmp_path / "f.h5"), tmp_path / "f.dump")
+    assert list(next(read_snapshots(tmp_path / "f.dump")).columns) == [
+        "id", "radius", "mass", "x", "y", "vx", "vy", "omegaz"]
