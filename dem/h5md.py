@@ -65,7 +65,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from dem.atomic import dumps_json
+from dem.atomic import dumps_json, replace
 from dem.errors import TrajectoryError
 
 H5MD_VERSION = (1, 1)
@@ -323,7 +323,7 @@ class TrajectoryWriter:
             w._f.close()
             tmp.unlink()
             raise
-        os.replace(tmp, path)       # HDF5 keeps writing through its open descriptor
+        replace(tmp, path)          # HDF5 keeps writing through its open descriptor
         w.path = path
         return w
 
@@ -414,6 +414,8 @@ class TrajectoryReader:
 
     def __init__(self, path):
         self.path = Path(path)
+        if self.path.is_dir():
+            raise TrajectoryError(f"{self.path}: is a directory, not a trajectory file")
         if not self.path.exists():
             raise TrajectoryError(f"{self.path}: no such trajectory file")
         if self.path.stat().st_size == 0:
@@ -541,6 +543,29 @@ class TrajectoryReader:
     def geometry(self):
         """The scene's geometry numbers (kind, g, d, density, drum centre, omega...)."""
         return self.parameters.get("geometry", {})
+
+    def require_geometry(self):
+        """The geometry, refused when it cannot say where the grains are (one line).
+
+        The analyses take d, g and the frame from ``/parameters/geometry`` (a drum's centre
+        and ω: the rotating wall's velocity is subtracted); without them they would guess d
+        from the radii and drop the rotation, giving other numbers with no warning.
+        """
+        geo = self.geometry
+        if not geo:
+            raise TrajectoryError(f"{self.path}: no /parameters/geometry: d, g and the "
+                                  "container (a drum's centre and ω) are unknown; write the "
+                                  "trajectory with its parameters (avalanche import makes "
+                                  "them from a scene)")
+        need = ("kind", "d", "g") + (("center_x", "center_y", "omega")
+                                     if geo.get("kind") == "drum" else ())
+        missing = [k for k in need if k not in geo]
+        if missing:
+            raise TrajectoryError(f"{self.path}: /parameters/geometry has no "
+                                  f"{', '.join(missing)}: the "
+                                  f"{'drum' if geo.get('kind') == 'drum' else 'scene'} is "
+                                  "not known well enough to coarse-grain")
+        return geo
 
     @property
     def observable_names(self):

@@ -70,6 +70,21 @@ finite_float = _ranged(float, what="a finite number")
 #: a fraction in [0, 1]
 fraction = float_range(0.0, 1.0)
 
+def scheduler_address(text):
+    """An argparse type: the address of a dask.distributed scheduler, refused when Dask is
+    not installed (one line with the install hint, before any work)."""
+    import importlib.util
+
+    if importlib.util.find_spec("dask") is None or importlib.util.find_spec("distributed") is None:
+        raise argparse.ArgumentTypeError("needs Dask: pip install -e '.[sweep]'")
+    if not text.strip():
+        raise argparse.ArgumentTypeError("an empty address; e.g. tcp://host:8786")
+    return text
+
+
+scheduler_address.__name__ = "address"
+
+
 def add_pool_arguments(parser, *, what="results", example="docs/NAME"):
     """``--workers``, ``--scheduler``, ``--publish DIR`` (copy the ``what`` there) and
     ``--no-progress``: the options of a command that runs tasks on the pool or Dask."""
@@ -77,8 +92,9 @@ def add_pool_arguments(parser, *, what="results", example="docs/NAME"):
 
     parser.add_argument("--workers", type=positive_int, default=2,
                         help="local worker processes (default 2)")
-    parser.add_argument("--scheduler", metavar="ADDRESS",
-                        help="address of a dask.distributed scheduler, e.g. tcp://host:8786")
+    parser.add_argument("--scheduler", metavar="ADDRESS", type=scheduler_address,
+                        help="address of a dask.distributed scheduler, e.g. tcp://host:8786 "
+                             "(needs Dask: pip install -e '.[sweep]')")
     parser.add_argument("--publish", type=Path, metavar="DIR", default=None,
                         help=f"also copy the {what} into DIR (e.g. {example})")
     parser.add_argument("--no-progress", action="store_true")
@@ -102,8 +118,21 @@ def _not_a_directory(path):
     return NotADirectoryError(errno.ENOTDIR, "exists and is not a directory", str(path))
 
 
+#: bytes of one file or directory name the file systems take (NAME_MAX)
+NAME_MAX = 255
+
+
+def check_name_lengths(path):
+    """Refuse a path with a component longer than NAME_MAX bytes (it could never be made:
+    found now, not when the results are written)."""
+    for part in Path(path).parts:
+        if len(os.fsencode(part)) > NAME_MAX:
+            raise OSError(errno.ENAMETOOLONG, os.strerror(errno.ENAMETOOLONG), str(path))
+
+
 def _nearest_existing(path):
     """The path itself or its nearest ancestor that exists (every one is checked on the way)."""
+    check_name_lengths(path)
     p = Path(path)
     for q in (p, *p.parents):
         if q.exists():
@@ -165,8 +194,25 @@ def check_out_file(path, force=False):
     if existing != parent:
         raise FileNotFoundError(errno.ENOENT, "no such directory", str(parent))
     _writable(parent)
+    from dem.atomic import check_replaceable
+
+    check_replaceable(path)         # a device or a FIFO is never renamed over, --force or not
     if path.exists() and not force:
         raise FileExistsError(f"{path} exists; pass --force to overwrite it")
+    return path
+
+
+def check_in_file(path, what):
+    """Refuse an input file that is not there, or a directory in its place (one line naming
+    it and the kind of file expected, e.g. ``cg: is a directory, not a calibration file``)."""
+    if path is None:
+        return None
+    path = Path(path)
+    check_name_lengths(path)
+    if path.is_dir():
+        raise IsADirectoryError(errno.EISDIR, f"is a directory, not a {what} file", str(path))
+    if not path.exists():
+        raise FileNotFoundError(errno.ENOENT, f"no such {what} file", str(path))
     return path
 
 
@@ -174,6 +220,7 @@ def missing_dirs(path):
     """The directories among ``path`` and its ancestors that do not exist yet (deepest first)."""
     if path is None:
         return []
+    check_name_lengths(path)
     out = []
     for q in (Path(path), *Path(path).parents):
         if q.exists() or q.is_symlink():

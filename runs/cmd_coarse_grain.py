@@ -1,6 +1,8 @@
 """``avalanche coarse-grain TRAJECTORY -o DIR`` and ``avalanche calibrate DIR``."""
 from __future__ import annotations
 
+from pathlib import Path
+
 from runs.argcheck import check_out_dir, finite_float, fraction, positive_float, positive_int
 
 
@@ -57,7 +59,12 @@ def register(subparsers):
 def run_coarse_grain(args):
     import coarse_grain
 
+    from dem.h5md import TrajectoryReader
+
     check_out_dir(args.out)
+    if Path(args.trajectory).exists():
+        with TrajectoryReader(args.trajectory) as tr:   # no guessing of d or of the frame
+            tr.require_geometry()
     cg = coarse_grain.coarse_grain_trajectory(
         args.trajectory, args.out, kernel=args.kernel, width_d=args.width,
         spacing_d=args.spacing, window=args.window, stride=args.stride, n_blocks=args.blocks,
@@ -71,9 +78,38 @@ def run_coarse_grain(args):
     return 0
 
 
+def fields_header(fields_file):
+    """(grid columns, geometry) of a fields.h5, or (None, None) if it cannot be read (the
+    calibration's own reader then says why)."""
+    import json
+
+    import h5netcdf
+
+    try:
+        with h5netcdf.File(fields_file, "r") as f:
+            return int(f.dimensions["x"].size), json.loads(f.attrs["geometry"])
+    except (OSError, KeyError, ValueError, TypeError):
+        return None, None
+
+
 def run_calibrate(args):
     import coarse_grain
+    from coarse_grain.errors import CoarseGrainError
 
+    directory = Path(args.directory)
+    if directory.is_dir():
+        check_out_dir(directory)    # calibration.json goes there: writable, before any fit
+        fields_file = directory / coarse_grain.FIELDS_FILE
+        n_x, geometry = fields_header(fields_file)
+        if isinstance(geometry, dict) and geometry.get("kind") == "unknown":
+            raise CoarseGrainError(f"{fields_file}: coarse-grained from a trajectory without "
+                                   "/parameters/geometry (d guessed from the radii, no drum "
+                                   "rotation): not calibrated; coarse-grain a trajectory "
+                                   "with its parameters")
+        if n_x is not None and args.profiles > n_x:
+            raise CoarseGrainError(f"--profiles {args.profiles}: more profile positions than "
+                                   f"the {n_x} grid columns of {directory / coarse_grain.FIELDS_FILE}; "
+                                   f"allowed: 1..{n_x}")
     cal = coarse_grain.calibrate_directory(args.directory, interface=args.interface,
                                            band=tuple(args.band), n_profiles=args.profiles,
                                            force=args.force)
