@@ -265,11 +265,11 @@ def solve_steady_profile(case: Case, *, tol=STEADY_TOL, window=None,
         for _ in range(max_windows):
             snap_h, snap_R = np.empty((STEADY_SNAPSHOTS, n)), np.empty((STEADY_SNAPSHOTS, n))
             t0 = state.t
-            for k in range(STEADY_SNAPSHOTS):
+            for k in range(STEADY_SNAPSHOTS):   # the bar moves at every snapshot (H1)
                 state = solver.advance(state, t0 + window * (k + 1) / STEADY_SNAPSHOTS)
                 snap_h[k], snap_R[k] = state.h, state.R
-            if bar:
-                bar.update(window)
+                if bar:
+                    bar.update(window / STEADY_SNAPSHOTS)
             residuals.append(steady_residual(snap_h, snap_R))
             hs.append(state.h)
             Rs.append(state.R)
@@ -386,8 +386,8 @@ def solve_steady_outflow(case: Case, *, tol=OUTFLOW_TOL, window=None,
             for k in range(STEADY_SNAPSHOTS):
                 state = solver.advance(state, t0 + w * (k + 1) / STEADY_SNAPSHOTS)
                 snap_h[k], snap_R[k] = state.h, state.R
-            if bar:
-                bar.update(w)
+                if bar:
+                    bar.update(w / STEADY_SNAPSHOTS)
             imbalances.append(abs(-(state.flux_foot - foot0) / (Q * (state.t - t0)) - 1.0))
             residuals.append(steady_residual(snap_h, snap_R))
             hs.append(state.h)

@@ -142,6 +142,8 @@ def run(args) -> int:
 PROBE_WALL_S = 2.0
 #: ... which stops earlier once it has run this fraction of the model time
 PROBE_FRACTION = 0.02
+#: steps of one batch of the probe (the wall clock is read between batches)
+PROBE_STEPS = 500
 
 
 def timed_estimate(case, *, scheme=None, cfl=None, steady=False, windows=3):
@@ -163,10 +165,14 @@ def timed_estimate(case, *, scheme=None, cfl=None, steady=False, windows=3):
     state = case.initial.copy()
     solver.advance(state, t_end, max_steps=2)   # compile (the state is not advanced)
     t0, start = state.t, time.perf_counter()
-    chunk = 1e-3 * (t_end - t0)
-    while (time.perf_counter() - start < PROBE_WALL_S
-           and state.t - t0 < PROBE_FRACTION * (t_end - t0)):
-        state = solver.advance(state, min(t_end, state.t + chunk))
+    # in bounded batches of steps, toward at most PROBE_FRACTION of the model time: a batch
+    # toward a far t_end (1e300 s) returns after its steps, not at t_end
+    target = t0 + PROBE_FRACTION * (t_end - t0)
+    while time.perf_counter() - start < PROBE_WALL_S and state.t < target:
+        new = solver.advance(state, target, max_steps=PROBE_STEPS)
+        if new.t <= state.t:
+            break
+        state = new
     wall = time.perf_counter() - start
     return 0.0 if state.t <= t0 else wall * (t_end - t0) / (state.t - t0)
 

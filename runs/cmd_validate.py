@@ -41,9 +41,12 @@ def run(args):
 
     result = run_validation(args.out, rheology=args.rheology, **pool_run_options(args))
     out = args.out or Path("out") / ("validation-quick" if args.quick else "validation")
-    for scene, h in headline(result).items():
-        print(f"{scene:>10}: predictions within the seed scatter on every scored observable: "
-              + (", ".join(h["within"]) if h["within"] else "none"))
+    if len(result["provenance"]["seeds"]) < 2:
+        print("one seed: no seed scatter, no yardstick: nothing is judged (--seeds 2 or more)")
+    else:
+        for scene, h in headline(result).items():
+            print(f"{scene:>10}: predictions within the seed scatter on every scored "
+                  "observable: " + (", ".join(h["within"]) if h["within"] else "none"))
     print(f"\nmatrix in {out}/validation.md and {out}/validation.json")
     if args.publish is not None:
         publish(out, args.publish)

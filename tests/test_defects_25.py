@@ -758,3 +758,44 @@ def test_S4_neighbour_write_dump_writes_only_recorded_fields(tmp_path, capsys):
     write_dump(small_trajectory(tmp_path / "f.h5"), tmp_path / "f.dump")
     assert list(next(read_snapshots(tmp_path / "f.dump")).columns) == [
         "id", "radius", "mass", "x", "y", "vx", "vy", "omegaz"]
+
+
+def test_M5_one_seed_validation_says_nothing_is_judged(tmp_path, capsys, monkeypatch):
+    """``validate --seeds 1``: no seed scatter, so no yardstick; the command and the page
+    say so instead of a headline of 'no model within'."""
+    import runs.validate
+    from runs.validate.report import _headline_lines
+
+    result = dict(provenance=dict(seeds=[1]), matrix=[], dem={})
+    monkeypatch.setattr(runs.validate, "run_validation", lambda *a, **k: result)
+    rc, out, _ = _main(["validate", "--quick", "--seeds", "1", "-o", tmp_path / "v",
+                        "--no-progress"], capsys)
+    assert rc == 0 and "one seed: no seed scatter, no yardstick: nothing is judged" in out
+    assert "within the seed scatter" not in out
+    assert _headline_lines(result) == ["- one seed: no seed scatter, no yardstick: nothing is "
+                                       "judged"]
+
+
+def test_H1_the_steady_progress_bar_moves_within_a_window(monkeypatch):
+    """The steady drum's bar advances at every snapshot of a window, not once per window."""
+    import continuum
+    import continuum.runner as runner
+
+    updates = []
+
+    class Bar:
+        n = 0.0
+
+        def update(self, v):
+            updates.append(v)
+
+        def close(self):
+            pass
+
+    monkeypatch.setattr(runner, "_progress", lambda *a, **k: Bar())
+    case = continuum.build_case("drum", model="saint_venant", n_cells=20)
+    try:
+        runner.solve_steady(case, max_windows=1, window=case.info["steady_window"] / 100)
+    except continuum.ContinuumError:
+        pass   # not steady within one short window: the bar's moves are what is checked
+    assert len(updates) == runner.STEADY_SNAPSHOTS
