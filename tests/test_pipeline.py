@@ -80,7 +80,7 @@ def test_drum_keeps_every_grain_inside(drum_small_run):
 
 
 def test_regression_figures_within_the_seed_scatter(drum_small_run):
-    """drum-small's figures within K_SIGMA (3) seed standard deviations of the stored
+    """drum-small's figures within K_SIGMA (4.36) seed standard deviations of the stored
     means (tests/regression/reference.json, six seeds; see runs/regression.py)."""
     out, _ = drum_small_run
     ref = _reference()["scenes"]["drum-small"]
