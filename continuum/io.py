@@ -37,6 +37,22 @@ VARIABLES = {
 }
 
 
+def _check_replaceable(path):
+    """Refuse to rename over ``path`` when it is a device, a FIFO or a socket: the same
+    rule as ``dem.atomic.check_replaceable`` (a stage does not import another; one test,
+    tests/test_defects_25.py::test_S5_continuum_writer_never_replaces_a_fifo, covers this
+    copy). OSError with ``filename`` set, as the rename's own errors."""
+    import errno
+    import stat
+
+    try:
+        mode = os.stat(path).st_mode
+    except (FileNotFoundError, NotADirectoryError):
+        return
+    if not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
+        raise OSError(errno.EINVAL, "not a regular file (never replaced)", os.fspath(path))
+
+
 @contextlib.contextmanager
 def _atomic(path, suffix=".tmp"):
     """Yield a temporary file name beside ``path``; once written, fsync it and rename it to ``path``.
@@ -48,6 +64,7 @@ def _atomic(path, suffix=".tmp"):
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    _check_replaceable(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
     os.close(fd)
     try:

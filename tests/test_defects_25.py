@@ -799,3 +799,18 @@ def test_H1_the_steady_progress_bar_moves_within_a_window(monkeypatch):
     except continuum.ContinuumError:
         pass   # not steady within one short window: the bar's moves are what is checked
     assert len(updates) == runner.STEADY_SNAPSHOTS
+
+
+def test_S5_continuum_writer_never_replaces_a_fifo(tmp_path):
+    """continuum.io's own atomic writer (a stage imports no other) keeps dem.atomic's rule."""
+    from continuum import io
+
+    fifo = tmp_path / "solution.h5"
+    os.mkfifo(fifo)
+    with pytest.raises(OSError, match="not a regular file"):
+        with io._atomic(fifo) as tmp:
+            open(tmp, "w").close()
+    import stat
+
+    assert stat.S_ISFIFO(os.stat(fifo).st_mode)
+    assert [p.name for p in tmp_path.iterdir()] == ["solution.h5"]   # no temporary file left
