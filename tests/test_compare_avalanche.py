@@ -122,17 +122,19 @@ def test_avalanche_small_chain(shared_run):
             assert c[key][e] is not None and np.isfinite(c[key][e]) and c[key][e] >= 0
     assert c["R_max"]["dem_d"] > 0.5 and c["R_max"]["model_d"] > 0.5
     assert c["R_max"]["straight_slope_d"] > 0
-    # the onset and stop fronts of both sides, at every threshold: the layer switches on
-    # and stops within the record (a stop line at mid-slope between the tilt and the last
-    # frame), on most columns of the region, and its stop front has a resolved slowness
+    # the onset and stop fronts of both sides, at every threshold: each side's layer
+    # switches on over the region; the grains' stops within the record on most columns
+    # (a stop line at mid-slope between the tilt and the last frame); a model's stop line,
+    # where it has one (it may still flow at the DEM's last frame), lies within it too
     fr = c["fronts"]
     assert set(fr["dem"]) == set(fr["model"]) == {f"{t:g}" for t in ca.FRONT_R_THRESHOLDS_D}
     t_last = c["times"]["t_last_tau"]
     for side in ("dem", "model"):
         e = fr[side][f"{ca.FRONT_R_THRESHOLD_D:g}"]
-        assert e["onset_columns"] >= 3 and e["stop_columns"] >= 3
-        assert 0 < e["stop_time_tau"] < t_last
-        assert e["stop_slowness_err"] < abs(e["stop_slowness"])
+        assert e["onset_slowness"] is not None and e["onset_columns"] >= 3
+        if side == "dem" or e["stop_time_tau"] is not None:
+            assert 0 < e["stop_time_tau"] < t_last
+            assert 2 * e["stop_columns"] >= e["onset_columns"]
     assert "not a measurement" in c["front_speed"]["note"]
     assert c["smoothing"]["window_tau"] > 0 and "front" in c["definitions"]
     # the DEM pile was tilted above the drum's θ_dyn

@@ -80,11 +80,15 @@ def _mu_i_vector():
 
 
 def test_mu_i_kernel_screens_deposition_only():
+    """Below its threshold (tan θ_1 by default, the bed's static friction of a thick layer:
+    continuum.params.Rheology.mu_stop) a thin layer deposits at a rate ∝ R/λ; above it,
+    it grows at the full rate whatever its thickness."""
     P, p = _mu_i_vector()
-    mu_s = P.rheology.mu_s
-    for s, screened in ((mu_s - 0.03, True), (mu_s + 0.03, False)):
+    mu_t = P.rheology.mu_stop
+    assert P.rheology.threshold == "theta_1" and mu_t > P.rheology.mu_s
+    for s, screened in ((mu_t - 0.03, True), (mu_t + 0.03, False)):
         v = mu_i_kernels.exchange_speed(s, False, p)
-        full = v * (s - mu_s)
+        full = v * (s - mu_t)
         for R in (0.25 * LAM, 0.5 * LAM):
             want = full * R / LAM if screened else full
             assert math.isclose(mu_i_kernels.exchange(R, s, False, p), want, rel_tol=1e-12)

@@ -41,8 +41,10 @@ def test_power_exponent_recovers_a_power_law():
 def test_dem_points_are_mean_and_seed_sd():
     rows = _rows([1.0, 2.0], "k", [[1.0, 3.0], [5.0, None]])
     pts = sg.dem_points(rows, "k", "y", factor=2.0)
+    # seeds 2 and 6: s.d. 2.83 > half the mean 4, so the point is no measurement
     assert pts[0] == dict(x=1.0, mean=4.0, sd=pytest.approx(2 * math.sqrt(2)), n=2,
-                          values=[2.0, 6.0])
+                          values=[2.0, 6.0], measured=False,
+                          measured_note="not measured: seed s.d. 2.8 > 0.5 × |mean| 4")
     assert pts[1]["n"] == 1 and pts[1]["sd"] is None
 
 

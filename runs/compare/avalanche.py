@@ -371,12 +371,18 @@ def threshold_fronts(x, t, R, threshold, d, g):
     whole slope at once), which a speed could not state. Returns a dict: ``onset_slowness``,
     ``onset_slowness_err``, ``stop_slowness``, ``stop_slowness_err`` (τ/d), ``stop_time_tau``
     (the stop line at the region's middle, τ), ``onset_columns``, ``stop_columns``,
-    ``threshold_d``; None for a line of fewer than 3 columns.
+    ``threshold_d``; None for a line through fewer than half the region's columns (or
+    fewer than 3): a layer that stops on a few columns only has no stop front in the record.
     """
     tau = math.sqrt(d / g)
     t_on, t_off = threshold_times(R, t, threshold)
-    a_on, b_on, e_on, n_on = _line(x, t_on)
-    a_off, b_off, e_off, n_off = _line(x, t_off)
+    # a front is a line through most of the region: fitted to fewer than half its columns
+    # (a layer that flowed, or stopped, on a few columns only) it is extrapolated, not seen
+    half = 0.5 * len(x)
+    a_on, b_on, e_on, n_on = _line(x, t_on) if np.isfinite(t_on).sum() >= half else \
+        (None, None, None, int(np.isfinite(t_on).sum()))
+    a_off, b_off, e_off, n_off = _line(x, t_off) if np.isfinite(t_off).sum() >= half else \
+        (None, None, None, int(np.isfinite(t_off).sum()))
     mid = 0.5 * (x[0] + x[-1])
 
     def slow(b):
