@@ -227,3 +227,17 @@ def test_drum_surface_end_slopes_of_a_bulge_and_a_plane():
         math.degrees(math.atan(t - 0.55 * L / rho)), abs=1e-6)
     assert bulge["surface_theta_down_deg"] == pytest.approx(
         math.degrees(math.atan(t + 0.55 * L / rho)), abs=1e-6)
+
+
+def test_a_model_still_flowing_at_the_record_end_has_a_lower_bound():
+    """The grains stop at 100 ± 17 τ; a model whose layer still flows at the last frame
+    (150 τ) stops after it: z > (150 − 100)/17 = 2.9, outside the scatter. A record that
+    ends at 110 τ bounds nothing (z > 0.6): not judged."""
+    dem = dict(kind="value", mean=100.0, sd=17.0, measured=True)
+    v = verdict(dem, [None, None], lower=[150.0, 150.0])
+    assert v["within"] is False and v["note"] == "z >"
+    assert v["score"] == pytest.approx(50 / 17) and v["lower"] == 150.0
+    assert cell_text(dict(v, status="ok")) == "> 150 (z > +2.9 ✗)"
+    short = verdict(dem, [None], lower=[110.0])
+    assert short["within"] is None and short["score"] is None
+    assert verdict(dem, [120.0], lower=[None])["score"] == pytest.approx(20 / 17)

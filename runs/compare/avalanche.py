@@ -644,9 +644,14 @@ def avalanche_observables(x, t, h, R, L, theta0, d, g):
     mass = np.trapezoid(np.nan_to_num(h + R), x, axis=1)
     fronts = {f"{thr:g}": threshold_fronts(x, t, R, thr * d, d, g) for thr in FRONT_R_THRESHOLDS_D}
     main = fronts[f"{FRONT_R_THRESHOLD_D:g}"]
+    # a layer still flowing at the last frame on most columns stops after it: the record's
+    # end is a lower bound of its stop time (a censored value, judged as such)
+    still = main["stop_time_tau"] is None and main["onset_columns"] >= 0.5 * len(x)
     return dict(R_max_d=rmax / d if rmax is not None else None,
                 onset_slowness=main["onset_slowness"], stop_slowness=main["stop_slowness"],
-                stop_time_tau=main["stop_time_tau"], fronts=fronts,
+                stop_time_tau=main["stop_time_tau"],
+                stop_time_tau_lower=float(t[-1] / math.sqrt(d / g)) if still else None,
+                fronts=fronts,
                 final_slope_deg=math.degrees(final), outflow_d2=float(mass[0] - mass[-1]) / d ** 2)
 
 

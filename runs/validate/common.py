@@ -70,7 +70,7 @@ OBSERVABLES = {
 
 #: the version of what the tasks measure and predict: a change of either writes new task
 #: records (the DEM's stages stay cached: they do not depend on it)
-MEASURES_VERSION = 4
+MEASURES_VERSION = 5
 
 #: a value observable is a measurement when its seeds agree: seed s.d. <= this × |mean|;
 #: a profile when the seeds' mean L1 distance to each other is <= this. Beyond it the

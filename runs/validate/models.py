@@ -320,13 +320,27 @@ def front_statistics(by_kind, cells):
     return {k: v for k, v in out.items() if v}
 
 
-def verdict(dem, model_values):
+def verdict(dem, model_values, lower=None):
     """:func:`_verdict`, unless the DEM's observable is not a measurement (its seeds do
-    not agree, :func:`runs.validate.common.seed_agreement`): then nothing is scored."""
+    not agree, :func:`runs.validate.common.seed_agreement`): then nothing is scored.
+
+    ``lower``: per seed, a lower bound of the model's value where it has none (a model
+    layer still flowing at the DEM's last frame stops after it): with no value on any
+    seed, z of the bounds' mean is a lower bound of the model's z, outside the scatter
+    when it exceeds Z_WITHIN (``note`` "z >"), else not judged."""
     if dem.get("measured") is False:
         vals = [v for v in model_values if v is not None and np.isfinite(v)]
         return dict(value=float(np.mean(vals)) if vals else None, score=None, within=None,
                     note=dem["measured_note"])
+    bounds = [b for b in (lower or []) if b is not None and np.isfinite(b)]
+    if bounds and not any(v is not None and np.isfinite(v) for v in model_values) and \
+            dem.get("kind") == "value" and dem.get("mean") is not None and dem.get("sd"):
+        lo = float(np.mean(bounds))
+        z = (lo - dem["mean"]) / dem["sd"]
+        if z > Z_WITHIN:
+            return dict(value=None, lower=lo, score=z, within=False, note="z >")
+        return dict(value=None, lower=lo, score=None, within=None,
+                    note=f"above {lo:.3g} (the record's end): not judged")
     return _verdict(dem, model_values)
 
 
@@ -369,7 +383,8 @@ def build_matrix(dem, cells):
                        measured=dem[name].get("measured"),
                        converged=(cell.get("convergence") or {}).get("reached"))
             if cell["status"] == "ok":
-                row.update(verdict(dem[name], [s.get(key) for s in cell["per_seed"]]))
+                row.update(verdict(dem[name], [s.get(key) for s in cell["per_seed"]],
+                                   lower=[s.get(key + "_lower") for s in cell["per_seed"]]))
             else:   # not scored: a model that cannot do it, or one that did not converge
                 vals = [s.get(key) for s in cell.get("per_seed") or []]
                 vals = [v for v in vals if v is not None and np.isfinite(v)]

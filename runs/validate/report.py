@@ -49,6 +49,8 @@ def cell_text(row):
         note = row["note"] or ""
         return f"{_f(row['value'])} ({'not measured' if note.startswith('not measured') else note})"
     mark = "✓" if row["within"] else "✗"
+    if row["note"] == "z >":   # a lower bound: the model still flows at the record's end
+        return f"> {_f(row.get('lower'))} (z > {row['score']:+.1f} ✗)"
     what = "z" if row["note"] == "z" else "r"
     return f"{_f(row['value'])} ({what} = {row['score']:+.1f} {mark})" if what == "z" else \
         f"{_f(row['value'])} (r = {row['score']:.1f} {mark})"
@@ -285,7 +287,8 @@ def _mu_i_against_saint_venant(result):
         if not rows or any(r["status"] != "ok" for r in rows):
             return None
         scored = [r for r in rows if r["score"] is not None]
-        dist = [abs(r["score"]) / Z_WITHIN if r["note"] == "z" else r["score"] for r in scored]
+        dist = [abs(r["score"]) / Z_WITHIN if r["note"] in ("z", "z >") else r["score"]
+                for r in scored]
         return (sum(bool(r["within"]) for r in scored), len(scored),
                 float(np.median(dist)) if dist else None)
 
@@ -466,8 +469,9 @@ def matrix_figure(result, path):
             text[i][j] = r["status"].replace(" ", "\n")
         elif r["score"] is not None:
             # |z| / Z_WITHIN and r share one scale: 1 is the edge of the scatter
-            M[i, j] = abs(r["score"]) / Z_WITHIN if r["note"] == "z" else r["score"]
-            text[i][j] = f"{r['score']:+.1f}" if r["note"] == "z" else f"{r['score']:.1f}"
+            M[i, j] = abs(r["score"]) / Z_WITHIN if r["note"] in ("z", "z >") else r["score"]
+            text[i][j] = (f"{r['score']:+.1f}" if r["note"] in ("z", "z >")
+                          else f"{r['score']:.1f}")
             if not r.get("prediction", True):
                 text[i][j] += "\nfit"
         elif r.get("measured") is False:
