@@ -17,14 +17,35 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from coarse_grain.calibrate import Calibration, fit_profile, sample_normal
 from coarse_grain.errors import CoarseGrainError
-from coarse_grain.fields import FieldSet, KernelFields
-from coarse_grain.frame import FixedFrame
-from coarse_grain.io import read_fields, write_fields, write_json
-from coarse_grain.kernels import KERNELS, cutoff, spread_contacts, spread_grains
-from coarse_grain.model_fits import ModelFit, fit_directory, fit_gamma, fit_vd, rolling_flux
-from coarse_grain.surface import INTERFACES, FlowingLayer, bulk_phi, free_surface
+
+#: the public names and the module of each, imported when first used (PEP 562): the
+#: command line's start-up and ``avalanche --help`` do not pay for scipy and numba
+_LAZY = {
+    **dict.fromkeys(("Calibration", "fit_profile", "sample_normal"), "calibrate"),
+    **dict.fromkeys(("FieldSet", "KernelFields"), "fields"),
+    "FixedFrame": "frame",
+    **dict.fromkeys(("read_fields", "write_fields", "write_json"), "io"),
+    **dict.fromkeys(("KERNELS", "cutoff", "spread_contacts", "spread_grains"), "kernels"),
+    **dict.fromkeys(("ModelFit", "fit_directory", "fit_gamma", "fit_vd", "rolling_flux"),
+                    "model_fits"),
+    **dict.fromkeys(("INTERFACES", "FlowingLayer", "bulk_phi", "free_surface"), "surface"),
+}
+
+
+def __getattr__(name):
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'coarse_grain' has no attribute {name!r}")
+    import importlib
+
+    value = getattr(importlib.import_module(f"coarse_grain.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_LAZY))
 
 __all__ = [
     "KernelFields", "FieldSet", "FlowingLayer", "Calibration", "FixedFrame",
@@ -54,6 +75,8 @@ def _refuse(paths, force):
 
 def layer_fields(fields, interface="fit", progress=False):
     """Surface/interface per frame and for the mean: the ``layer`` dict of a FieldSet."""
+    from coarse_grain.surface import FlowingLayer
+
     names = ("z_s", "z_i", "h", "R", "R_perp", "theta_x")
     per = {n: [] for n in names}
     mean = FlowingLayer(interface=interface).compute(
@@ -85,6 +108,9 @@ def coarse_grain_trajectory(trajectory, out_dir, *, kernel="gaussian", width_d=N
                             interface="fit", max_snapshots=200, force=False, progress=False,
                             figures=True):
     """``trajectory.h5`` → ``out_dir/fields.h5`` (+ ``fields.png``); returns the KernelFields."""
+    from coarse_grain.fields import KernelFields
+    from coarse_grain.io import write_fields
+
     out_dir = Path(out_dir)
     targets = [out_dir / FIELDS_FILE] + ([out_dir / "fields.png"] if figures else [])
     _refuse(targets, force)
@@ -111,6 +137,9 @@ def calibrate_directory(directory, *, interface="fit", band=(0.2, 0.8), n_profil
 
     Returns the :class:`Calibration`.
     """
+    from coarse_grain.calibrate import Calibration
+    from coarse_grain.io import read_fields, write_json
+
     directory = Path(directory)
     if not directory.is_dir():
         raise CoarseGrainError(f"{directory}: not a directory (expected the output of "
