@@ -19,14 +19,55 @@ numerics: no DEM, no trajectories.
     >>> res = continuum.solve("avalanche", model="saint_venant", n_cells=200)
     >>> res.R.shape, res.l1_error("R")
 """
-from continuum.cases import CASES, Case, build_case, case_names
-from continuum.errors import ContinuumError
-from continuum.models import ALL_MODELS, MODELS, get_model
-from continuum.params import (Parameters, Rheology, get_parameters, get_rheology,
-                              load_calibration, load_rheology)
-from continuum.runner import Result, run_case, solve, solve_case, solve_steady
-from continuum.solver import SCHEMES, Solver, get_scheme
-from continuum.state import Boundary, Grid, State
+
+#: the files of numba kernels whose on-disk caches depend on one another: a kernel of
+#: kernels.py inlines the flux and exchange of models.py, mu_i.py those of kernels.py
+KERNEL_SOURCES = ("kernels.py", "models.py", "mu_i.py")
+
+
+def drop_stale_kernel_caches(directory=None, sources=KERNEL_SOURCES):
+    """Remove numba's cached kernels of ``directory`` (default this package's) when any of
+    ``sources`` changed since they were written.
+
+    numba keys a function's cache on the file that defines it only, so a kernel that
+    inlines another file's function keeps the old code after that file changes (found by
+    runs/plant_bugs.py: a bug planted in models.py and removed again lived on in
+    kernels.py's cache). A digest of all the sources, stamped beside the caches, drops
+    them all at once instead. Does nothing when ``NUMBA_CACHE_DIR`` moves the caches
+    elsewhere, or when the folder cannot be written (an installed, read-only package).
+    """
+    import hashlib
+    import os
+    from pathlib import Path
+
+    if directory is None and os.environ.get("NUMBA_CACHE_DIR"):
+        return False
+    here = Path(__file__).parent if directory is None else Path(directory)
+    try:
+        digest = hashlib.sha256(b"".join((here / s).read_bytes() for s in sources)).hexdigest()
+        cache = here / "__pycache__"
+        stamp = cache / "numba-sources.sha256"
+        if stamp.is_file() and stamp.read_text() == digest:
+            return False
+        for f in [*cache.glob("*.nbi"), *cache.glob("*.nbc")]:
+            f.unlink(missing_ok=True)
+        cache.mkdir(exist_ok=True)
+        stamp.write_text(digest)
+        return True
+    except OSError:
+        return False
+
+
+drop_stale_kernel_caches()   # before any kernel is loaded from its cache
+
+from continuum.cases import CASES, Case, build_case, case_names  # noqa: E402
+from continuum.errors import ContinuumError  # noqa: E402
+from continuum.models import ALL_MODELS, MODELS, get_model  # noqa: E402
+from continuum.params import (Parameters, Rheology, get_parameters,  # noqa: E402
+                              get_rheology, load_calibration, load_rheology)
+from continuum.runner import Result, run_case, solve, solve_case, solve_steady  # noqa: E402
+from continuum.solver import SCHEMES, Solver, get_scheme  # noqa: E402
+from continuum.state import Boundary, Grid, State  # noqa: E402
 
 __all__ = [
     "CASES", "Case", "build_case", "case_names", "ContinuumError", "ALL_MODELS", "MODELS",

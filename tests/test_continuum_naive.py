@@ -185,3 +185,25 @@ def test_kernels_match_naive_without_jit():
                           timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert float(proc.stdout.strip().splitlines()[-1]) < 1e-13
+
+
+def test_stale_kernel_caches_are_dropped_when_any_kernel_source_changes(tmp_path):
+    """numba keys a kernel's cache on its own file: a kernel that inlines another file's
+    function would keep the old code. The package drops every cached kernel when any of
+    its kernel sources changed, and leaves them when none did."""
+    from continuum import drop_stale_kernel_caches
+
+    (tmp_path / "a.py").write_text("x = 1\n")
+    (tmp_path / "b.py").write_text("y = 2\n")
+    cache = tmp_path / "__pycache__"
+    cache.mkdir()
+    for name in ("b.k-1.py311.nbi", "b.k-1.py311.1.nbc"):
+        (cache / name).write_text("old")
+    assert drop_stale_kernel_caches(tmp_path, ("a.py", "b.py")) is True   # no stamp yet
+    assert not list(cache.glob("*.nb?"))
+    (cache / "b.k-1.py311.nbi").write_text("new")                        # numba writes again
+    assert drop_stale_kernel_caches(tmp_path, ("a.py", "b.py")) is False
+    assert (cache / "b.k-1.py311.nbi").is_file()
+    (tmp_path / "a.py").write_text("x = 3\n")                            # the other file
+    assert drop_stale_kernel_caches(tmp_path, ("a.py", "b.py")) is True
+    assert not (cache / "b.k-1.py311.nbi").exists()
