@@ -2,30 +2,31 @@
 
 The BCRE, saturated BCRE, Saint-Venant and modified (v_d = Γ·R) BCRE models of
 Aradian, Raphaël & de Gennes (C. R. Physique 2002), and a depth-averaged μ(I) model
-with the grains' measured law (:mod:`~continuum.mu_i`, parameters from
+with the grains' measured law (:mod:`~continuum.models.mu_i`, parameters from
 ``rheology.json``), in the fixed frame (uphill +x, q the downhill flux):
 
     ∂R/∂t + ∂q/∂x = E          ∂h/∂t = −E + S
 
-Parts (pyro2 layout): :mod:`~continuum.models` (flux and exchange plug-ins, the
-model registry), :mod:`~continuum.kernels` (numba kernels), :mod:`~continuum.solver`
-(the solver and the scheme registry), :mod:`~continuum.state` (grid, boundaries,
-state), :mod:`~continuum.cases` (the ready cases), :mod:`~continuum.analytic` (exact
-solutions), :mod:`~continuum.runner` (time and output), :mod:`~continuum.io`
-(``solution.h5``), :mod:`~continuum.mu_i` (the μ(I) model's kernels). Pure
-numerics: no DEM, no trajectories.
+Parts (pyro2 layout): :mod:`~continuum.models` (one module per model, the registry,
+entry points for models from outside), :mod:`~continuum.laws` (the paper's flux and
+exchange kernels), :mod:`~continuum.kernels` (the one finite-volume stepper, compiled
+per model), :mod:`~continuum.solver` (the solver and the scheme registry),
+:mod:`~continuum.state` (grid, boundaries, state), :mod:`~continuum.cases` (the ready
+cases), :mod:`~continuum.analytic` (exact solutions), :mod:`~continuum.runner` (time and
+output), :mod:`~continuum.io` (``solution.h5``). Pure numerics: no DEM, no trajectories.
 
     >>> import continuum
     >>> res = continuum.solve("avalanche", model="saint_venant", n_cells=200)
     >>> res.R.shape, res.l1_error("R")
 """
 
-#: the files of numba kernels whose on-disk caches depend on one another: a kernel of
-#: kernels.py inlines the flux and exchange of models.py, mu_i.py those of kernels.py
-KERNEL_SOURCES = ("kernels.py", "models.py", "mu_i.py")
+#: the files of numba kernels whose on-disk caches depend on one another: the stepper of
+#: kernels.py inlines each model module's kernels, the paper's models those of laws.py
+#: (and every built-in model module, continuum/models/*.py)
+KERNEL_SOURCES = ("kernels.py", "laws.py")
 
 
-def drop_stale_kernel_caches(directory=None, sources=KERNEL_SOURCES):
+def drop_stale_kernel_caches(directory=None, sources=None):
     """Remove numba's cached kernels of ``directory`` (default this package's) when any of
     ``sources`` changed since they were written.
 
@@ -43,14 +44,18 @@ def drop_stale_kernel_caches(directory=None, sources=KERNEL_SOURCES):
     if directory is None and os.environ.get("NUMBA_CACHE_DIR"):
         return False
     here = Path(__file__).parent if directory is None else Path(directory)
+    if sources is None:
+        sources = KERNEL_SOURCES + tuple(sorted(str(p.relative_to(here))
+                                                for p in here.glob("models/*.py")))
     try:
         digest = hashlib.sha256(b"".join((here / s).read_bytes() for s in sources)).hexdigest()
         cache = here / "__pycache__"
         stamp = cache / "numba-sources.sha256"
         if stamp.is_file() and stamp.read_text() == digest:
             return False
-        for f in [*cache.glob("*.nbi"), *cache.glob("*.nbc")]:
-            f.unlink(missing_ok=True)
+        for folder in {(here / s).parent / "__pycache__" for s in sources}:
+            for f in [*folder.glob("*.nbi"), *folder.glob("*.nbc")]:
+                f.unlink(missing_ok=True)
         cache.mkdir(exist_ok=True)
         stamp.write_text(digest)
         return True
@@ -62,7 +67,7 @@ drop_stale_kernel_caches()   # before any kernel is loaded from its cache
 
 from continuum.cases import CASES, Case, build_case, case_names  # noqa: E402
 from continuum.errors import ContinuumError  # noqa: E402
-from continuum.models import ALL_MODELS, MODELS, get_model  # noqa: E402
+from continuum.models import MODELS, Model, get_model  # noqa: E402
 from continuum.params import (Parameters, Rheology, get_parameters,  # noqa: E402
                               get_rheology, load_calibration, load_rheology)
 from continuum.runner import Result, run_case, solve, solve_case, solve_steady  # noqa: E402
@@ -70,7 +75,7 @@ from continuum.solver import SCHEMES, Solver, get_scheme  # noqa: E402
 from continuum.state import Boundary, Grid, State  # noqa: E402
 
 __all__ = [
-    "CASES", "Case", "build_case", "case_names", "ContinuumError", "ALL_MODELS", "MODELS",
+    "CASES", "Case", "build_case", "case_names", "ContinuumError", "MODELS", "Model",
     "get_model", "Parameters", "Rheology", "get_parameters", "get_rheology", "load_calibration",
     "load_rheology", "Result", "run_case", "solve", "solve_case", "solve_steady", "SCHEMES", "Solver", "get_scheme", "Boundary", "Grid", "State",
 ]

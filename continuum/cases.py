@@ -32,8 +32,8 @@ import numpy as np
 
 from continuum import analytic
 from continuum.errors import ContinuumError
-from continuum.models import BCRE, MODELS, MU_I, get_model
-from continuum.params import Parameters, get_parameters, get_rheology
+from continuum.models import DEFAULT, get_model, rheology_models
+from continuum.params import Parameters, get_parameters
 from continuum.state import Boundary, Grid, State
 
 
@@ -92,12 +92,17 @@ def _times(t_end, n_out):
 
 
 def _model_constants(model, params):
+    """The model and its constants: the resting angle θ_n (rad), the exchange speed (m/s)
+    and, for the paper's laws, the flux constant ``a`` and its ``flux`` law ("linear",
+    "quadratic"; None for another model: no closed form)."""
     m = get_model(model)
-    if m.kind == MU_I:  # the static threshold, g/Γ_μ there; no closed-form flux constant
-        return m, dict(theta_n=m.theta_n(params), rate=m.rate(params), a=math.nan, flux="mu_i")
-    p = m.vector(params)
-    return m, dict(theta_n=float(p[2]), rate=float(p[1]), a=float(p[0]),
-                   flux="linear" if m.linear_flux else "quadratic")
+    return m, dict(theta_n=m.theta_n(params), rate=m.rate(params), a=m.a(params), flux=m.FLUX)
+
+
+def _saturated(m):
+    """The paper's saturated laws (bcre_saturated, saint_venant, bcre_modified): the exact
+    drum, closed heap and avalanche of continuum.analytic are theirs."""
+    return m.EXCHANGE == "saturated" and m.FLUX in ("linear", "quadratic")
 
 
 def _slope(theta, small_slope):
@@ -133,11 +138,11 @@ def drum(params, model, n_cells, small_slope, *, L=None, omega=None, froude=5e-3
     _check_positive(omega=omega)
     omega = float(omega)
     m, k = _model_constants(model, params)
-    if start is None:  # μ(I): no closed-form steady state, always from rest
-        start = "steady" if t_end is None and m.kind != MU_I else "rest"
+    if start is None:  # a model with no closed-form steady state: always from rest
+        start = "steady" if t_end is None and m.FLUX else "rest"
     grid = Grid(-L, 2 * L, n_cells)
     x = grid.x
-    exact_ok = m.kind not in (BCRE, MU_I)
+    exact_ok = _saturated(m)
 
     def exact(xx, t=None, mass=0.0):
         return analytic.drum_steady(xx, L=L, omega=omega, theta_n=k["theta_n"], v_up=k["rate"],
@@ -147,16 +152,16 @@ def drum(params, model, n_cells, small_slope, *, L=None, omega=None, froude=5e-3
         h0, R0 = _slope(k["theta_n"], small_slope) * x, np.zeros_like(x)
     elif start == "steady" and exact_ok:
         h0, R0 = exact(x)
-    elif start == "steady" and m.kind == MU_I:
-        raise ContinuumError("the mu_i drum has no steady state to start from (no flux where "
-                             "it deposits, see continuum.mu_i): use start='rest'")
+    elif start == "steady" and m.FLUX != "linear":
+        raise ContinuumError(f"the {m.name} drum has no steady state to start from (no closed "
+                             f"form): use start='rest'")
     elif start == "steady":  # BCRE: the steady flux −ω(L² − x²)/2 carried at v_d
         h0 = _slope(k["theta_n"], small_slope) * x
         R0 = omega * np.maximum(L * L - x * x, 0.0) / (2.0 * k["a"])
     else:
         raise ContinuumError(f"drum start must be 'rest' or 'steady', got {start!r}")
     mass = float(np.sum(h0 + R0) * grid.dx)
-    if k["flux"] == "mu_i":
+    if k["flux"] is None:
         speed = k["rate"]
     else:
         speed = min(k["rate"], math.sqrt(omega * k["a"]) * L if k["flux"] == "quadratic"
@@ -188,11 +193,12 @@ def heap(params, model, n_cells, small_slope, *, L=None, Q=None, t_end=None, n_o
     grid = Grid(0.0, L, n_cells)
     x = grid.x
     exact = None
-    if m.kind == MU_I:  # the uniform layer at the threshold (none for mu_s: continuum.mu_i)
-        from continuum import mu_i
-
-        layer = mu_i.uniform_layer(Q, m.vector(params), small_slope)
+    if m.hook("uniform_layer"):  # the model's own steady layer (None: it has none)
+        layer = m.hook("uniform_layer")(Q, m.vector(params), small_slope)
         R_in, speed = (None if layer is None else layer[0]), k["rate"]
+    elif not k["flux"]:
+        raise ContinuumError(f"the heap of model {m.name!r} needs its uniform_layer (its "
+                             f"steady layer, continuum.models)")
     else:
         R_in = analytic.heap_thickness(Q=Q, flux=k["flux"], a=k["a"])
         speed = k["a"] if k["flux"] == "linear" else 0.5 * k["a"] * R_in
@@ -220,7 +226,7 @@ def closed_heap(params, model, n_cells, small_slope, *, L=None, Q=None, t_end=No
     Q = 0.5 * params.Gamma * (5 * params.d) ** 2 if Q is None else float(Q)
     _check_positive(L=L, Q=Q)
     m, k = _model_constants(model, params)
-    if m.kind in (BCRE, MU_I):
+    if not _saturated(m):
         raise ContinuumError(f"the closed heap has no uniform-slope filling state for model "
                              f"{m.name!r}")
     grid = Grid(0.0, L, n_cells)
@@ -255,7 +261,7 @@ def avalanche(params, model, n_cells, small_slope, *, L=None, dtheta_deg=2.0, t_
         t_end = 1.5 * L / c
     exact = None
     rmax = None
-    if m.kind not in (BCRE, MU_I):
+    if _saturated(m):
         def exact(xx, t):
             return analytic.avalanche(xx, t, L=L, theta_n=k["theta_n"], dtheta=dtheta,
                                       v_up=k["rate"], flux=k["flux"], a=k["a"],
@@ -276,7 +282,7 @@ def homogeneous(params, model, n_cells, small_slope, *, L=None, R0=None, dtheta_
                 t_end=None, n_out=6):
     """Periodic uniform slope θ_n + δθ (default 2°) of length L (default 50·d) with a
     uniform rolling layer R0 (default 2·d). Exact: exponential (BCRE) or linear growth
-    (μ(I): θ_n = arctan μ_s, R0 + E(θ0)·t, :func:`continuum.mu_i.homogeneous`)."""
+    (a model's own ``homogeneous``, as μ(I)'s R0 + E(θ0)·t, :func:`continuum.models.mu_i.homogeneous`)."""
     L = 50 * params.d if L is None else float(L)
     R0 = 2 * params.d if R0 is None else float(R0)
     _check_positive(L=L, R0=R0)
@@ -286,15 +292,16 @@ def homogeneous(params, model, n_cells, small_slope, *, L=None, R0=None, dtheta_
     grid = Grid(0.0, L, n_cells)
     s0 = _slope(theta0, small_slope)
     if t_end is None:
-        t_end = 1.0 / (k["rate"] * abs(dtheta)) if m.kind == BCRE else 0.2
+        t_end = 1.0 / (k["rate"] * abs(dtheta)) if m.EXCHANGE == "bcre" else 0.2
+    own = m.hook("homogeneous")
+    if own is None and m.EXCHANGE not in ("bcre", "saturated"):
+        raise ContinuumError(f"the homogeneous case of model {m.name!r} needs its homogeneous "
+                             f"(exact solution, continuum.models)")
 
     def exact(xx, t):
-        if m.kind == MU_I:
-            from continuum import mu_i
-
-            return mu_i.homogeneous(xx, t, R0=R0, slope=s0, p=m.vector(params),
-                                    small_slope=small_slope)
-        if m.kind == BCRE:
+        if own is not None:
+            return own(xx, t, R0=R0, slope=s0, p=m.vector(params), small_slope=small_slope)
+        if m.EXCHANGE == "bcre":
             return analytic.homogeneous_bcre(xx, t, R0=R0, theta0=theta0, theta_n=k["theta_n"],
                                              gamma=k["rate"], small_slope=small_slope)
         return analytic.homogeneous_saturated(xx, t, R0=R0, theta0=theta0, theta_n=k["theta_n"],
@@ -328,7 +335,7 @@ def waves(params, model, n_cells, small_slope, *, L=None, amplitude=None, t_end=
         return 4 * d + d * np.cos(kw * xx)
 
     exact = None
-    if m.kind != BCRE and k["flux"] == "linear" and small_slope:
+    if m.EXCHANGE == "saturated" and k["flux"] == "linear" and small_slope:
         def exact(xx, t):
             return analytic.waves_saturated(xx, t, h0=h_init, R0=R_init, theta_n=thn,
                                             v_up=k["rate"], v_d=k["a"])
@@ -342,19 +349,34 @@ def waves(params, model, n_cells, small_slope, *, L=None, amplitude=None, t_end=
                 description="periodic uphill and downhill waves")
 
 
-#: case name -> (builder, default model, models with an exact solution, default cells)
+def _paper_flux(m):
+    return m.FLUX in ("linear", "quadratic")
+
+
+#: case name -> (builder, default model, which models it has an exact solution for (a
+#: predicate on a :class:`continuum.models.Model`), default cells)
 CASES = {
-    "drum": (drum, "saint_venant", ("bcre_saturated", "saint_venant", "bcre_modified"), 200),
-    "heap": (heap, "saint_venant", tuple(MODELS), 200),
-    "closed-heap": (closed_heap, "saint_venant", ("bcre_saturated", "saint_venant", "bcre_modified"), 200),
-    "avalanche": (avalanche, "saint_venant", ("bcre_saturated", "saint_venant", "bcre_modified"), 200),
-    "homogeneous": (homogeneous, "saint_venant", tuple(MODELS), 50),
-    "waves": (waves, "bcre_saturated", ("bcre_saturated",), 200),
+    "drum": (drum, DEFAULT, _saturated, 200),
+    "heap": (heap, DEFAULT, _paper_flux, 200),
+    "closed-heap": (closed_heap, DEFAULT, _saturated, 200),
+    "avalanche": (avalanche, DEFAULT, _saturated, 200),
+    "homogeneous": (homogeneous, DEFAULT,
+                    lambda m: m.EXCHANGE in ("bcre", "saturated") or bool(m.hook("homogeneous")),
+                    50),
+    "waves": (waves, "bcre_saturated", lambda m: m.EXCHANGE == "saturated" and m.FLUX == "linear",
+              200),
 }
 
 
 def case_names():
     return list(CASES)
+
+
+def exact_models(case) -> list:
+    """The registered models for which ``case`` has an exact solution."""
+    from continuum.models import MODELS
+
+    return [name for name, m in MODELS.items() if CASES[case][2](m)]
 
 
 def build_case(name, calibration=None, *, model=None, n_cells=None, small_slope=False,
@@ -363,10 +385,11 @@ def build_case(name, calibration=None, *, model=None, n_cells=None, small_slope=
 
     calibration: path to calibration.json, a parsed dict, Parameters or None
     (defaults); geometry: the builder's keywords (lengths in m, angles in degrees
-    where the key says ``_deg``). rheology (model ``mu_i`` only): path to
-    rheology.json, a parsed or flat dict, a :class:`continuum.params.Rheology`, or
-    None (the parameters' own law, else ``docs/rheology/rheology.json``), its fit
-    ``rheology_fit`` ("mu_I" or "mu_I_thick"). ContinuumError on a bad name or value.
+    where the key says ``_deg``). rheology (a model that reads the grains' law, as
+    ``mu_i``): path to rheology.json, a parsed or flat dict, a
+    :class:`continuum.params.Rheology`, or None (the parameters' own law, else
+    ``docs/rheology/rheology.json``), its fit ``rheology_fit`` ("mu_I" or "mu_I_thick"),
+    given to the model's ``prepare``. ContinuumError on a bad name or value.
     """
     key = str(name).lower().replace("_", "-")
     if key not in CASES:
@@ -374,10 +397,11 @@ def build_case(name, calibration=None, *, model=None, n_cells=None, small_slope=
     builder, default_model, _exact_models, default_n = CASES[key]
     params = get_parameters(calibration)
     m = get_model(model or default_model)
-    if m.kind == MU_I and (rheology is not None or params.rheology is None):
-        params = params.with_(rheology=get_rheology(rheology, rheology_fit))
+    if m.RHEOLOGY:
+        params = m.prepare(params, rheology, fit=rheology_fit)
     elif rheology is not None:
-        raise ContinuumError(f"rheology is for model 'mu_i' only, not {m.name!r}")
+        raise ContinuumError(f"rheology is for the models that read the grains' law "
+                             f"({', '.join(rheology_models())}), not {m.name!r}")
     n = default_n if n_cells is None else n_cells
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 4:
         raise ContinuumError(f"the number of cells must be an integer >= 4, got {n!r}")

@@ -1,39 +1,60 @@
-"""Finite-volume kernels (numba): pure array functions, no objects.
+"""The finite-volume stepper (numba), one for every model: pure array functions, no objects.
 
 Discretisation of (docs/design.md "continuum/"; the paper's eqs. (1), (5), (13))
 
-    ∂R/∂t + ∂q/∂x = E          ∂h/∂t = −E + S
+    ∂R/∂t + ∂q/∂x = E + S_R          ∂h/∂t = −E + S
 
 on a uniform grid of N cells of width dx (m), cell averages ``h[i]``, ``R[i]`` (m)
-at the centres x_i. Each term is upwinded along its own waves:
+at the centres x_i. A model (:mod:`continuum.models`) brings five pointwise kernels
+and the stepper brings everything else; each term is upwinded along its own waves:
 
-* the rolling flux at face i−½ (between cells i−1 and i) is the Godunov flux of
-  the reconstructed states; rolling waves run downhill, so for R ≥ 0 it is q of the
-  uphill (right) state;
-* the slope in E is taken from the downhill side: θ_i = (h⁻_{i+½} − h⁻_{i−½})/dx,
-  with h⁻ the face value reconstructed from the downhill (left) cell, since the
-  static-phase waves run uphill. θ = arctan(θ_i) unless ``small_slope``.
+* the rolling flux at face i−½ (between cells i−1 and i) is the model's numerical
+  flux ``face_flux(RL, RR, sf, sb, small_slope, p)`` of the reconstructed states RL
+  (downhill side) and RR (uphill side), at the face's free-surface slope
+  sf = ((h + R)_i − (h + R)_{i−1})/dx and bed slope sb = (h_i − h_{i−1})/dx (at an
+  open foot those of face ½: the layer leaves as it arrives). Rolling waves run
+  downhill, so for R ≥ 0 an upwind flux is q of the uphill (right) state;
+* the exchange ``exchange(R, s, small_slope, p)`` is a source term; its slope s is
+  taken from the downhill side, s_i = (h⁻_{i+½} − h⁻_{i−½})/dx with h⁻ the face value
+  reconstructed from the downhill (left) cell, since the static-phase waves run uphill;
+* the time step is dt = ν·min(dx/c, 1/r): c the largest of ``face_speed(RL, R0, RR,
+  sf, sb, small_slope, p, dx)`` over the faces (a flux that depends on a slope is
+  diffusive: its bound c_R + 2·D/dx) and ``cell_speed(R, s, small_slope, p)`` over the
+  cells (rolling and static waves), r the largest ``exchange_rate(R, s, small_slope,
+  p)`` = |∂E/∂R|.
+
+Slopes are passed as tangents; a kernel makes the angle it needs (θ = arctan s, or s
+with ``small_slope``). ``S_R`` is a source of rolling grains (zero but for
+manufactured solutions), ``S`` the feed of the static phase (the drum's rotation).
 
 ``limiter`` 0 is first order (piecewise constant, forward Euler); 1 (minmod) and
 2 (van Leer) are MUSCL reconstructions, used with SSP-RK2 (Heun) by ``order`` 2.
 
 Deposition is limited to the rolling grains present after transport, so R ≥ 0,
 and every exchange moves the same amount between h and R, so Σ(h + R)·dx changes
-only by the boundary fluxes and the feed S (to round-off).
+only by the boundary fluxes and the feeds (to round-off).
 
 Boundary codes: left ``OPEN`` (open foot: h fixed to ``bcl_val`` at the face,
 grains leave freely), ``WALL`` (no flux; the rolling grains that reach a downhill
 wall stop there, R = 0 in the wall cell), ``PERIODIC``; right ``WALL`` (no flux),
 ``INFLOW`` (a flux ``bcr_val`` = Q > 0, m²/s, enters downhill), ``PERIODIC``.
 Periodic h is periodic up to ``h_period``: h(x + L) = h(x) + h_period.
+
+**One stepper, compiled per model.** :func:`stepper` builds :func:`face_fluxes`,
+:func:`euler_stage`, :func:`stable_dt` and :func:`advance` for a model module: the same
+code objects with the module's kernels as their globals, so that numba inlines them as
+it would a switch, and caches each model's build on disk under a key made of the
+model's name and a digest of its module's source (a closure variable, which numba's
+cache index hashes), so that a model edited or installed elsewhere gets its own build.
 """
 from __future__ import annotations
 
+import hashlib
+import inspect
+import types
+
 import numpy as np
 from numba import njit
-
-from continuum.models import (exchange, exchange_rate, godunov, static_speed,
-                              wave_speed)
 
 # boundary codes
 OPEN = 0
@@ -111,144 +132,220 @@ def slope_angles(hg, dx, limiter, small_slope, theta):
         prev = face
 
 
-@njit(cache=True)
-def face_fluxes(Rg, kind, p, limiter, bcl, bcr, bcr_val, F):
-    """Godunov fluxes (m²/s) at the N+1 faces into ``F``; face j is x_{j−½}."""
-    nf = F.size
-    for j in range(nf):
-        kl = j + NG - 1
-        kr = j + NG
-        RL = Rg[kl]
-        RR = Rg[kr]
-        if limiter != 0:
-            RL += 0.5 * limited_slope(Rg[kl] - Rg[kl - 1], Rg[kl + 1] - Rg[kl], limiter)
-            RR -= 0.5 * limited_slope(Rg[kr] - Rg[kr - 1], Rg[kr + 1] - Rg[kr], limiter)
-        F[j] = godunov(kind, RL, RR, p)
-    if bcl == WALL:
-        F[0] = 0.0
-    if bcr == WALL:
-        F[nf - 1] = 0.0
-    elif bcr == INFLOW:
-        F[nf - 1] = -bcr_val
+#: the kernels a model module defines (:mod:`continuum.models`), in stepper order
+MODEL_KERNELS = ("face_flux", "face_speed", "exchange", "cell_speed", "exchange_rate")
 
 
-@njit(cache=True)
-def euler_stage(h, R, S, dx, dt, kind, p, limiter, small_slope,
-                bcl, bcl_val, bcr, bcr_val, h_period, hg, Rg, F, theta, h_out, R_out):
-    """One forward-Euler stage of length dt (s) from (h, R) into (h_out, R_out).
-
-    Returns the fluxes (m²/s) through the foot (face 0) and the top (face N).
-    """
-    n = h.size
-    fill_ghosts(h, R, hg, Rg, bcl, bcl_val, bcr, bcr_val, h_period)
-    face_fluxes(Rg, kind, p, limiter, bcl, bcr, bcr_val, F)
-    slope_angles(hg, dx, limiter, small_slope, theta)
-    c = dt / dx
-    for i in range(n):
-        r_star = R[i] - c * (F[i + 1] - F[i])
-        e = exchange(kind, R[i], theta[i], p)
-        if (bcl == WALL and i == 0) or r_star + dt * e <= 0.0:
-            # deposition limited to the grains available; the grains that reach a
-            # downhill wall stop there. R is set to exactly 0 (no round-off below).
-            R_out[i] = 0.0
-            h_out[i] = h[i] + dt * S[i] + r_star
-        else:
-            R_out[i] = r_star + dt * e
-            h_out[i] = h[i] + dt * (S[i] - e)
-    return F[0], F[n]
+@njit(cache=True, inline="always")
+def face_slopes(hg, Rg, j, dx, bcl):
+    """The free-surface and bed slopes (s_f, s_b) at face j; at an open foot (face 0)
+    those of face 1: the layer leaves as it arrives (no condition on it at the foot)."""
+    if j == 0 and bcl == OPEN:
+        j = 1
+    k = j + NG
+    sb = (hg[k] - hg[k - 1]) / dx
+    return sb + (Rg[k] - Rg[k - 1]) / dx, sb
 
 
-@njit(cache=True)
-def stable_dt(h, R, dx, cfl, kind, p, small_slope, bcl, bcl_val, bcr, bcr_val, h_period,
-              hg, Rg, theta):
-    """The time step (s) at CFL number ``cfl`` for the rolling waves, the static waves
-    and the exchange rate: dt = cfl·min(dx/c_R, dx/c_h, 1/|∂E/∂R|). inf if nothing moves."""
-    n = h.size
-    rmax = 0.0
-    for i in range(n):
-        if R[i] > rmax:
-            rmax = R[i]
-    fill_ghosts(h, R, hg, Rg, bcl, bcl_val, bcr, bcr_val, h_period)
-    slope_angles(hg, dx, 0, small_slope, theta)
-    rate = 0.0
-    for i in range(n):
-        r = exchange_rate(kind, theta[i], p)
-        if r > rate:
-            rate = r
-    speed = max(wave_speed(kind, rmax, p), static_speed(kind, rmax, p))
-    dt = np.inf
-    if speed > 0.0:
-        dt = cfl * dx / speed
-    if rate > 0.0:
-        dt = min(dt, cfl / rate)
-    return dt
+# ----------------------------------------------------------------------------- templates
+# The stepper's functions, written once, each in a maker of one argument: it names
+# ``model`` (the build's key) so that it is a closure, and calls the model's kernels and
+# its sibling functions by their names, as globals: :func:`stepper` gives them a model's.
+# They are never compiled as they stand here.
+def _face_fluxes(model):
+    def face_fluxes(hg, Rg, dx, p, limiter, small_slope, bcl, bcr, bcr_val, F):
+        """The model's numerical fluxes (m²/s) at the N+1 faces into ``F``; face j is
+        x_{j−½}."""
+        model  # noqa: B018 (the build's key)
+        nf = F.size
+        for j in range(nf):
+            kl = j + NG - 1
+            kr = j + NG
+            RL = Rg[kl]
+            RR = Rg[kr]
+            if limiter != 0:
+                RL += 0.5 * limited_slope(Rg[kl] - Rg[kl - 1], Rg[kl + 1] - Rg[kl], limiter)
+                RR -= 0.5 * limited_slope(Rg[kr] - Rg[kr - 1], Rg[kr + 1] - Rg[kr], limiter)
+            sf, sb = face_slopes(hg, Rg, j, dx, bcl)
+            F[j] = face_flux(RL, RR, sf, sb, small_slope, p)
+        if bcl == WALL:
+            F[0] = 0.0
+        if bcr == WALL:
+            F[nf - 1] = 0.0
+        elif bcr == INFLOW:
+            F[nf - 1] = -bcr_val
+
+    return face_fluxes
 
 
-@njit(cache=True)
-def advance(h0, R0, S, dx, t0, t_end, cfl, max_steps, kind, p, order, limiter, small_slope,
-            bcl, bcl_val, bcr, bcr_val, h_period):
-    """Advance (N,) ``h0``, ``R0`` (m) from t0 to t_end (s), or by at most max_steps.
+def _euler_stage(model):
+    def euler_stage(h, R, S, SR, dx, dt, p, limiter, small_slope, bcl, bcl_val, bcr, bcr_val,
+                    h_period, hg, Rg, F, slope, h_out, R_out):
+        """One forward-Euler stage of length dt (s) from (h, R) into (h_out, R_out).
 
-    Returns ``(h, R, t, steps, flux_foot, flux_top, status)``: new arrays, the time
-    reached, the number of steps, the time integrals (m²) of the flux through the
-    foot face and the top face (q < 0 is downhill), and a status code (OK,
-    MAX_STEPS, NOT_FINITE). The inputs are not modified.
-    """
-    n = h0.size
-    h = h0.copy()
-    R = R0.copy()
-    h1 = np.empty(n)
-    R1 = np.empty(n)
-    h2 = np.empty(n)
-    R2 = np.empty(n)
-    hg = np.empty(n + 2 * NG)
-    Rg = np.empty(n + 2 * NG)
-    F = np.empty(n + 1)
-    theta = np.empty(n)
-    t = t0
-    steps = 0
-    m_foot = 0.0
-    m_top = 0.0
-    status = OK
-    while t < t_end:
-        if steps >= max_steps:
-            status = MAX_STEPS
-            break
-        dt = stable_dt(h, R, dx, cfl, kind, p, small_slope, bcl, bcl_val, bcr, bcr_val,
-                       h_period, hg, Rg, theta)
-        last = False
-        if t + dt >= t_end or t + 1.0000001 * dt >= t_end:
-            dt = t_end - t
-            last = True
-        if order == 1:
-            f0, fn = euler_stage(h, R, S, dx, dt, kind, p, limiter, small_slope, bcl, bcl_val,
-                                 bcr, bcr_val, h_period, hg, Rg, F, theta, h1, R1)
-            m_foot += dt * f0
-            m_top += dt * fn
-            for i in range(n):
-                h[i] = h1[i]
-                R[i] = R1[i]
-        else:  # SSP-RK2: u1 = u + dt L(u); u = (u + u1 + dt L(u1)) / 2
-            f0, fn = euler_stage(h, R, S, dx, dt, kind, p, limiter, small_slope, bcl, bcl_val,
-                                 bcr, bcr_val, h_period, hg, Rg, F, theta, h1, R1)
-            g0, gn = euler_stage(h1, R1, S, dx, dt, kind, p, limiter, small_slope, bcl, bcl_val,
-                                 bcr, bcr_val, h_period, hg, Rg, F, theta, h2, R2)
-            m_foot += 0.5 * dt * (f0 + g0)
-            m_top += 0.5 * dt * (fn + gn)
-            for i in range(n):
-                h[i] = 0.5 * (h[i] + h2[i])
-                R[i] = 0.5 * (R[i] + R2[i])
-        t = t_end if last else t + dt
-        steps += 1
-        bad = False
+        Returns the fluxes (m²/s) through the foot (face 0) and the top (face N).
+        """
+        model  # noqa: B018
+        n = h.size
+        fill_ghosts(h, R, hg, Rg, bcl, bcl_val, bcr, bcr_val, h_period)
+        face_fluxes(hg, Rg, dx, p, limiter, small_slope, bcl, bcr, bcr_val, F)
+        slope_angles(hg, dx, limiter, True, slope)  # the downhill-upwinded tangent ∂h/∂x
+        c = dt / dx
         for i in range(n):
-            if not (np.isfinite(R[i]) and np.isfinite(h[i])):
-                bad = True
+            r_star = R[i] - c * (F[i + 1] - F[i]) + dt * SR[i]
+            e = exchange(R[i], slope[i], small_slope, p)
+            if (bcl == WALL and i == 0) or r_star + dt * e <= 0.0:
+                # deposition limited to the grains available; the grains that reach a
+                # downhill wall stop there. R is set to exactly 0 (no round-off below).
+                R_out[i] = 0.0
+                h_out[i] = h[i] + dt * S[i] + r_star
+            else:
+                R_out[i] = r_star + dt * e
+                h_out[i] = h[i] + dt * (S[i] - e)
+        return F[0], F[n]
+
+    return euler_stage
+
+
+def _stable_dt(model):
+    def stable_dt(h, R, dx, cfl, p, small_slope, bcl, bcl_val, bcr, bcr_val, h_period,
+                  hg, Rg, slope):
+        """The time step (s) at CFL number ``cfl``: dt = cfl·min(dx/c, 1/r) (module doc).
+        inf if nothing moves."""
+        model  # noqa: B018
+        n = h.size
+        fill_ghosts(h, R, hg, Rg, bcl, bcl_val, bcr, bcr_val, h_period)
+        slope_angles(hg, dx, 0, True, slope)
+        speed = 0.0
+        for j in range(n + 1):
+            k = j + NG
+            sf, sb = face_slopes(hg, Rg, j, dx, bcl)
+            speed = max(speed, face_speed(Rg[k - 1], Rg[k], Rg[k + 1], sf, sb, small_slope, p,
+                                          dx))
+        rate = 0.0
+        for i in range(n):
+            speed = max(speed, cell_speed(R[i], slope[i], small_slope, p))
+            rate = max(rate, exchange_rate(R[i], slope[i], small_slope, p))
+        dt = np.inf
+        if speed > 0.0:
+            dt = cfl * dx / speed
+        if rate > 0.0:
+            dt = min(dt, cfl / rate)
+        return dt
+
+    return stable_dt
+
+
+def _advance(model):
+    def advance(h0, R0, S, SR, dx, t0, t_end, cfl, max_steps, p, order, limiter, small_slope,
+                bcl, bcl_val, bcr, bcr_val, h_period):
+        """Advance (N,) ``h0``, ``R0`` (m) from t0 to t_end (s), or by at most max_steps.
+
+        ``S``, ``SR`` (m/s, (N,)): the feeds of the static phase and of the rolling layer.
+        Returns ``(h, R, t, steps, flux_foot, flux_top, status)``: new arrays, the time
+        reached, the number of steps, the time integrals (m²) of the flux through the
+        foot face and the top face (q < 0 is downhill), and a status code (OK,
+        MAX_STEPS, NOT_FINITE). The inputs are not modified.
+        """
+        model  # noqa: B018
+        n = h0.size
+        h = h0.copy()
+        R = R0.copy()
+        h1 = np.empty(n)
+        R1 = np.empty(n)
+        h2 = np.empty(n)
+        R2 = np.empty(n)
+        hg = np.empty(n + 2 * NG)
+        Rg = np.empty(n + 2 * NG)
+        F = np.empty(n + 1)
+        slope = np.empty(n)
+        t = t0
+        steps = 0
+        m_foot = 0.0
+        m_top = 0.0
+        status = OK
+        while t < t_end:
+            if steps >= max_steps:
+                status = MAX_STEPS
                 break
-        if bad:
-            status = NOT_FINITE
-            break
-    return h, R, t, steps, m_foot, m_top, status
+            dt = stable_dt(h, R, dx, cfl, p, small_slope, bcl, bcl_val, bcr, bcr_val, h_period,
+                           hg, Rg, slope)
+            last = False
+            if t + dt >= t_end or t + 1.0000001 * dt >= t_end:
+                dt = t_end - t
+                last = True
+            if order == 1:
+                f0, fn = euler_stage(h, R, S, SR, dx, dt, p, limiter, small_slope, bcl, bcl_val,
+                                     bcr, bcr_val, h_period, hg, Rg, F, slope, h1, R1)
+                m_foot += dt * f0
+                m_top += dt * fn
+                for i in range(n):
+                    h[i] = h1[i]
+                    R[i] = R1[i]
+            else:  # SSP-RK2: u1 = u + dt L(u); u = (u + u1 + dt L(u1)) / 2
+                f0, fn = euler_stage(h, R, S, SR, dx, dt, p, limiter, small_slope, bcl, bcl_val,
+                                     bcr, bcr_val, h_period, hg, Rg, F, slope, h1, R1)
+                g0, gn = euler_stage(h1, R1, S, SR, dx, dt, p, limiter, small_slope, bcl,
+                                     bcl_val, bcr, bcr_val, h_period, hg, Rg, F, slope, h2, R2)
+                m_foot += 0.5 * dt * (f0 + g0)
+                m_top += 0.5 * dt * (fn + gn)
+                for i in range(n):
+                    h[i] = 0.5 * (h[i] + h2[i])
+                    R[i] = 0.5 * (R[i] + R2[i])
+            t = t_end if last else t + dt
+            steps += 1
+            bad = False
+            for i in range(n):
+                if not (np.isfinite(R[i]) and np.isfinite(h[i])):
+                    bad = True
+                    break
+            if bad:
+                status = NOT_FINITE
+                break
+        return h, R, t, steps, m_foot, m_top, status
+
+    return advance
+
+
+_TEMPLATES = (_face_fluxes, _euler_stage, _stable_dt, _advance)
+
+
+def _cell(value):
+    return (lambda: value).__closure__[0]
+
+
+def model_key(module) -> str:
+    """The key of a model module's build: its name and a digest of its source (and of
+    this file, whose kernels the build inlines)."""
+    try:
+        source = inspect.getsource(module)
+    except (OSError, TypeError):   # no source on disk: a build per process
+        source = repr(id(module))
+    mine = "".join(inspect.getsource(t) for t in _TEMPLATES)
+    return f"{module.__name__}:" + hashlib.sha256((source + mine).encode()).hexdigest()
+
+
+def stepper(module):
+    """The stepper's functions compiled for a model module (which defines
+    :data:`MODEL_KERNELS`): a namespace with ``face_fluxes``, ``euler_stage``,
+    ``stable_dt`` and ``advance``, each cached by numba under :func:`model_key`."""
+    missing = [k for k in MODEL_KERNELS if not hasattr(module, k)]
+    if missing:
+        raise TypeError(f"model module {module.__name__} lacks the kernels {', '.join(missing)}")
+    key = model_key(module)
+    env = dict(globals())
+    for name in MODEL_KERNELS:
+        env[name] = getattr(module, name)
+    out = {}
+    for make in _TEMPLATES:
+        template = make(key)
+        name = template.__name__
+        fn = types.FunctionType(template.__code__, env, name, None, (_cell(key),))
+        fn.__qualname__ = f"stepper.{name}"
+        fn.__doc__ = template.__doc__
+        fn.__kwdefaults__ = None
+        env[name] = out[name] = njit(cache=True)(fn)
+    return types.SimpleNamespace(**out)
 
 
 @njit(cache=True)

@@ -72,18 +72,20 @@ class Result:
 def check_can_flow(case: Case) -> None:
     """ContinuumError when the model cannot start a flow from the case's initial state.
 
-    BCRE's exchange γ·R·(θ − θ_n) vanishes with R: from R = 0 everywhere and nothing
-    fed at a boundary, nothing ever rolls, whatever the slope (the saturated laws erode
-    a static pile above θ_max).
+    A model whose exchange vanishes with R (``STARTS_FROM_REST = False``: BCRE's
+    γ·R·(θ − θ_n)), from R = 0 everywhere and nothing fed at a boundary: nothing ever
+    rolls, whatever the slope (the saturated laws erode a static pile above θ_max).
     """
-    from continuum.models import BCRE, get_model
+    from continuum.models import MODELS, get_model
 
     fed = case.boundary.right == "inflow" and case.boundary.right_value > 0
-    if get_model(case.model).kind == BCRE and not fed and not np.any(case.initial.R > 0):
+    m = get_model(case.model)
+    if not m.STARTS_FROM_REST and not fed and not np.any(case.initial.R > 0):
+        others = [k for k in MODELS if k != m.name and MODELS[k].STARTS_FROM_REST]
         raise ContinuumError(
-            f"{case.name}: BCRE cannot start a flow from R = 0 everywhere (its exchange "
-            "gamma*R*(theta - theta_n) vanishes with R): seed a rolling layer, or use a "
-            "saturated model (bcre_saturated, saint_venant, bcre_modified)")
+            f"{case.name}: {m.label} cannot start a flow from R = 0 everywhere (its exchange "
+            f"vanishes with R): seed a rolling layer, or use a model that erodes a pile at "
+            f"rest ({', '.join(others)})")
 
 
 def check_memory(case: Case, steady: bool) -> int:

@@ -2,8 +2,8 @@
 
 ``Solver(model, params, boundary, scheme, cfl, small_slope, source)`` validates its
 inputs once; :meth:`Solver.advance` steps a :class:`continuum.state.State` to a
-given time with the numba kernel :func:`continuum.kernels.advance` and returns a
-new State (the input is not modified).
+given time with the stepper compiled for the model (:func:`continuum.kernels.stepper`,
+``Model.kernels.advance``) and returns a new State (the input is not modified).
 
 Schemes (registry :data:`SCHEMES`, swept by the tests), each with the largest
 CFL number for which its forward-Euler stages keep R ≥ 0 and are TVD:
@@ -15,10 +15,6 @@ CFL number for which its forward-Euler stages keep R ≥ 0 and are TVD:
 The CFL number ν bounds the time step by all the waves and the exchange:
 dt = ν·min(dx/c_R, dx/c_h, 1/|∂E/∂R|), c_R = |dq/dR| (rolling, downhill), c_h = ∂E/∂θ
 (static, uphill). ν must be in (0, 1] and not above the scheme's limit.
-
-The μ(I) model (``mu_i``), whose flux depends on the slope, steps through its own
-kernel :func:`continuum.mu_i.advance` (same schemes, limits and returns), so that the
-kernels of the paper's models are untouched.
 """
 from __future__ import annotations
 
@@ -29,7 +25,7 @@ import numpy as np
 
 from continuum import kernels
 from continuum.errors import ContinuumError
-from continuum.models import MU_I, get_model
+from continuum.models import get_model
 from continuum.state import Boundary, State
 
 
@@ -83,11 +79,12 @@ class Solver:
     :class:`continuum.params.Parameters`; boundary: a :class:`continuum.state.Boundary`;
     scheme: a name in :data:`SCHEMES`; cfl: CFL number (default 0.9 of the limit);
     small_slope: θ = ∂h/∂x instead of arctan(∂h/∂x); source: the static-phase feed
-    S (m/s), shape (n,) or None.
+    S (m/s), shape (n,) or None; rolling_source: a feed S_R (m/s, (n,)) of the rolling
+    layer, for manufactured solutions, or None.
     """
 
     def __init__(self, model, params, boundary: Boundary, scheme=DEFAULT_SCHEME, cfl=None,
-                 small_slope=False, source=None):
+                 small_slope=False, source=None, rolling_source=None):
         self.model = get_model(model)
         self.scheme = get_scheme(scheme)
         self.cfl = check_cfl(0.9 * self.scheme.cfl_max if cfl is None else cfl, self.scheme)
@@ -96,13 +93,16 @@ class Solver:
         self.boundary = boundary
         self.small_slope = bool(small_slope)
         self.source = None if source is None else np.asarray(source, dtype=float)
+        self.rolling_source = (None if rolling_source is None
+                               else np.asarray(rolling_source, dtype=float))
 
-    def _source(self, n):
-        if self.source is None:
+    def _source(self, n, which="source"):
+        src = getattr(self, which)
+        if src is None:
             return np.zeros(n)
-        if self.source.shape != (n,) or not np.all(np.isfinite(self.source)):
-            raise ContinuumError(f"the source S must be finite with shape ({n},)")
-        return self.source
+        if src.shape != (n,) or not np.all(np.isfinite(src)):
+            raise ContinuumError(f"the {which.replace('_', ' ')} must be finite with shape ({n},)")
+        return src
 
     def advance(self, state: State, t_end: float, max_steps: int = 10**9) -> State:
         """A new State advanced from ``state.t`` to ``t_end`` (s) or by ``max_steps`` steps.
@@ -114,18 +114,11 @@ class Solver:
             raise ContinuumError(f"t_end must be finite, got {t_end!r}")
         n = state.grid.n
         bcl, bcl_val, bcr, bcr_val, h_period = self.boundary.codes()
-        if self.model.kind == MU_I:  # its flux depends on the slope: its own kernels
-            from continuum import mu_i
-
-            h, R, t, steps, m_foot, m_top, status = mu_i.advance(
-                state.h, state.R, self._source(n), np.zeros(n), state.grid.dx, float(state.t),
-                float(t_end), self.cfl, int(max_steps), self.p, self.scheme.order,
-                self.scheme.limiter, self.small_slope, bcl, bcl_val, bcr, bcr_val, h_period)
-        else:
-            h, R, t, steps, m_foot, m_top, status = kernels.advance(
-                state.h, state.R, self._source(n), state.grid.dx, float(state.t), float(t_end),
-                self.cfl, int(max_steps), self.model.kind, self.p, self.scheme.order,
-                self.scheme.limiter, self.small_slope, bcl, bcl_val, bcr, bcr_val, h_period)
+        h, R, t, steps, m_foot, m_top, status = self.model.kernels.advance(
+            state.h, state.R, self._source(n), self._source(n, "rolling_source"),
+            state.grid.dx, float(state.t), float(t_end), self.cfl, int(max_steps), self.p,
+            self.scheme.order, self.scheme.limiter, self.small_slope, bcl, bcl_val, bcr,
+            bcr_val, h_period)
         if status == kernels.NOT_FINITE:
             raise ContinuumError(f"the solution stopped being finite at t = {t:g} s "
                                  f"({self.model.name}, {self.scheme.name}, CFL {self.cfl:g})")
@@ -144,7 +137,10 @@ class Solver:
                               self.small_slope, bcl, bcl_val, bcr, bcr_val, h_period)
 
     def mass_budget(self, state0: State, state: State) -> float:
-        """Σ(h+R)dx(t) − Σ(h+R)dx(0) minus what the boundaries and S brought (m²); ~0."""
-        src = float(np.sum(self._source(state.grid.n)) * state.grid.dx) * (state.t - state0.t)
+        """Σ(h+R)dx(t) − Σ(h+R)dx(0) minus what the boundaries and the feeds brought (m²);
+        ~0."""
+        n = state.grid.n
+        src = float(np.sum(self._source(n) + self._source(n, "rolling_source")) * state.grid.dx) \
+            * (state.t - state0.t)
         inflow = -(state.flux_top - state0.flux_top) + (state.flux_foot - state0.flux_foot)
         return state.mass - state0.mass - inflow - src

@@ -14,12 +14,12 @@ MAX_TIMES = 1000
 def register(subparsers):
     from runs.argcheck import float_range, int_range
     from continuum.cases import CASES
-    from continuum.models import ALL_MODELS
+    from continuum.models import DEFAULT, MODELS
     from continuum.params import RHEOLOGY_FITS
     from continuum.solver import DEFAULT_SCHEME, SCHEMES
 
     p = subparsers.add_parser(
-        "continuum", help="solve a continuum case (BCRE, saturated BCRE, Saint-Venant)",
+        "continuum", help="solve a continuum case with one of the registered models",
         description=__doc__.splitlines()[0] + " Solve a case of the continuum models and "
         "write solution.h5 and solution.png.")
     p.add_argument("case", metavar="CASE", help="one of: " + ", ".join(CASES))
@@ -27,14 +27,15 @@ def register(subparsers):
                    help="calibration.json from the coarse-graining stage (default: built-in "
                    "parameters, d = 2 mm, Gamma0 = 0.5 sqrt(g/d), theta_dyn = 25 deg)")
     p.add_argument("-o", "--out", metavar="DIR", required=True, help="output folder")
-    p.add_argument("--model", choices=list(ALL_MODELS), default=None,
-                   help="continuum model (default: saint_venant; bcre_saturated for waves); "
-                   "mu_i is the depth-averaged mu(I) model and reads --rheology")
+    p.add_argument("--model", choices=list(MODELS), default=None,
+                   help=f"continuum model, built in or plugged in through the entry points "
+                   f"avalanche.continuum_models (default: {DEFAULT}, the case's own for waves)")
     p.add_argument("--rheology", metavar="JSON", default=None,
-                   help="--model mu_i only: the grains' law, rheology.json from avalanche "
-                   "rheology (default: docs/rheology/rheology.json)")
+                   help="a model that reads the grains' law: rheology.json from "
+                   "avalanche rheology (default: docs/rheology/rheology.json)")
     p.add_argument("--rheology-fit", choices=list(RHEOLOGY_FITS), default="mu_I",
-                   help="--model mu_i only: which mu(I) fit of the file (default mu_I)")
+                   help="a model that reads the grains' law: which mu(I) fit of the file "
+                   "(default mu_I)")
     p.add_argument("--scheme", choices=list(SCHEMES), default=DEFAULT_SCHEME,
                    help=f"finite-volume scheme (default {DEFAULT_SCHEME})")
     p.add_argument("--cells", type=int, default=None, help="number of cells (default per case)")
@@ -83,11 +84,14 @@ def run(args) -> int:
     check_out_dir(args.out)  # a file in the way or an unwritable DIR: refused before solving
     check_in_file(args.calibration, "calibration")
     check_in_file(args.rheology, "rheology")
-    if (args.rheology is not None or args.rheology_fit != "mu_I") and args.model != "mu_i":
+    from continuum.models import get_model, rheology_models
+
+    reads_law = args.model is not None and get_model(args.model).RHEOLOGY
+    if (args.rheology is not None or args.rheology_fit != "mu_I") and not reads_law:
         flag = "--rheology" if args.rheology is not None else "--rheology-fit"
-        raise ContinuumError(f"{flag} is for --model mu_i only (got --model {args.model})")
-    law = {} if args.model != "mu_i" else dict(rheology=args.rheology,
-                                                rheology_fit=args.rheology_fit)
+        raise ContinuumError(f"{flag} is for --model {' or '.join(rheology_models())} only "
+                             f"(got --model {args.model})")
+    law = dict(rheology=args.rheology, rheology_fit=args.rheology_fit) if reads_law else {}
     geometry, source = case_geometry(args)
     if args.cells is not None and args.cells < 4:
         raise ContinuumError(f"--cells must be >= 4, got {args.cells}")

@@ -35,7 +35,7 @@ def register(subparsers):
 
 
 def run(args):
-    from runs.validate.signatures import run_signatures
+    from runs.validate.signatures import curve_groups, run_signatures
 
     check_out_dir(args.out)
     summary = run_signatures(args.out, sweeps_dir=args.sweeps, validation_dir=args.validation,
@@ -43,8 +43,10 @@ def run(args):
     for s in summary["signatures"]:
         dem = s["dem"]
         line = f"{s['name']:>17}: DEM exponent {_b(dem['exponent'], dem['exponent_uncertainty'])}"
-        models = [f"{k} {_b(m['exponent'])}" for k, m in s["models"].items()
-                  if m["status"] == "ok" and not k.startswith("bcre_modified")]
+        # one entry per curve: models with the same curve (the same model under two names
+        # with this calibration) are joined by ≡
+        models = [f"{' ≡ '.join(members)}/{src} {_b(m['exponent'])}"
+                  for src, members, m in curve_groups(s["models"])]
         print(line + ("; " + ", ".join(models) if models else ""))
     print(f"\nsignatures in {args.out}/signatures.json and {args.out}/*.png")
     return 0

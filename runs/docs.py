@@ -492,7 +492,7 @@ def _law_readings_lines(readings):
 def signatures_page(stored=SIGNATURES):
     """The stored signatures (``docs/signatures/signatures.json``): for each, the DEM's
     exponent against every model's, the points, and the figure."""
-    from runs.validate.report import MODEL_LABELS
+    from runs.validate.report import model_label
 
     lines = [HEADER, "", "# The review's signature predictions against the grains", "",
              "Made by `avalanche signatures -o docs/signatures` from the stored sweeps "
@@ -532,7 +532,7 @@ def signatures_page(stored=SIGNATURES):
             lines += ["| model (source) | b | z | values at the grid points |", "|---|---|---|---|"]
             for label, m in sig["models"].items():
                 model, source = label.split("/")
-                name = f"{MODEL_LABELS[model]} ({source})"
+                name = f"{model_label(model)} ({source})"
                 if m["status"] != "ok":
                     lines.append(f"| {name} | {m['status']}: {m['message']} | | |")
                     continue

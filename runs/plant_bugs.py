@@ -13,8 +13,9 @@ once into a temporary directory; each bug replaces one exact text of one file th
 fails; the result (JSON) lists, per bug, the failing tests, the counts and the time.
 Numba's on-disk caches (``cache=True``) are removed before each run: numba invalidates a
 cached function when its own file changes, not when a function it inlines from another
-file does (continuum/kernels.py inlines continuum/models.py's exchange), so a bug planted
-in models.py and restored would live on in kernels.py's cache and in the next bug's run.
+file does (the stepper of continuum/kernels.py inlines continuum/laws.py's exchange), so a
+bug planted in laws.py and restored would live on in the stepper's cache and in the next
+bug's run.
 """
 from __future__ import annotations
 
@@ -45,14 +46,14 @@ class Bug:
 
 
 BUGS = (
-    Bug("exchange-sign", "sign", "continuum/models.py",
-        "    dth = theta - p[P_THETA_N]\n    if kind == BCRE:\n        return p[P_RATE] * R * dth",
-        "    dth = p[P_THETA_N] - theta\n    if kind == BCRE:\n        return p[P_RATE] * R * dth",
+    Bug("exchange-sign", "sign", "continuum/laws.py",
+        "    return p[P_RATE] * R * (angle(s, small_slope) - p[P_THETA_N])",
+        "    return p[P_RATE] * R * (p[P_THETA_N] - angle(s, small_slope))",
         ("tests/test_relations.py", "tests/test_exchange_behaviour.py"),
         "the exchange's sign: erosion below θ_n, deposition above"),
-    Bug("flux-factor-2", "factor of 2", "continuum/models.py",
-        "        return -0.5 * p[P_A] * R * R\n    return -p[P_A] * R",
-        "        return -p[P_A] * R * R\n    return -p[P_A] * R",
+    Bug("flux-factor-2", "factor of 2", "continuum/laws.py",
+        "    return -0.5 * p[P_A] * R * R",
+        "    return -p[P_A] * R * R",
         ("tests/test_relations.py", "tests/test_continuum_exact.py"),
         "the quadratic flux −Γ R² instead of −Γ R²/2"),
     Bug("gamma-cos", "cos θ", "continuum/params.py",
@@ -70,7 +71,7 @@ BUGS = (
         "    Rp_model = math.sqrt(Q / gamma0)",
         ("tests/test_compare_synthetic.py",),
         "the heap's 𝓡 = √(Q/Γ0) instead of √(2Q/Γ0)"),
-    Bug("screening-lost", "crossover", "continuum/models.py",
+    Bug("screening-lost", "crossover", "continuum/laws.py",
         "        return p[P_RATE] * dth * (R / lam)",
         "        return p[P_RATE] * dth",
         ("tests/test_exchange_behaviour.py", "tests/test_continuum_naive.py"),

@@ -6,6 +6,9 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 import continuum
 from continuum import Boundary, Grid, Solver, State
 
+#: the paper's four models (the laws continuum.analytic solves)
+PAPER = [k for k, m in continuum.MODELS.items() if m.FLUX]
+
 P = continuum.Parameters(lam=0.0)
 N = 24
 L = 0.05
@@ -45,7 +48,7 @@ def test_closed_box_conserves_mass(pile):
     """Walls at both ends: Σ(h + R)·dx is constant to round-off, R ≥ 0."""
     h, R, lam, thm = pile
     scale = np.sum(np.abs(h) + R) * (L / N)
-    for model in continuum.MODELS:
+    for model in PAPER:
         for scheme in continuum.SCHEMES:
             s0, s1, _ = run(h, R, lam, thm, model, scheme, Boundary("wall", "wall"))
             assert np.all(s1.R >= 0.0), (model, scheme, s1.R.min())
@@ -60,7 +63,7 @@ def test_open_pile_budget(pile, Q):
     h, R, lam, thm = pile
     h = h - h[0]
     scale = np.sum(np.abs(h) + R) * (L / N) + Q * 0.05
-    for model in continuum.MODELS:
+    for model in PAPER:
         for scheme in continuum.SCHEMES:
             s0, s1, solver = run(h, R, lam, thm, model, scheme,
                                  Boundary("open", "inflow", 0.0, Q))
@@ -76,7 +79,7 @@ def test_periodic_with_feed(pile, omega):
     x = Grid(0.0, L, N).x
     source = omega * (x - x.mean())
     scale = np.sum(np.abs(h) + R) * (L / N)
-    for model in continuum.MODELS:
+    for model in PAPER:
         for scheme in continuum.SCHEMES:
             s0, s1, solver = run(h, R, lam, thm, model, scheme,
                                  Boundary("periodic", "periodic", h_period=0.0), source)

@@ -14,6 +14,9 @@ import pytest
 import continuum
 from continuum import analytic
 
+#: the paper's four models (the laws continuum.analytic solves)
+PAPER = [k for k, m in continuum.MODELS.items() if m.FLUX]
+
 SECOND = ("muscl-minmod", "muscl-vanleer")
 
 
@@ -79,7 +82,7 @@ def _heap_t(model):
     return 0.5 * c.info["L"] / c.info["front_speed"]
 
 
-@pytest.mark.parametrize("model", list(continuum.MODELS))
+@pytest.mark.parametrize("model", PAPER)
 @pytest.mark.parametrize("scheme", list(continuum.SCHEMES))
 def test_heap_front_orders(model, scheme):
     """The filling front: a Saint-Venant shock converges at first order (Godunov flux),
@@ -107,7 +110,7 @@ def test_homogeneous_saturated_is_exact(model, scheme):
 
 def test_heap_steady_layer_is_exact():
     """After the front has left, the fed heap carries the uniform layer √(2Q/Γ)."""
-    for model in continuum.MODELS:
+    for model in PAPER:
         t_end = 4 * _heap_t(model) / 0.5
         r = continuum.solve("heap", model=model, n_cells=50, small_slope=True, t_end=t_end)
         Q = r.info["Q"]

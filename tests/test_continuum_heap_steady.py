@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 import continuum
-from continuum import mu_i
+from continuum.models import mu_i
 from continuum.cases import build_case
-from continuum.models import ALL_MODELS
+from continuum.models import MODELS
 from continuum.runner import OUTFLOW_TOL, STEADY_TOL
 from continuum.solver import Solver
 
@@ -45,7 +45,7 @@ def _outflow_over(case, res, window):
     return abs(out - 1.0), later
 
 
-@pytest.mark.parametrize("model", list(ALL_MODELS))
+@pytest.mark.parametrize("model", list(MODELS))
 def test_heap_reaches_outflow_equal_to_inflow(model):
     params = _params(model)
     res = continuum.solve("heap", params, model=model, n_cells=CELLS, steady=True, **GEO)
@@ -72,7 +72,7 @@ def test_heap_reaches_outflow_equal_to_inflow(model):
 
 @pytest.mark.parametrize("threshold", ["theta_1", "h_stop"])
 def test_mu_i_heap_is_the_uniform_layer_at_its_threshold(threshold):
-    """μ(I): E = 0 at tan θ = tan θ_stop(R) and k·R^(5/2) = Q (continuum.mu_i.uniform_layer);
+    """μ(I): E = 0 at tan θ = tan θ_stop(R) and k·R^(5/2) = Q (continuum.models.mu_i.uniform_layer);
     the foot drains (its flux is the first face's), so the layer is uniform down to it."""
     params = _params("mu_i", threshold)
     res = continuum.solve("heap", params, model="mu_i", n_cells=CELLS, steady=True, **GEO)

@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 
 import continuum
-from continuum import kernels, models
 
 
 def naive_flux(model, R, P):
@@ -130,10 +129,12 @@ def random_setup(seed, n=16):
 
 
 def compare_all(tol=1e-13):
-    """Max relative difference between kernels.advance (one step) and naive_step, over
-    every model, scheme, boundary kind, slope form and λ."""
+    """Max relative difference between the stepper's advance (one step, compiled for each
+    model) and naive_step, over every paper model, scheme, boundary kind, slope form and
+    λ."""
     worst = 0.0
-    for seed, (model, m) in enumerate(continuum.MODELS.items()):
+    paper = [(k, m) for k, m in continuum.MODELS.items() if m.FLUX]
+    for seed, (model, m) in enumerate(paper):
         for scheme, sc in continuum.SCHEMES.items():
             for bc in BCS:
                 for small in (True, False):
@@ -143,11 +144,12 @@ def compare_all(tol=1e-13):
                         p = m.vector(params)
                         P = dict(a=p[0], rate=p[1], theta_n=p[2], lam=p[3], theta_max=p[4])
                         codes = continuum.Boundary(bc[0], bc[2], bc[1], bc[3], bc[4]).codes()
-                        dt = kernels.stable_dt(h, R, dx, 0.5 * sc.cfl_max, m.kind, p, small,
-                                               *codes, np.empty(len(h) + 4),
-                                               np.empty(len(h) + 4), np.empty(len(h)))
-                        out = kernels.advance(h, R, S, dx, 0.0, dt, 0.5 * sc.cfl_max, 1, m.kind,
-                                              p, sc.order, sc.limiter, small, *codes)
+                        dt = m.kernels.stable_dt(h, R, dx, 0.5 * sc.cfl_max, p, small, *codes,
+                                                 np.empty(len(h) + 4), np.empty(len(h) + 4),
+                                                 np.empty(len(h)))
+                        out = m.kernels.advance(h, R, S, np.zeros_like(h), dx, 0.0, dt,
+                                                0.5 * sc.cfl_max, 1, p, sc.order, sc.limiter,
+                                                small, *codes)
                         hn, Rn = naive_step(h, R, S, dx, dt, model, P, scheme, small, bc)
                         assert out[3] == 1
                         err = max(np.max(np.abs(out[0] - hn)) / np.max(np.abs(hn)),
@@ -164,12 +166,17 @@ def test_kernels_match_naive_compiled():
 def test_scalar_plugins_match_naive():
     P = continuum.Parameters(lam=0.001, theta_max=0.6)
     for name, m in continuum.MODELS.items():
+        if not m.FLUX:   # the paper's laws (μ(I) has its own naive code: tests/test_mu_i.py)
+            continue
         p = m.vector(P)
         Pd = dict(a=p[0], rate=p[1], theta_n=p[2], lam=p[3], theta_max=p[4])
         for R in (0.0, 0.0005, 0.003):
-            assert models.flux(m.kind, R, p) == pytest.approx(naive_flux(name, R, Pd), abs=0)
+            # the face flux between two equal states is q(R); with small_slope the kernels
+            # take the slope for the angle itself
+            assert m.module.face_flux(R, R, 0.0, 0.0, False, p) == pytest.approx(
+                naive_flux(name, R, Pd), abs=0)
             for theta in (0.2, 0.45, 0.7):
-                assert models.exchange(m.kind, R, theta, p) == pytest.approx(
+                assert m.module.exchange(R, theta, True, p) == pytest.approx(
                     naive_exchange(name, R, theta, Pd), rel=1e-15, abs=1e-300)
 
 

@@ -64,9 +64,9 @@ def test_the_limit_is_real():
     c = continuum.build_case("waves", n_cells=100, small_slope=True)
     bcl, bcl_val, bcr, bcr_val, h_period = c.boundary.codes()
     m = continuum.get_model(c.model)
-    out = kernels.advance(c.initial.h, c.initial.R, np.zeros(100), c.grid.dx, 0.0, 10 * c.t_end, 1.5,
-                          10**6, m.kind, m.vector(c.params), 1, 0, True, bcl, bcl_val, bcr,
-                          bcr_val, h_period)
+    out = m.kernels.advance(c.initial.h, c.initial.R, np.zeros(100), np.zeros(100), c.grid.dx,
+                            0.0, 10 * c.t_end, 1.5, 10**6, m.vector(c.params), 1, 0, True, bcl,
+                            bcl_val, bcr, bcr_val, h_period)
     h, R, t, steps, _, _, status = out
     _he, Re = c.exact(c.grid.x, t)
     assert status == kernels.NOT_FINITE or np.max(np.abs(R - Re)) > 100 * np.max(Re)
@@ -133,7 +133,7 @@ def test_avalanche_front_reaches_the_top(model):
     assert abs(r.mass_error) < 1e-14
 
 
-@pytest.mark.parametrize("model", list(continuum.MODELS))
+@pytest.mark.parametrize("model", [k for k, m in continuum.MODELS.items() if m.FLUX])
 def test_heap_fed_faster_than_it_drains(model):
     """A sub-critical heap (5° below θ_n) fed at 100× the default flux: it first
     absorbs the flow, stays finite with R ≥ 0 and the budget closes to round-off;

@@ -2,16 +2,16 @@
 
 Beside the kernels' comparison with naive code (tests/test_continuum_naive.py), what
 the exchange does to a layer thinner than λ, for every model of the registry
-(:data:`continuum.ALL_MODELS`), at the kernel and through the solver on the periodic
+(:data:`continuum.MODELS`), at the kernel and through the solver on the periodic
 homogeneous slope (uniform R: the flux divergence is zero, so R obeys dR/dt = E(R)):
 
-* the four paper models (continuum/models.py): for θ < θ_max the crossover
+* the four paper models (continuum/laws.py): for θ < θ_max the crossover
   f = R/λ applies to both signs, E = rate·(θ − θ_n)·R/λ, so a thin layer deposits
   below θ_n and grows between θ_n and θ_max exponentially, at the rate
   k = rate·|θ − θ_n|/λ; at or above θ_max it grows at the full rate·(θ − θ_n)
   whatever R (the static bed fails by itself). BCRE's E = γ·R·(θ − θ_n) is ∝ R at
   every thickness: λ plays no part;
-* μ(I) (continuum/mu_i.py): only deposition is screened, E = v(θ)·(tan θ − μ_s)·R/λ
+* μ(I) (continuum/models/mu_i.py): only deposition is screened, E = v(θ)·(tan θ − μ_s)·R/λ
   below μ_s; above μ_s a thin layer grows at the full rate.
 """
 from __future__ import annotations
@@ -22,12 +22,12 @@ import numpy as np
 import pytest
 
 import continuum
-from continuum import models
-from continuum import mu_i as mu_i_kernels
+from continuum import laws
+from continuum.models import mu_i as mu_i_kernels
 
 LAM = 0.004               # λ = 2 d
 DTH = math.radians(2.0)   # |θ − θ_n|
-PAPER = list(continuum.MODELS)
+PAPER = [k for k, m in continuum.MODELS.items() if m.FLUX]   # the paper's laws
 SATURATED = [m for m in PAPER if m != "bcre"]
 
 
@@ -37,7 +37,13 @@ def params(theta_max_above=math.radians(5.0)):
 
 
 def test_every_model_is_covered():
-    assert set(continuum.ALL_MODELS) == set(PAPER) | {"mu_i"}
+    assert set(continuum.models.BUILTIN) == set(PAPER) | {"mu_i"}
+
+
+def exchange(m, R, theta, p):
+    """The model's kernel E at the angle θ: with small_slope its tangent is the angle
+    itself, so the paper's laws see θ exactly."""
+    return m.module.exchange(R, theta, True, p)
 
 
 @pytest.mark.parametrize("name", SATURATED)
@@ -47,19 +53,19 @@ def test_paper_kernel_screens_both_signs_below_theta_max(name):
     th_n, rate = m.theta_n(P), m.rate(P)
     for sign in (-1.0, 1.0):          # deposition below θ_n, growth between θ_n and θ_max
         theta = th_n + sign * DTH
-        E = [models.exchange(m.kind, R, theta, p) for R in (0.25 * LAM, 0.5 * LAM, LAM, 2 * LAM)]
+        E = [exchange(m, R, theta, p) for R in (0.25 * LAM, 0.5 * LAM, LAM, 2 * LAM)]
         assert math.isclose(E[0], sign * rate * DTH * 0.25, rel_tol=1e-12)
         assert math.isclose(E[1], 2 * E[0], rel_tol=1e-12)             # ∝ R below λ
         assert E[2] == E[3] == pytest.approx(sign * rate * DTH, rel=1e-12)   # saturated above
-        assert math.isclose(models.exchange_rate(m.kind, theta, p), rate * DTH / LAM,
+        assert math.isclose(m.module.exchange_rate(0.0, theta, True, p), rate * DTH / LAM,
                             rel_tol=1e-12)
     # at or above θ_max: the full rate for a thin layer and for a bare bed
-    theta = m.vector(P)[models.P_THETA_MAX] + DTH
+    theta = m.vector(P)[laws.P_THETA_MAX] + DTH
     full = rate * (theta - th_n)
     for R in (0.0, 0.25 * LAM):
-        assert math.isclose(models.exchange(m.kind, R, theta, p), full, rel_tol=1e-12)
+        assert math.isclose(exchange(m, R, theta, p), full, rel_tol=1e-12)
     # a bare bed below θ_max stays at rest
-    assert models.exchange(m.kind, 0.0, th_n + DTH, p) == 0.0
+    assert exchange(m, 0.0, th_n + DTH, p) == 0.0
 
 
 def test_bcre_exchange_is_proportional_to_R_at_every_thickness():
@@ -68,9 +74,9 @@ def test_bcre_exchange_is_proportional_to_R_at_every_thickness():
     gamma = P.gamma
     for theta in (P.theta_n - DTH, P.theta_n + DTH, P.theta_max + DTH):
         for R in (0.25 * LAM, 3 * LAM):
-            assert math.isclose(models.exchange(m.kind, R, theta, p),
+            assert math.isclose(exchange(m, R, theta, p),
                                 gamma * R * (theta - P.theta_n), rel_tol=1e-12)
-    assert models.exchange(m.kind, 0.0, P.theta_max + DTH, p) == 0.0
+    assert exchange(m, 0.0, P.theta_max + DTH, p) == 0.0
 
 
 def _mu_i_vector():
@@ -102,11 +108,11 @@ def _homogeneous(name, dtheta, R0, k_t, P=None, *, scheme="muscl-minmod", cfl=0.
                                 dtheta_deg=math.degrees(dtheta), n_out=5, t_end=1.0)
     m = continuum.get_model(name)
     theta0 = m.theta_n(case.params) + dtheta
-    if m.kind == models.MU_I:
+    if m.name == "mu_i":
         s = math.tan(theta0)
         E0 = mu_i_kernels.exchange(R0, s, False, m.vector(case.params))
     else:
-        E0 = models.exchange(m.kind, R0, theta0, m.vector(case.params))
+        E0 = exchange(m, R0, theta0, m.vector(case.params))
     t_end = k_t / (abs(E0) / R0)
     times = np.linspace(0.0, t_end, 5)
     import dataclasses

@@ -1,4 +1,4 @@
-"""The depth-averaged μ(I) model (continuum.mu_i): a manufactured solution with its
+"""The depth-averaged μ(I) model (continuum.models.mu_i): a manufactured solution with its
 observed order, the exact homogeneous layer, mass to round-off, the CFL limit, the
 grains' law read from rheology.json, and the physics of the threshold μ_s.
 
@@ -16,7 +16,10 @@ import numpy as np
 import pytest
 
 import continuum
-from continuum import Boundary, ContinuumError, Grid, Solver, State, kernels, mu_i
+from continuum import Boundary, ContinuumError, Grid, Solver, State, kernels
+from continuum.models import mu_i
+
+STEPPER = continuum.get_model("mu_i").kernels   # the shared stepper, compiled for μ(I)
 from continuum.params import Parameters, Rheology, get_rheology, load_rheology
 from runs.cli import main
 
@@ -100,7 +103,7 @@ def manufactured_error(scheme, n, small, T=0.02, threshold="theta_1"):
     p = mu_i.vector(RH.with_threshold(threshold), D, G)
     slope = kernels.angles(h0, R_star, dx, sc.limiter, True, *codes)
     S = np.array([mu_i.exchange(R_star[i], slope[i], small, p) for i in range(n)])
-    h, R, t, steps, _, _, status = mu_i.advance(
+    h, R, t, steps, _, _, status = STEPPER.advance(
         h0, R_star, S, _rolling_source(x, small, threshold), dx, 0.0, T, 0.9 * sc.cfl_max,
         10**7, p,
         sc.order, sc.limiter, small, *codes)
@@ -296,7 +299,7 @@ def test_rheology_from_the_file_and_its_errors(tmp_path):
         assert "\n" not in str(exc.value) and str(path) in str(exc.value)
     with pytest.raises(ContinuumError, match="unknown rheology fit"):
         load_rheology(fit="mu_linear")
-    with pytest.raises(ContinuumError, match="for model 'mu_i' only"):
+    with pytest.raises(ContinuumError, match=r"for the models that read the grains' law \(mu_i\)"):
         continuum.build_case("heap", model="saint_venant", rheology=LAW)
     with pytest.raises(ContinuumError, match="needs the grains' law"):
         Solver("mu_i", Parameters(), Boundary("wall", "wall"))
@@ -440,9 +443,9 @@ def compare_naive(tol=1e-13):
             S = rng.normal(0, 0.01, n)
             p = mu_i.vector(RH.with_threshold(threshold), D, G, lam)
             codes = Boundary(bc[0], bc[2], bc[1], bc[3], bc[4]).codes()
-            dt = mu_i.stable_dt(h, R, 0.002, 0.5 * sc.cfl_max, p, small, *codes,
+            dt = STEPPER.stable_dt(h, R, 0.002, 0.5 * sc.cfl_max, p, small, *codes,
                                 np.empty(n + 4), np.empty(n + 4), np.empty(n))
-            out = mu_i.advance(h, R, S, np.zeros(n), 0.002, 0.0, dt, 0.5 * sc.cfl_max,
+            out = STEPPER.advance(h, R, S, np.zeros(n), 0.002, 0.0, dt, 0.5 * sc.cfl_max,
                                1, p, sc.order, sc.limiter, small, *codes)
             args = (0.002, dt, lam, sc.limiter, small, bc, threshold)
             h1, R1 = naive_mu_i_euler(h, R, S, *args)

@@ -78,13 +78,13 @@ def test_saint_venant_rate_is_g_over_gamma_even_with_another_v_up():
 
 
 def test_saint_venant_flux_and_exchange():
-    from continuum.models import SAINT_VENANT, exchange, flux
-
+    sv = MODELS["saint_venant"].module
     p = MODELS["saint_venant"].vector(params())
-    # q = −Γ·R²/2 = −28.74878 × (0.002)² / 2 = −28.74878 × 2e-6
-    assert close(flux(SAINT_VENANT, 0.002, p), -5.749757e-5)
+    # q = −Γ·R²/2 = −28.74878 × (0.002)² / 2 = −28.74878 × 2e-6 (the face flux of two equal
+    # states is q(R))
+    assert close(sv.face_flux(0.002, 0.002, 0.0, 0.0, False, p), -5.749757e-5)
     # E = (g/Γ)·(θ − θ_dyn) at θ = 27°: 0.3412318 × 2π/180 = 0.3412318 × 0.03490659
-    assert close(exchange(SAINT_VENANT, 0.01, math.radians(27.0), p), 0.01191124)
+    assert close(sv.exchange(0.01, math.tan(math.radians(27.0)), False, p), 0.01191124)
 
 
 def test_drum_steady_saint_venant_semi_ellipse_and_r_perp():

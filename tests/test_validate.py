@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 import continuum
-from runs.validate import (MODELS, OBSERVABLES, SOURCES, ValidationError, calibration_file,
-                           run_validation, sources_of, verdict)
+from runs.validate import (OBSERVABLES, ValidationError, all_sources, calibration_file,
+                           model_names, run_validation, sources_of, verdict)
 from runs.validate.models import _combine, _parameter
 
 from test_regression import _reference
@@ -107,8 +107,8 @@ def test_quick_validation_writes_the_whole_matrix(quick_one_seed):
         assert (out / name).is_file(), name
     assert (out / "matrix.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     rows = {(r["model"], r["source"], r["observable"]) for r in result["matrix"]}
-    assert rows == {(m, s, o) for m in MODELS for s in sources_of(m) for o in OBSERVABLES}
-    assert {s for m in MODELS for s in sources_of(m)} == set(SOURCES)
+    assert rows == {(m, s, o) for m in model_names() for s in sources_of(m) for o in OBSERVABLES}
+    assert {s for m in model_names() for s in sources_of(m)} == set(all_sources())
     # no parameter of a judged cell is an invented default
     for src in ("drum", "heap", "joint"):
         P = continuum.load_calibration(out / "calibrations" / f"{src}.json")
@@ -245,7 +245,7 @@ def test_layer_inertial_number_is_the_depth_average_of_a_linear_profile():
 
 
 def test_mu_i_against_saint_venant_counts_and_medians():
-    from runs.validate.report import _mu_i_against_saint_venant
+    from runs.validate.report import _own_sources_against_reference
 
     def row(model, src, within, score, note="z"):
         return dict(scene="heap", model=model, source=src, status="ok", within=within,
@@ -254,7 +254,7 @@ def test_mu_i_against_saint_venant_counts_and_medians():
     result = dict(matrix=[row("mu_i", "incline", False, -6.0), row("mu_i", "incline", True, 0.5),
                           row("saint_venant", "heap", True, 1.0),
                           row("saint_venant", "heap", True, 0.5, note="r")])
-    (line,) = _mu_i_against_saint_venant(result)
+    (line,) = _own_sources_against_reference(result)
     # μ(I): |z|/2 = 3 and 0.25, median 1.62; Saint-Venant: 0.5 and r = 0.5
     assert "heap: μ(I) 1/2 within, median distance 1.62" in line
     assert "Saint-Venant (heap) 2/2, 0.50" in line and "drum" not in line

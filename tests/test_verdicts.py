@@ -11,8 +11,8 @@ import math
 import numpy as np
 import pytest
 
-from runs.validate.common import (MODELS, OBSERVABLES, SEED_AGREEMENT, fitted_on,
-                                  is_prediction, seed_agreement, sources_of)
+from runs.validate.common import (OBSERVABLES, SEED_AGREEMENT, fitted_on, is_prediction,
+                                  model_names, seed_agreement, sources_of)
 from runs.validate.models import build_matrix, dem_statistics, verdict
 from runs.validate.report import (_headline_lines, cell_text, headline, law_readings,
                                   verdict_changes)
@@ -20,7 +20,7 @@ from runs.validate.report import (_headline_lines, cell_text, headline, law_read
 
 # --------------------------------------------------------------------------- predictions
 def test_a_source_is_never_a_prediction_of_its_own_scene():
-    for model in MODELS:
+    for model in model_names():
         for src in sources_of(model):
             for scene in ("drum", "heap", "avalanche"):
                 own = scene in fitted_on(model, src)

@@ -38,7 +38,7 @@ def exact_cases():
     """The cases with an exact solution for at least one model (the benchmark's cases)."""
     import continuum
 
-    return [case for case, (_b, _m, exact, _n) in continuum.CASES.items() if exact]
+    return [case for case in continuum.CASES if continuum.cases.exact_models(case)]
 
 
 def configurations(cases=None):
@@ -46,12 +46,12 @@ def configurations(cases=None):
     import continuum
 
     out = []
-    for case, (_b, _m, exact_models, _n) in continuum.CASES.items():
+    for case in continuum.CASES:
         if cases and case not in cases:
             continue
-        for model in exact_models:
-            if case == "homogeneous" and model != "bcre":
-                continue  # exact to round-off for the saturated laws (a test, not a benchmark)
+        for model in continuum.cases.exact_models(case):
+            if case == "homogeneous" and continuum.get_model(model).EXCHANGE != "bcre":
+                continue  # exact to round-off for the other laws (a test, not a benchmark)
             kw = {}
             if case == "drum":
                 kw.update(start="steady", steady=False)  # the transient from the exact state
@@ -70,12 +70,13 @@ def observed_order(errors, grids):
 
 
 def throughput(n_cells=6400, repeat=3):
-    """Cell-updates per second (N·steps/wall) of Saint-Venant at n_cells, per scheme."""
+    """Cell-updates per second (N·steps/wall) of the default model (Saint-Venant) at
+    n_cells, per scheme."""
     import continuum
     from continuum import Solver
 
     out = {}
-    case = continuum.build_case("avalanche", model="saint_venant", n_cells=n_cells,
+    case = continuum.build_case("avalanche", model=continuum.models.DEFAULT, n_cells=n_cells,
                                 small_slope=True)
     for scheme in continuum.SCHEMES:
         solver = Solver(case.model, case.params, case.boundary, scheme=scheme,

@@ -74,7 +74,7 @@ from pathlib import Path
 
 import numpy as np
 
-from runs.compare.common import (_cal_value, _errors, _fmt, _pyplot, _save,
+from runs.compare.common import (_cal_value, _errors, _fmt, _pyplot, _save, default_model,
                                  _trajectory_geometry, text_table)
 from runs.stages import write_json_atomic
 
@@ -151,7 +151,7 @@ def running_median(f, t, x, window_t, window_x):
 
 
 # --------------------------------------------------------------------------- continuum
-def continuum_stage(cg_dir, cal_file, out_dir, *, scene=None, model="saint_venant",
+def continuum_stage(cg_dir, cal_file, out_dir, *, scene=None, model=None,
                     n_cells=None, scheme=None, cfl=None, small_slope=False, figure=True):
     """Solve the avalanche from the DEM's own h(x) at the tilt; write ``solution.h5``.
 
@@ -202,7 +202,7 @@ def dem_pile(cg_dir):
     return fields.x, h0, times, geo, float(fields.t[k0])
 
 
-def solve_from_pile(x, h0, times, params, L, *, model="saint_venant", n_cells=None,
+def solve_from_pile(x, h0, times, params, L, *, model=None, n_cells=None,
                     scheme=None, cfl=None, small_slope=False):
     """The continuum avalanche on [0, L] from the static height h0(x), R = 0, output at ``times``.
 
@@ -223,7 +223,9 @@ def solve_from_pile(x, h0, times, params, L, *, model="saint_venant", n_cells=No
     times = np.asarray(times, dtype=float)
     ok = np.isfinite(h0)
     d = params.d
-    theta_n = continuum.get_model(model).theta_n(params)
+    m = continuum.get_model(model or continuum.models.DEFAULT)
+    model = m.name
+    theta_n = m.theta_n(params)
     theta0 = initial_angle(x[ok], h0[ok], L)
     dtheta = theta0 - theta_n
     n = int(n_cells) if n_cells else max(50, int(round(CELLS_PER_D * L / d)))
@@ -242,7 +244,7 @@ def solve_from_pile(x, h0, times, params, L, *, model="saint_venant", n_cells=No
                 R_max_small_slope=analytic.avalanche_rmax_saint_venant(
                     L=L, dtheta=dtheta, Gamma=params.Gamma, g=params.g) if straight else 0.0,
                 front_speed=c)
-    if model == "mu_i":  # the straight-slope estimates are the review's models' (rate g/Γ)
+    if m.EXCHANGE != "saturated":  # the straight-slope estimates are the paper's saturated laws
         info.update(R_max=math.nan, R_max_small_slope=math.nan, front_speed=math.nan)
     case = dataclasses.replace(case, initial=initial, times=times, t_end=float(times[-1]),
                                exact=None, info=info,
@@ -482,7 +484,7 @@ def compare(cg_dir, cont_dir, cal_file, out_dir, *, scene=None):
                     sqrt_gd=c / math.sqrt(g * d) if c is not None else None)
 
     result = dict(
-        case="avalanche", model=sol["attrs"].get("model", "saint_venant"),
+        case="avalanche", model=sol["attrs"].get("model", default_model()),
         form="small-slope" if info.get("small_slope") else "exact-angle (theta = arctan dh/dx)",
         region=dict(x_min=lo, x_max=hi, L_eff=L, unit="m",
                     description=f"{REGION[0]:g} L_eff <= x <= {REGION[1]:g} L_eff from the open "

@@ -110,3 +110,11 @@ def _save(fig, path):
 
     save_figure_atomic(fig, path)
     _pyplot().close(fig)
+
+
+def default_model():
+    """The continuum's default model (a solution file without a ``model`` attribute is one
+    of it)."""
+    from continuum.models import DEFAULT
+
+    return DEFAULT

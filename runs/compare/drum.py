@@ -14,7 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from runs.compare.common import (_cal_value, _errors, _fmt, _pyplot, _save, model_steady_state,
+from runs.compare.common import (_cal_value, _errors, _fmt, _pyplot, _save, default_model,
+                                 model_steady_state,
                                  text_table)
 from runs.accuracy import accuracy
 from runs.stages import write_json_atomic
@@ -133,7 +134,7 @@ def compare_drum(cg_dir, cont_dir, cal_file, out_dir, *, scene=None):
         th_c = f.variables["theta"][...][-1]
         t_c = f.variables["t"][...][-1]
         steady = model_steady_state(f.attrs, Path(cont_dir) / "solution.h5")
-        model = f.attrs.get("model", "saint_venant")
+        model = f.attrs.get("model", default_model())
     L = float(x_c[-1] - x_c[0] + (x_c[1] - x_c[0])) / 2
     Rp_c = R_c * math.cos(theta_dyn)
     dem = dem_profile(fields, theta_dyn, L)

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from runs.compare.common import (_cal_value, _errors, _fmt, _pyplot, _save,
+from runs.compare.common import (_cal_value, _errors, _fmt, _pyplot, _save, default_model,
                                  _trajectory_geometry, text_table)
 from runs.stages import write_json_atomic
 
@@ -97,13 +97,14 @@ def compare_heap(cg_dir, cont_dir, cal_file, out_dir, *, scene=None):
     theta_dem_deg = dem["theta_deg"]
     err_R = _errors(Rp_dem[sel], np.full(sel.sum(), Rp_model), x[sel])
     with h5netcdf.File(Path(cont_dir) / "solution.h5", "r") as f:
+        model = f.attrs.get("model", default_model())
         x_c = f.variables["x"][...]
         R_c = f.variables["R"][...][-1]
     Rp_c = R_c * math.cos(math.radians(theta_dyn_deg))
     err_c = _errors(Rp_dem[sel], np.interp(x[sel], x_c, Rp_c), x[sel])
     mean_Rp = dem["R_perp_mean"]
     result = dict(
-        case="heap", model="saint_venant",
+        case="heap", model=model,
         region=dict(x_min=lo, x_max=hi, unit="m",
                     description=f"{HEAP_REGION[0]:g} L <= x <= {HEAP_REGION[1]:g} L from the "
                                 f"foot, L = {L:.4g} m"),

@@ -51,15 +51,15 @@ import time
 from pathlib import Path
 
 from runs.validate.common import (DRUM_CELLS, HEAP_CELLS, HEAP_STEADY_TOL, MEASURES_VERSION,
-                                  MODELS, MU_I_THRESHOLDS, OBSERVABLES, RHEOLOGY_FIT, SCENES,
-                                  SOURCES, Z_WITHIN,
-                                  ValidationError, sources_of)
+                                  OBSERVABLES, RHEOLOGY_FIT, SCENES, Z_WITHIN, ValidationError,
+                                  all_sources, model_names, reads_rheology, source_options,
+                                  sources_of)
 from runs.validate.grains import GrainTask, _measure_file, grain_task
 from runs.validate.models import (ModelTask, build_matrix, calibration_file, dem_statistics,
                                   fit_gamma_per_source, front_statistics, model_task,
                                   source_parameters, verdict)
 
-__all__ = ["MODELS", "OBSERVABLES", "SCENES", "SOURCES", "Z_WITHIN", "ValidationError",
+__all__ = ["OBSERVABLES", "SCENES", "Z_WITHIN", "ValidationError", "all_sources", "model_names",
            "GrainTask", "ModelTask", "build_matrix", "calibration_file", "dem_statistics",
            "grain_task", "model_task", "run_validation", "source_parameters", "sources_of",
            "verdict"]
@@ -114,11 +114,13 @@ def _executor_map(fn, tasks, workers, scheduler, desc, progress, store):
 
 
 def run_validation(out=None, *, quick=False, seeds=None, workers=2, scheduler=None,
-                   progress=None, rheology=None) -> dict:
+                   progress=None, rheology=None, models=None) -> dict:
     """Run the validation (module doc) into ``out``; returns validation.json's content.
 
-    ``rheology``: the μ(I) model's ``rheology.json`` (default the suite's measured one,
-    :data:`continuum.params.DEFAULT_RHEOLOGY`); read and checked before any run starts.
+    ``rheology``: the ``rheology.json`` of the models that read the grains' law (default
+    the suite's measured one, :data:`continuum.params.DEFAULT_RHEOLOGY`); read and checked
+    before any run starts. ``models``: the rows, names of registered models (default every
+    one, :func:`~runs.validate.common.model_names`).
     """
     import shutil
     import sys
@@ -136,6 +138,7 @@ def run_validation(out=None, *, quick=False, seeds=None, workers=2, scheduler=No
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValidationError(f"--workers must be an integer >= 1, got {workers!r}")
     scenes = SCENES["quick" if quick else "full"]
+    models = model_names(models)
     out = Path(out) if out is not None else Path("out") / ("validation-quick" if quick
                                                              else "validation")
     if out.exists() and not out.is_dir():
@@ -185,19 +188,20 @@ def run_validation(out=None, *, quick=False, seeds=None, workers=2, scheduler=No
 
     # 3. the models
     t2 = time.perf_counter()
-    def calibration(src):
-        return cal_dir / ("heap.json" if src in MU_I_THRESHOLDS else f"{src}.json")
+    def calibration(model, src):   # a model of the grains' law takes d and g from the heap's
+        return cal_dir / ("heap.json" if reads_rheology(model) else f"{src}.json")
 
-    mtasks = [ModelTask(kind, model, src, str(calibration(src)),
+    mtasks = [ModelTask(kind, model, src, str(calibration(model, src)),
                         tuple(json.dumps(m, sort_keys=True) for m in by_kind[kind]),
-                        rheology=str(cal_dir / "rheology.json") if src in MU_I_THRESHOLDS
-                        else None, threshold=MU_I_THRESHOLDS.get(src))
-              for kind in ("drum", "heap", "avalanche") for model in MODELS
+                        rheology=str(cal_dir / "rheology.json") if reads_rheology(model)
+                        else None, options=json.dumps(source_options(model, src),
+                                                      sort_keys=True))
+              for kind in ("drum", "heap", "avalanche") for model in models
               for src in sources_of(model)]
 
     def store(t):
         law_text = (cal_dir / "rheology.json").read_text() if t.rheology else None
-        k = digest(dict(cal=calibration(t.source).read_text(), law=law_text, m=t.measures,
+        k = digest(dict(cal=Path(t.calibration).read_text(), law=law_text, m=t.measures,
                         version=__version__, measures_version=MEASURES_VERSION,
                         numerics=dict(drum_cells=DRUM_CELLS, heap_cells=HEAP_CELLS,
                                       heap_steady_tol=HEAP_STEADY_TOL)))
@@ -217,8 +221,8 @@ def run_validation(out=None, *, quick=False, seeds=None, workers=2, scheduler=No
         provenance=dict(command="avalanche validate" + (" --quick" if quick else "")
                         + ("" if seeds is None else f" --seeds {n_seeds}"),
                         suite_version=__version__, scenes=list(scenes),
-                        seeds=list(range(1, n_seeds + 1)), models=list(MODELS),
-                        sources=list(SOURCES), z_within=Z_WITHIN,
+                        seeds=list(range(1, n_seeds + 1)), models=list(models),
+                        sources=list(all_sources(models)), z_within=Z_WITHIN,
                         rheology=dict(file=str(rheology), fit=RHEOLOGY_FIT)),
         parameters=dict({s: {k: {kk: vv for kk, vv in v.items() if kk != "fits"}
                              for k, v in p.items()} for s, p in params.items()},

@@ -10,24 +10,65 @@ DRUM_CELLS = 50
 
 SCENES = {"full": ("drum", "heap", "avalanche"),
           "quick": ("drum-small", "heap-small", "avalanche-small")}
-MODELS = ("bcre", "bcre_saturated", "saint_venant", "bcre_modified", "mu_i")
-SOURCES = ("drum", "heap", "joint", "incline", "incline-h_stop", "incline-mu_s")
-#: the sources of each model: the review's four take Γ0, θ_dyn, v_d and γ from the drum,
-#: the heap or both; the μ(I) model takes its law only from the rough incline
-#: (rheology.json, :mod:`runs.rheology`), none of whose runs is a scene it predicts
-MODEL_SOURCES = {"mu_i": ("incline", "incline-h_stop", "incline-mu_s")}
-#: the μ(I) model's exchange threshold of each of its sources (continuum.load_rheology's
-#: ``threshold``): ``incline`` is the model's default (θ_1 of the measured θ_stop(h)); the
-#: other two are the alternatives its docstring weighs, so the matrix shows how the verdict
-#: moves with the choice
-MU_I_THRESHOLDS = {"incline": "theta_1", "incline-h_stop": "h_stop", "incline-mu_s": "mu_s"}
-#: the fit of rheology.json that the μ(I) model takes (continuum.params.RHEOLOGY_FITS)
+#: the sources of the paper's models: Γ0, θ_dyn, v_d and γ fitted to the drum, the heap or
+#: both; a model that reads the grains' law declares its own (``SOURCES`` of its module,
+#: continuum.models: the μ(I) model's are the rough incline's, none of whose runs is a scene
+#: it predicts)
+CALIBRATION_SOURCES = ("drum", "heap", "joint")
+#: the fit of rheology.json that the law's table reports (continuum.params.RHEOLOGY_FITS)
 RHEOLOGY_FIT = "mu_I_thick"
 
 
+def _model(name):
+    from continuum.models import get_model
+
+    return get_model(name)
+
+
+def model_names(selected=None):
+    """The validation's rows: every registered model (built in, then the entry points'), or
+    those of ``selected`` (names; ValidationError for one not registered)."""
+    from continuum.models import MODELS
+
+    if selected is None:
+        return tuple(MODELS)
+    unknown = [m for m in selected if m not in MODELS]
+    if unknown:
+        raise ValidationError(f"--models: unknown model {', '.join(map(repr, unknown))}; "
+                              f"choose among {', '.join(MODELS)}")
+    return tuple(dict.fromkeys(selected))
+
+
 def sources_of(model):
-    """The calibration sources of ``model`` (:data:`MODEL_SOURCES`, else drum, heap, joint)."""
-    return MODEL_SOURCES.get(model, ("drum", "heap", "joint"))
+    """The sources of ``model``'s parameters: its own (``SOURCES``), else the calibration's."""
+    own = _model(model).SOURCES
+    return tuple(own) if own else CALIBRATION_SOURCES
+
+
+def source_options(model, source):
+    """What ``model``'s ``prepare`` takes for ``source`` (its ``SOURCES`` entry), or {}."""
+    own = _model(model).SOURCES
+    return dict(own[source]) if own else {}
+
+
+def reads_rheology(model):
+    return bool(_model(model).RHEOLOGY)
+
+
+def all_sources(models=None):
+    """Every source of ``models`` (default every registered one), in order."""
+    return tuple(dict.fromkeys(s for m in model_names(models) for s in sources_of(m)))
+
+
+def label(model):
+    """The model's name in tables and figures (its module's LABEL)."""
+    return _model(model).label
+
+
+def color(model):
+    return _model(model).color
+
+
 #: |z| up to which a value is within the DEM's seed scatter (a 95 % band of one seed)
 Z_WITHIN = 2.0
 #: cells of the continuum heap (its steady layer is uniform: converged at far fewer)
@@ -78,19 +119,17 @@ MEASURES_VERSION = 5
 #: say what the grains do)
 SEED_AGREEMENT = 0.5
 
-#: the runs each calibration source is fitted on (the scenes' kinds); a model that takes a
-#: parameter from another scene's runs adds that scene (:data:`MODEL_RUNS`)
-SOURCE_RUNS = {"drum": ("drum",), "heap": ("heap",), "joint": ("drum", "heap"),
-               "incline": ("incline",), "incline-h_stop": ("incline",),
-               "incline-mu_s": ("incline",)}
-#: the runs a model takes a parameter from, whatever its source: BCRE's γ is fitted on the
-#: avalanche's growing layer (:func:`runs.validate.models.fit_gamma_per_source`)
-MODEL_RUNS = {"bcre": ("avalanche",)}
+#: the runs each calibration source is fitted on (the scenes' kinds); a model's own sources
+#: are fitted on its ``SOURCE_RUNS``, and a model that takes a parameter from another
+#: scene's runs whatever its source names them in ``FITTED_ON``
+SOURCE_RUNS = {"drum": ("drum",), "heap": ("heap",), "joint": ("drum", "heap")}
 
 
 def fitted_on(model, source):
     """The scene kinds whose runs the parameters of ``model`` with ``source`` come from."""
-    return tuple(SOURCE_RUNS[source]) + tuple(MODEL_RUNS.get(model, ()))
+    m = _model(model)
+    runs = tuple(m.SOURCE_RUNS) if m.SOURCES else SOURCE_RUNS[source]
+    return runs + tuple(m.FITTED_ON)
 
 
 def is_prediction(model, source, scene):

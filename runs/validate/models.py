@@ -124,8 +124,9 @@ class ModelTask:
     source: str
     calibration: str
     measures: tuple          # JSON texts of the scene's seeds' measures
-    rheology: str | None = None   # rheology.json of the μ(I) model (its d and g: calibration's)
-    threshold: str | None = None  # its exchange threshold (continuum.load_rheology)
+    rheology: str | None = None   # rheology.json of a model of the grains' law (d, g: the
+    #                               calibration's)
+    options: str = "{}"           # JSON: the source's options of the model's prepare
 
     @property
     def name(self):
@@ -138,22 +139,16 @@ def _l1(f_dem, f_model, X):
     return _errors(np.asarray(f_dem), np.asarray(f_model), np.asarray(X))["l1_relative"]
 
 
-#: the parameters each model takes from its own fits (the others follow from Γ0, θ_dyn)
-NEEDS = {"bcre": ("v_d", "gamma"), "bcre_saturated": ("v_d",)}
-
-
 def model_task(task: ModelTask) -> dict:
     """Solve ``task`` (in a worker); its model values per seed, or the reason it cannot."""
     import continuum
     from continuum.errors import ContinuumError
 
     params = continuum.load_calibration(task.calibration)
+    model = continuum.get_model(task.model)
     if task.rheology is not None:
-        from runs.validate.common import RHEOLOGY_FIT
-
-        params = params.with_(rheology=continuum.load_rheology(task.rheology, fit=RHEOLOGY_FIT,
-                                                               threshold=task.threshold))
-    missing = [n for n in NEEDS.get(task.model, ()) if n in params.invented]
+        params = model.prepare(params, task.rheology, **json.loads(task.options))
+    missing = [n for n in model.NEEDS if n in params.invented]
     if missing:  # never an invented default in the matrix
         return dict(status="not calibrated", message=f"{', '.join(missing)}: no positive value "
                     f"fitted from the grains (source {task.source})")

@@ -15,14 +15,39 @@ from pathlib import Path
 
 import numpy as np
 
-from runs.validate.common import (MODELS, OBSERVABLES, SEED_AGREEMENT, SOURCES, Z_WITHIN,
-                                  sources_of)
+from runs.validate.common import OBSERVABLES, SEED_AGREEMENT, Z_WITHIN, model_names, sources_of
 
-MODEL_LABELS = {"bcre": "BCRE", "bcre_saturated": "saturated BCRE",
-                "saint_venant": "Saint-Venant", "bcre_modified": "modified BCRE",
-                "mu_i": "μ(I)"}
-#: the matrix's rows: every model with each of its sources
-ROWS = tuple((m, s) for m in MODELS for s in sources_of(m))
+
+def model_label(model):
+    """A model's name in tables and figures (its module's LABEL; the key itself for a model
+    no longer registered, as in an older validation.json)."""
+    from continuum.models import MODELS
+
+    return MODELS[model].label if model in MODELS else model
+
+
+def _models(result):
+    """The models of a validation: its provenance's, else those of its matrix."""
+    return list((result.get("provenance") or {}).get("models")
+                or dict.fromkeys(r["model"] for r in result["matrix"]))
+
+
+def _sources(result, model):
+    """The sources of ``model`` in a validation: those of its matrix rows, in order."""
+    got = list(dict.fromkeys(r["source"] for r in result["matrix"] if r["model"] == model))
+    return got or list(sources_of(model))
+
+
+def rows_of(result):
+    """The matrix's rows: every model of the validation with each of its sources."""
+    return [(m, s) for m in _models(result) for s in _sources(result, m)]
+
+
+def reference_model():
+    """The model the findings hold the others against: the continuum's default."""
+    from continuum.models import DEFAULT
+
+    return DEFAULT
 
 
 def _f(v, spec=".3g"):
@@ -72,14 +97,14 @@ def headline(result, prediction=True):
         rows = [r for r in result["matrix"] if r["scene"] == scene
                 and bool(r.get("prediction", True)) == prediction]
         good, scores = [], {}
-        for model, src in ROWS:
+        for model, src in rows_of(result):
             rs = [r for r in rows if r["model"] == model and r["source"] == src]
             if not rs:
                 continue
             within, scored, n = pair_score(rs)
-            scores[f"{MODEL_LABELS[model]} ({src})"] = (within, scored, n)
+            scores[f"{model_label(model)} ({src})"] = (within, scored, n)
             if scored and within == scored:
-                good.append(f"{MODEL_LABELS[model]} ({src})")
+                good.append(f"{model_label(model)} ({src})")
         out[scene] = dict(within=good, scores=scores)
     return out
 
@@ -118,7 +143,7 @@ def _not_scored(result):
     """The observables that are not measurements and the cells that did not converge."""
     out = [f"{name} ({st['measured_note']})" for name, st in result["dem"].items()
            if st.get("measured") is False]
-    steady = sorted({f"{MODEL_LABELS[r['model']]} ({r['source']}) on the {r['scene']}"
+    steady = sorted({f"{model_label(r['model'])} ({r['source']}) on the {r['scene']}"
                      for r in result["matrix"] if r["status"] == "not steady"})
     if steady:
         out.append("not steady: " + ", ".join(steady))
@@ -133,12 +158,12 @@ def _apart(a, b):
     return abs(a["value"] - b["value"]) / u if u > 0 else None
 
 
-def _dem_and_saint_venant(result, name):
-    """(the DEM's statistics, Saint-Venant's value with the drum's calibration) of
+def _dem_and_reference(result, name):
+    """(the DEM's statistics, the reference model's value with the drum's calibration) of
     observable ``name``, or (None, None) when either is missing."""
     dem = result["dem"].get(name)
     sv = [r["value"] for r in result["matrix"] if r["observable"] == name
-          and r["model"] == "saint_venant" and r["source"] == "drum"]
+          and r["model"] == reference_model() and r["source"] == "drum"]
     if not dem or not dem.get("mean") or not sv or not sv[0]:
         return None, None
     return dem, sv[0]
@@ -168,36 +193,36 @@ def findings(result, by_kind):
             f"**BCRE's exchange E = γ·R·(θ − θ_n) on the avalanche**: γ·√(d/g) = {_pm(ga, sq)} "
             f"(θ_n of the drum; per seed {per}), residual {_f(np.mean(res) / d if res else None)} d "
             "in R; BCRE cannot start a flow from the pile at rest (R = 0) at all.")
-    bend, sv = _dem_and_saint_venant(result, "drum.bend")
+    ref = model_label(reference_model())
+    bend, sv = _dem_and_reference(result, "drum.bend")
     if bend is not None:
         lines.append(
             f"**The drum's interface bends {bend['mean'] / sv:.1f}× more than "
             f"θ_n + ω·X/v_up**: the DEM's dθ/dX = {_f(bend['mean'])} ± {_f(bend.get('sd'), '.2g')} "
-            f"rad/m, Saint-Venant with the drum's calibration {_f(sv)} rad/m "
+            f"rad/m, {ref} with the drum's calibration {_f(sv)} rad/m "
             "(v_up = g/(Γ0 cos²θ_dyn) is large because Γ0 is small).")
-    asym, sv = _dem_and_saint_venant(result, "drum.asymmetry")
+    asym, sv = _dem_and_reference(result, "drum.asymmetry")
     if asym is not None:
         lines.append(
             f"**The drum's layer is not symmetric along the chord**: the mean 𝓡 of its uphill "
             f"part over that of its downhill part is {_f(asym['mean'])} ± "
-            f"{_f(asym.get('sd'), '.2g')} in the DEM, {_f(sv)} for Saint-Venant "
+            f"{_f(asym.get('sd'), '.2g')} in the DEM, {_f(sv)} for {ref} "
             "(every model's steady layer is even in X).")
-    same = [r for r in result["matrix"] if r["model"] == "bcre_modified"]
-    twins = [r for r in result["matrix"] if r["model"] == "saint_venant"]
-    if same and all(a["value"] == b["value"] for a, b in zip(same, twins)):
-        lines.append("**Modified BCRE gives Saint-Venant's numbers** everywhere: calibrated with "
-                     "v_up = g/Γ and θ_n = θ_dyn (the review's section 4.1), it is the same "
-                     "model; only a separate fit of v_up and θ_n would tell them apart.")
+    for model, twin in twins(result).items():
+        lines.append(f"**{model_label(model)} gives {model_label(twin)}'s numbers** everywhere: "
+                     "with their parameters from the same calibration the two are one model "
+                     "(the review's section 4.1 relations make v_up = g/Γ and θ_n = θ_dyn); "
+                     "only a separate fit of their parameters would tell them apart.")
     lines += _law_at_the_scenes(result, d, g)
-    lines += _mu_i_against_saint_venant(result)
-    lines += _mu_i_thresholds(result)
+    lines += _own_sources_against_reference(result)
+    lines += _source_choices(result)
     lines += _fronts_finding(result, d, g)
     seen = set()
     for key, c in sorted(result["cells"].items()):
         scene, model, _ = key.split("/")
         if c["status"] != "ok" and (scene, model) not in seen:
             seen.add((scene, model))
-            lines.append(f"{MODEL_LABELS[model]} on the {scene}: {c['status']} "
+            lines.append(f"{model_label(model)} on the {scene}: {c['status']} "
                          f"({c['message']}).")
     return lines
 
@@ -278,9 +303,30 @@ def _law_at_the_scenes(result, d, g):
             "gives a scene's angle holds only under the readings named."]
 
 
-def _mu_i_against_saint_venant(result):
-    """Per scene, the μ(I) model (no parameter fitted on the scenes) against Saint-Venant
-    with each source: observables within the scatter, and the median distance."""
+def twins(result):
+    """{model: an earlier model} for each model whose every cell has the earlier one's value
+    (the same source, scene and observable): one model under two names here."""
+    by = {}
+    for r in result["matrix"]:
+        by.setdefault(r["model"], {})[(r["source"], r["scene"], r["observable"])] = r["value"]
+    out, models = {}, _models(result)
+    for k, model in enumerate(models):
+        if not any(v is not None for v in (by.get(model) or {}).values()):
+            continue
+        for other in models[:k]:
+            if other not in out and by.get(model) == by.get(other):
+                out[model] = other
+                break
+    return out
+
+
+def _own_sources_against_reference(result):
+    """Per scene, each model with sources of its own (its parameters from no scene it
+    predicts: the μ(I) model's law from the incline) with its first source, against the
+    reference model with each of its sources: observables within the scatter, and the
+    median distance."""
+    from continuum.models import MODELS
+
     def score(model, src, scene):
         rows = [r for r in result["matrix"] if r["scene"] == scene and r["model"] == model
                 and r["source"] == src]
@@ -292,44 +338,59 @@ def _mu_i_against_saint_venant(result):
         return (sum(bool(r["within"]) for r in scored), len(scored),
                 float(np.median(dist)) if dist else None)
 
-    parts = []
-    for scene in ("drum", "heap", "avalanche"):
-        mu = score("mu_i", "incline", scene)
-        if mu is None:
+    ref = reference_model()
+    out = []
+    for model in _models(result):
+        if model not in MODELS or not MODELS[model].SOURCES or model == ref:
             continue
-        sv = {src: score("saint_venant", src, scene) for src in ("drum", "heap", "joint")}
-        text = ", ".join(f"Saint-Venant ({s}) {v[0]}/{v[1]}, {_f(v[2], '.2f')}"
-                         for s, v in sv.items() if v is not None)
-        parts.append(f"{scene}: μ(I) {mu[0]}/{mu[1]} within, median distance "
-                     f"{_f(mu[2], '.2f')}; {text}")
-    if not parts:
-        return []
-    return ["**The μ(I) model (its law from the incline only) against Saint-Venant** "
-            "(scored observables within the scatter; the median of |z|/2 and r, 1 = the edge of the "
-            "scatter): " + "; ".join(parts) + "."]
-
-
-def _mu_i_thresholds(result):
-    """How the μ(I) model's verdicts move with its exchange threshold (its three sources)."""
-    from runs.validate.common import MU_I_THRESHOLDS
-
-    parts = []
-    for src, thr in MU_I_THRESHOLDS.items():
-        per = []
+        own = _sources(result, model)[0]
+        parts = []
         for scene in ("drum", "heap", "avalanche"):
-            rows = [r for r in result["matrix"] if r["scene"] == scene and r["model"] == "mu_i"
-                    and r["source"] == src]
-            if not rows:
+            mu = score(model, own, scene)
+            if mu is None:
                 continue
-            w, n, _ = pair_score(rows)
-            per.append(f"{scene} {w}/{n}" + (" (not steady)" if any(
-                r["status"] == "not steady" for r in rows) else ""))
-        if per:
-            parts.append(f"{thr} ({src}): " + ", ".join(per))
-    if not parts:
-        return []
-    return ["**The μ(I) model's exchange threshold moves its verdicts** (scored observables "
-            "within the scatter per scene): " + "; ".join(parts) + "."]
+            sv = {src: score(ref, src, scene) for src in _sources(result, ref)}
+            text = ", ".join(f"{model_label(ref)} ({s}) {v[0]}/{v[1]}, {_f(v[2], '.2f')}"
+                             for s, v in sv.items() if v is not None)
+            parts.append(f"{scene}: {model_label(model)} {mu[0]}/{mu[1]} within, median "
+                         f"distance {_f(mu[2], '.2f')}; {text}")
+        if parts:
+            runs = ", ".join(MODELS[model].SOURCE_RUNS) or own
+            out.append(f"**The {model_label(model)} model (its parameters from the {runs} "
+                       f"only) against {model_label(ref)}** (scored observables within the "
+                       "scatter; the median of |z|/2 and r, 1 = the edge of the scatter): "
+                       + "; ".join(parts) + ".")
+    return out
+
+
+def _source_choices(result):
+    """How the verdicts of a model with several sources of its own move with the choice
+    (the μ(I) model's three exchange thresholds)."""
+    from continuum.models import MODELS
+
+    out = []
+    for model in _models(result):
+        if model not in MODELS or not MODELS[model].SOURCES or len(MODELS[model].SOURCES) < 2:
+            continue
+        parts = []
+        for src, opts in MODELS[model].SOURCES.items():
+            per = []
+            for scene in ("drum", "heap", "avalanche"):
+                rows = [r for r in result["matrix"] if r["scene"] == scene
+                        and r["model"] == model and r["source"] == src]
+                if not rows:
+                    continue
+                w, n, _ = pair_score(rows)
+                per.append(f"{scene} {w}/{n}" + (" (not steady)" if any(
+                    r["status"] == "not steady" for r in rows) else ""))
+            if per:
+                what = ", ".join(f"{k} {v}" for k, v in opts.items())
+                parts.append(f"{src} ({what}): " + ", ".join(per))
+        if parts:
+            out.append(f"**The {model_label(model)} model's choice of source moves its "
+                       "verdicts** (scored observables within the scatter per scene): "
+                       + "; ".join(parts) + ".")
+    return out
 
 
 def _fronts_finding(result, d, g):
@@ -403,11 +464,11 @@ def markdown(result, by_kind):
         for title, pred in (("Predictions", True), ("Fits of the scene to itself "
                                                     "(consistency checks)", False)):
             lines = []
-            for model, src in ROWS:
+            for model, src in rows_of(result):
                 rows = {r["observable"]: r for r in result["matrix"] if r["scene"] == scene
                         and r["model"] == model and r["source"] == src}
                 if rows and bool(next(iter(rows.values())).get("prediction", True)) == pred:
-                    lines.append(f"| {MODEL_LABELS[model]} ({src}) | " + " | ".join(
+                    lines.append(f"| {model_label(model)} ({src}) | " + " | ".join(
                         cell_text(rows[n]) if n in rows else "" for n in names) + " | "
                         + _convergence_text(result, scene, model, src) + " |")
             if lines:
@@ -442,7 +503,7 @@ def _fronts_lines(result):
            "| who | threshold (d) | onset slowness | stop slowness | stop time at mid-slope (τ) |",
            "|---|---|---|---|---|"]
     for who, by_thr in fr.items():
-        label = who if who == "DEM" else "{} ({})".format(MODEL_LABELS[who.split("/")[0]],
+        label = who if who == "DEM" else "{} ({})".format(model_label(who.split("/")[0]),
                                                           who.split("/")[1])
         for thr, e in by_thr.items():
             out.append(f"| {label} | {thr} | " + " | ".join(
@@ -460,7 +521,7 @@ def matrix_figure(result, path):
     import matplotlib.pyplot as plt
 
     names = [n for n in OBSERVABLES if n in result["dem"]]
-    rows = list(ROWS)
+    rows = rows_of(result)
     M = np.full((len(rows), len(names)), np.nan)
     text = [["" for _ in names] for _ in rows]
     for r in result["matrix"]:
@@ -482,7 +543,7 @@ def matrix_figure(result, path):
         for j in range(len(names)):
             ax.text(j, i, text[i][j], ha="center", va="center", fontsize=6)
     ax.set_xticks(range(len(names)), [n.replace(".", "\n") for n in names], fontsize=7)
-    ax.set_yticks(range(len(rows)), [f"{MODEL_LABELS[m]} ({s})" for m, s in rows], fontsize=7)
+    ax.set_yticks(range(len(rows)), [f"{model_label(m)} ({s})" for m, s in rows], fontsize=7)
     fig.colorbar(im, ax=ax, label="distance to the grains: |z|/2 or r (1 = edge of the seed "
                  "scatter)")
     ax.set_title("Models against the grains (numbers: z or r; 'fit': the scene's own runs)")
@@ -491,7 +552,15 @@ def matrix_figure(result, path):
     plt.close(fig)
 
 
-def drum_figure(by_kind, cells, path):
+def model_color(model, i=0):
+    """A model's colour in figures (its module's COLOR; a colour of the cycle for a model no
+    longer registered)."""
+    from continuum.models import MODELS
+
+    return MODELS[model].color if model in MODELS else f"C{i}"
+
+
+def drum_figure(result, by_kind, cells, path):
     from runs.figures import save_figure_atomic
 
     import matplotlib
@@ -504,13 +573,15 @@ def drum_figure(by_kind, cells, path):
         ax.plot(np.asarray(m["X"]) / m["d"], np.asarray(m["R_perp"]) / m["d"], color="0.5",
                 lw=1, label="DEM, each seed" if k == 0 else None)
     d = by_kind["drum"][0]["d"]
-    for i, (model, src) in enumerate((m, sources_of(m)[0]) for m in MODELS):
+    same = twins(result)
+    for i, (model, src) in enumerate((m, _sources(result, m)[0]) for m in _models(result)):
         c = cells.get(("drum", model, src))
         if c and c["status"] == "ok":
             prof = c["per_seed"][0]["profile"]
-            ax.plot(np.asarray(prof["x"]) / d, np.asarray(prof["R_perp"]) / d, f"C{i}--",
-                    label=MODEL_LABELS[model] + (" (= Saint-Venant here)"
-                                                 if model == "bcre_modified" else "")
+            ax.plot(np.asarray(prof["x"]) / d, np.asarray(prof["R_perp"]) / d, "--",
+                    color=model_color(model, i),
+                    label=model_label(model) + (f" (= {model_label(same[model])} here)"
+                                                if model in same else "")
                     + ("" if src == "drum" else f" ({src})"))
     ax.set_xlabel("X / d (along the chord, uphill)")
     ax.set_ylabel(r"$\mathcal{R}$ / d")
@@ -540,17 +611,19 @@ def observables_figure(result, path):
             ax.axhspan(st["mean"] - Z_WITHIN * sd, st["mean"] + Z_WITHIN * sd, color="0.85",
                        label=f"DEM ± {Z_WITHIN:g} s.d.")
             ax.axhline(st["mean"], color="k", lw=1)
-        for j, src in enumerate(SOURCES):
+        models = _models(result)
+        sources = list(dict.fromkeys(s for m in models for s in _sources(result, m)))
+        for j, src in enumerate(sources):
             xs, ys = [], []
-            for i, model in enumerate(MODELS):
+            for i, model in enumerate(models):
                 r = [r for r in result["matrix"] if r["observable"] == name
                      and r["model"] == model and r["source"] == src]
                 if r and r[0]["value"] is not None:
-                    xs.append(i + 0.12 * (j - (len(SOURCES) - 1) / 2))
+                    xs.append(i + 0.12 * (j - (len(sources) - 1) / 2))
                     ys.append(r[0]["value"])
             if xs:
                 ax.plot(xs, ys, "os^Dv<>"[j % 7], color=f"C{j}", label=src, ms=4)
-        ax.set_xticks(range(len(MODELS)), [MODEL_LABELS[m].replace(" ", "\n") for m in MODELS],
+        ax.set_xticks(range(len(models)), [model_label(m).replace(" ", "\n") for m in models],
                       fontsize=6)
         ax.set_title(f"{name} ({st['unit']})", fontsize=8)
     for ax in list(axes.flat)[len(names):]:
@@ -569,7 +642,7 @@ def write_all(out, result, by_kind, cells):
     text = markdown(result, by_kind)
     write_atomic(out / "validation.md", lambda fh: fh.write(text))
     matrix_figure(result, out / "matrix.png")
-    drum_figure(by_kind, cells, out / "drum.png")
+    drum_figure(result, by_kind, cells, out / "drum.png")
     observables_figure(result, out / "observables.png")
 
 
@@ -651,7 +724,7 @@ def changes_markdown(old, new, changes):
     out += ["| reason | cells |", "|---|---|"] + [f"| {k} | {v} |" for k, v in why.most_common()]
 
     def label(c):
-        return f"{MODEL_LABELS.get(c['model'], c['model'])} ({c['source']})"
+        return f"{model_label(c['model'])} ({c['source']})"
 
     fits, rest = {}, []
     for c in counted:

@@ -39,9 +39,8 @@ from pathlib import Path
 
 import numpy as np
 
-from runs.validate.common import MODELS, ValidationError, seed_agreement, sources_of
-from runs.validate.models import NEEDS
-from runs.validate.report import MODEL_LABELS
+from runs.validate.common import ValidationError, model_names, seed_agreement, sources_of
+from runs.validate.report import model_color, model_label
 
 #: the calibration sources drawn (the joint one lies between them)
 SIG_SOURCES = ("drum", "heap")
@@ -163,7 +162,9 @@ def _scene_of(sweep_name, x, xv):
 
 
 def _calibrated(model, params):
-    missing = [n for n in NEEDS.get(model, ()) if n in params.invented]
+    import continuum
+
+    missing = [n for n in continuum.get_model(model).NEEDS if n in params.invented]
     return (f"{', '.join(missing)} not fitted from the grains" if missing else None)
 
 
@@ -171,8 +172,9 @@ def _avalanche_info(model, params, ctx):
     """The straight-slope avalanche's ``info`` at the DEM's θ0 and L_eff (front speed, R_max)."""
     import continuum
 
-    if model == "bcre":
-        raise _NoCurve("BCRE cannot start from a layer at rest")
+    m = continuum.get_model(model)
+    if not m.STARTS_FROM_REST:
+        raise _NoCurve(f"{m.label} cannot start from a layer at rest")
     dth = ctx["theta0_deg"] - math.degrees(params.theta_n)
     if dth <= 0:
         raise _NoCurve("θ0 below θ_n: nothing flows")
@@ -196,11 +198,19 @@ def heap_layer(model, params, ctx):
     return R * math.cos(params.theta_n) / params.d
 
 
-def _drum_steady(model, params, ctx):
+def _drum_steady(model, params, ctx, exact=False):
+    """The model's steady drum (x, h, R); with ``exact``, _NoCurve unless its h is the exact
+    steady state (not the start on the neutral slope of a model without one)."""
     import continuum
 
-    case = continuum.build_case("drum", params, model=model, n_cells=200, L=ctx["L"],
-                                omega=ctx["omega"], start="steady")
+    try:
+        case = continuum.build_case("drum", params, model=model, n_cells=200, L=ctx["L"],
+                                    omega=ctx["omega"], start="steady")
+    except continuum.ContinuumError as exc:
+        raise _NoCurve(str(exc).splitlines()[0]) from None
+    if exact and case.exact is None:
+        raise _NoCurve(f"{continuum.get_model(model).label}'s steady drum has no closed form "
+                       "for h (cases.drum starts it on the neutral slope)")
     return case.grid.x, case.initial.h, case.initial.R
 
 
@@ -213,10 +223,7 @@ def drum_rmax(model, params, ctx):
 def drum_bend(model, params, ctx):
     from runs.compare.drum import linear_slope
 
-    if model == "bcre":   # its steady R is the flux's, but its h has no closed form
-        raise _NoCurve("BCRE's steady drum has no closed form for h (cases.drum starts it on "
-                       "the neutral slope)")
-    x, h, _ = _drum_steady(model, params, ctx)
+    x, h, _ = _drum_steady(model, params, ctx, exact=True)
     inside = np.abs(x) <= 0.8 * ctx["L"]
     theta = np.arctan(np.gradient(h, x))
     return linear_slope(x[inside], theta[inside])
@@ -276,9 +283,9 @@ def signature(sig, rows, sources):
     fn = PREDICT[sig.predict]
     xs = [p["x"] for p in pts]
     ctxs = {xv: _context(sig, xv, rows) for xv in xs}
-    for model in MODELS:
+    for model in model_names():
         for src, (params, _) in sources.items():
-            if src not in sources_of(model):   # the μ(I) model: its law is the incline's
+            if src not in sources_of(model):   # a model of its own sources (μ(I): the incline)
                 continue
             label = f"{model}/{src}"
             why = _calibrated(model, params)
@@ -447,8 +454,6 @@ def curve_groups(models):
 
 
 # ----------------------------------------------------------------------------- figures
-_COLORS = {"bcre": "tab:purple", "bcre_saturated": "tab:orange", "saint_venant": "tab:blue",
-           "bcre_modified": "tab:cyan"}
 _STYLES = {"drum": "-", "heap": "--"}
 XLABELS = {"avalanche.length_d": "L / d (avalanche.length_d)",
            "heap.flux": "Q / (d √(g d)) (heap.flux)",
@@ -484,8 +489,8 @@ def figure(res, path):
                    label=f"validation's {'40 d drum' if src == 'drum' else 'full heap'}: "
                          f"{band['value']:.3g} ± {band['uncertainty']:.2g}")
     for src, members, m in curve_groups(res["models"]):
-        name = " ≡ ".join(MODEL_LABELS[k] for k in members)
-        ax.plot(m["x"], m["y"], _STYLES[src], color=_COLORS[members[0]],
+        name = " ≡ ".join(model_label(k) for k in members)
+        ax.plot(m["x"], m["y"], _STYLES[src], color=model_color(members[0]),
                 label=f"{name} ({src}): b = {_fmt_b(m['exponent'])}")
     ax.set_xscale("log")        # every grid is geometric
     if res["models"]:            # power laws: straight lines

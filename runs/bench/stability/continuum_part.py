@@ -16,8 +16,9 @@ import numpy as np
 from runs.bench.stability.report import TOL
 
 CFLS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 2 / 3, 0.8, 0.9, 1.0, 1.2, 1.5, 2.0)
-#: (case, model) of the CFL maps: the avalanche, and smooth waves in both directions
-CFL_CASES = (("avalanche", "saint_venant"), ("waves", "bcre_saturated"))
+#: the cases of the CFL maps, each with its default model: the avalanche, and smooth waves
+#: in both directions
+CFL_CASES = ("avalanche", "waves")
 GRIDS = (25, 50, 100, 200, 400, 800, 1600, 3200, 6400)
 QUICK_CFLS = (0.1, 0.3, 0.5, 2 / 3, 0.9, 1.0, 1.5)
 QUICK_GRIDS = (25, 100, 400, 1600)
@@ -32,26 +33,31 @@ def extremes():
     p = Parameters()
     d = p.d
     q0 = 0.5 * p.Gamma * (5 * d) ** 2
+    sv = continuum.models.DEFAULT
+    # the layer-thickness extremes need an exchange ∝ R (the paper's BCRE law), whose
+    # homogeneous growth is exponential in R
+    linear = [k for k, m in continuum.MODELS.items() if m.EXCHANGE == "bcre"][0]
+    lin = continuum.get_model(linear).label
 
     def heap(Q):  # the front half-way down (a shock): its end state is held to round-off
-        c = continuum.build_case("heap", model="saint_venant", n_cells=8, small_slope=True, Q=Q)
+        c = continuum.build_case("heap", model=sv, n_cells=8, small_slope=True, Q=Q)
         return dict(Q=Q, t_end=0.5 * c.info["L"] / c.info["front_speed"])
 
     return [
-        ("defaults (avalanche)", "avalanche", "saint_venant", {}, {}),
-        ("Γ0 ×0.1", "avalanche", "saint_venant", dict(gamma0=0.1 * p.gamma0), {}),
-        ("Γ0 ×10", "avalanche", "saint_venant", dict(gamma0=10 * p.gamma0), {}),
-        ("θ_dyn 5°", "avalanche", "saint_venant", dict(theta_dyn=math.radians(5.0)), {}),
-        ("θ_dyn 60°", "avalanche", "saint_venant", dict(theta_dyn=math.radians(60.0)), {}),
-        ("thin R: R0 = 0.01 d (BCRE)", "homogeneous", "bcre", {}, dict(R0=0.01 * d)),
-        ("thick R: R0 = 100 d (BCRE)", "homogeneous", "bcre", {}, dict(R0=100 * d)),
-        ("heap fed ×1 (R 5 d)", "heap", "saint_venant", {}, heap(q0)),
-        ("heap fed ×0.01 (R 0.5 d)", "heap", "saint_venant", {}, heap(0.01 * q0)),
-        ("heap fed ×100 (R 50 d)", "heap", "saint_venant", {}, heap(100 * q0)),
+        ("defaults (avalanche)", "avalanche", sv, {}, {}),
+        ("Γ0 ×0.1", "avalanche", sv, dict(gamma0=0.1 * p.gamma0), {}),
+        ("Γ0 ×10", "avalanche", sv, dict(gamma0=10 * p.gamma0), {}),
+        ("θ_dyn 5°", "avalanche", sv, dict(theta_dyn=math.radians(5.0)), {}),
+        ("θ_dyn 60°", "avalanche", sv, dict(theta_dyn=math.radians(60.0)), {}),
+        (f"thin R: R0 = 0.01 d ({lin})", "homogeneous", linear, {}, dict(R0=0.01 * d)),
+        (f"thick R: R0 = 100 d ({lin})", "homogeneous", linear, {}, dict(R0=100 * d)),
+        ("heap fed ×1 (R 5 d)", "heap", sv, {}, heap(q0)),
+        ("heap fed ×0.01 (R 0.5 d)", "heap", sv, {}, heap(0.01 * q0)),
+        ("heap fed ×100 (R 50 d)", "heap", sv, {}, heap(100 * q0)),
     ]
 
 
-def continuum_point(case, scheme, *, cfl=None, n_cells=200, model="saint_venant",
+def continuum_point(case, scheme, *, cfl=None, n_cells=200, model=None,
                     params=None, bypass=False, **geometry):
     """One continuum run classified: status ("stable", "unstable", "refused"), the
     relative L1 error of R at the end against the exact solution, R_min, mass error.
@@ -64,7 +70,7 @@ def continuum_point(case, scheme, *, cfl=None, n_cells=200, model="saint_venant"
     pars = Parameters(**params) if params else None
     built = continuum.build_case(case, pars, model=model, n_cells=n_cells, small_slope=True,
                                  n_out=2, **geometry)
-    row = dict(case=case, scheme=scheme, cfl=cfl, n_cells=n_cells, model=model)
+    row = dict(case=case, scheme=scheme, cfl=cfl, n_cells=n_cells, model=built.model)
     t0 = time.perf_counter()
     try:
         if bypass:
@@ -116,10 +122,12 @@ def continuum_map(quick=False, log=print):
     continuum.solve("avalanche", n_cells=8, n_out=2)     # compile / load the numba cache
     cfls = QUICK_CFLS if quick else CFLS
     grids = QUICK_GRIDS if quick else GRIDS
-    out = dict(case="avalanche", model="saint_venant", small_slope=True, cfl=[], grids=[],
+    out = dict(case="avalanche", model=continuum.models.DEFAULT, small_slope=True, cfl=[],
+               grids=[],
                extremes=[], tolerance=TOL)
     for scheme, sch in continuum.SCHEMES.items():
-        for case, model in CFL_CASES:
+        for case in CFL_CASES:
+            model = continuum.CASES[case][1]
             rows = []
             for nu in cfls:
                 r = continuum_point(case, scheme, cfl=nu, model=model)

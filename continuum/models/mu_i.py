@@ -108,23 +108,23 @@ surface's, the grains reaching a bed gentler than μ_s stop and pile up in one c
 cos θ too, a steep step of the free surface carries nothing (tried: the fed top cell
 of a heap fills without end).
 
-Numerics (a separate kernel path, so that the four models of :mod:`continuum.models`
-stay bit-identical): the finite volumes, schemes and deposition limit of
-:mod:`continuum.kernels`; the flux at face i−½ is q of the uphill reconstructed R
-(upwind: q decreases with R ≥ 0, its waves run downhill) at the centred face slope
-((h + R)_i − (h + R)_{i−1})/dx and bed slope (h_i − h_{i−1})/dx; E takes the
-downhill-upwinded bed slope. At an open foot the face takes the slopes of the first
-interior face: the flux out is what arrives (as the other models' foot, whose flux
-depends on R only); the foot's ghost bed, reflected about h = 0, would otherwise set
-its free-surface slope to the bed's, at the threshold, where nothing leaves. The time step
-dt = ν/max(c_R/dx + 2·D/dx², c_h/dx, |∂E/∂R|) bounds the rolling waves c_R = |∂q/∂R|,
-the diffusion D = |∂q/∂s_f| + |∂q/∂s|, the static waves c_h = |∂E/∂s| and the exchange
-rate (the deposition below λ and the threshold's dependence on R); the
-diffusion makes it ∝ dx² on fine grids. ``small_slope`` sets cos θ = 1 (the slopes are
-tangents in both forms). I is capped at :data:`I_MAX` (the law has no steady flow for
-s ≥ μ_2; the cap keeps q finite, it is no measurement).
+Numerics: the shared stepper of :mod:`continuum.kernels` (its finite volumes, schemes,
+deposition limit and time step); this module's kernels. The flux at face i−½ is q of
+the uphill reconstructed R (upwind: q decreases with R ≥ 0, its waves run downhill) at
+the centred face slope ((h + R)_i − (h + R)_{i−1})/dx and bed slope (h_i − h_{i−1})/dx;
+E takes the downhill-upwinded bed slope. At an open foot the face takes the slopes of
+the first interior face (the stepper's rule): the flux out is what arrives (as the other
+models' foot, whose flux depends on R only); the foot's ghost bed, reflected about
+h = 0, would otherwise set its free-surface slope to the bed's, at the threshold, where
+nothing leaves. The time step dt = ν·min(dx/c, 1/r) bounds, at each face, the rolling
+waves and the diffusion, c_R + 2·D/dx with c_R = |∂q/∂R| and D = |∂q/∂s_f| + |∂q/∂s|
+(:func:`face_speed`); in each cell the static waves c_h = |∂E/∂s|; and the exchange rate
+r (the deposition below λ and the threshold's dependence on R); the diffusion makes dt
+∝ dx² on fine grids. ``small_slope`` sets cos θ = 1 (the slopes are tangents in both
+forms). I is capped at :data:`I_MAX` (the law has no steady flow for s ≥ μ_2; the cap
+keeps q finite, it is no measurement).
 
-Parameter vector ``p`` (:func:`continuum.models.mu_i_vector`): ``[mu_s, mu_2, I_0,
+Parameter vector ``p`` (:func:`vector`): ``[mu_s, mu_2, I_0,
 phi_max, a, d, g, lambda, I_max, mu_stop, A, ell]``, tan θ_stop(R) = mu_stop + A/(R + ell)
 (A, ell in m; A = 0 but for ``h_stop``).
 """
@@ -135,14 +135,73 @@ import math
 import numpy as np
 from numba import njit
 
-from continuum.kernels import (INFLOW, MAX_STEPS, NG, NOT_FINITE, OK, OPEN, WALL, fill_ghosts,
-                               limited_slope, slope_angles)
-from continuum.models import MU_I_MAX as I_MAX
-from continuum.models import mu_i_vector as vector
+from continuum.errors import ContinuumError
+
+NAME = "mu_i"
+LABEL = "μ(I)"
+DESCRIPTION = ("depth-averaged mu(I), q = -(2/5) I(theta) sqrt(phi g cos theta) "
+               "(R cos theta)^(5/2)/d, E = (g/Gamma_mu)(tan theta - tan theta_stop)")
+COLOR = "tab:red"
+#: its parameters are the grains' measured law (``rheology.json``), not the calibration
+RHEOLOGY = True
+#: where its parameters come from in the validation: the rough incline, with each of the
+#: exchange thresholds the docstring weighs (the first is the default), and the fit of
+#: ``rheology.json`` it reads
+SOURCES = {"incline": dict(threshold="theta_1", fit="mu_I_thick"),
+           "incline-h_stop": dict(threshold="h_stop", fit="mu_I_thick"),
+           "incline-mu_s": dict(threshold="mu_s", fit="mu_I_thick")}
+#: the scene kinds its sources are fitted on
+SOURCE_RUNS = ("incline",)
+
+#: the largest inertial number of the flux (a numerical cap, not a measurement)
+I_MAX = 1.0
 
 P_MU_S, P_MU_2, P_I0, P_PHI, P_APHI, P_D, P_G, P_LAM, P_IMAX, P_MU_STOP, P_ASTOP, P_ELL = \
     range(12)
 N_PARAMS = 12
+
+
+def vector(params_or_rheology, d=None, g=None, lam=0.0) -> np.ndarray:
+    """The kernels' vector ``[mu_s, mu_2, I_0, phi_max, a, d, g, lambda, I_max, mu_stop, A,
+    ell]`` from a :class:`continuum.params.Parameters` carrying the law, or from a
+    :class:`continuum.params.Rheology`, d (m), g (m/s²) and λ (m): the exchange's threshold
+    tan θ_stop(R) = mu_stop + A/(R + ell) (A, ell in m; A = 0 but for ``h_stop``)."""
+    if d is None:
+        params = params_or_rheology
+        if params.rheology is None:
+            raise ContinuumError("model 'mu_i' needs the grains' law: build the case with "
+                                 "rheology=... (rheology.json or a dict)")
+        r, d, g, lam = params.rheology, params.d, params.g, params.lam
+    else:
+        r = params_or_rheology
+    A = ell = 0.0
+    if r.threshold == "h_stop" and r.A_stop > 0.0:
+        A = r.A_stop * d
+        ell = A / (r.mu_2 - r.mu_stop)  # tan θ_stop(0) = μ_2
+    return np.array([r.mu_s, r.mu_2, r.I_0, r.phi_max, r.a, d, g, lam, I_MAX, r.mu_stop, A,
+                     ell], dtype=float)
+
+
+def theta_n(params) -> float:
+    """The static threshold of a thick layer (rad): atan of tan θ_1 or μ_s."""
+    return math.atan(params.rheology.mu_stop)
+
+
+def rate(params) -> float:
+    """g/Γ_μ = √(g d/(φ_max cos θ))/I_0 at the threshold (m/s)."""
+    r = params.rheology
+    return math.sqrt(params.g * params.d * math.sqrt(1.0 + r.mu_stop ** 2) / r.phi_max) / r.I_0
+
+
+def prepare(params, rheology=None, fit="mu_I", threshold=None):
+    """``params`` with the grains' law: ``rheology`` (a path to rheology.json, a dict, a
+    :class:`continuum.params.Rheology`; None: the parameters' own, else the suite's
+    docs/rheology/rheology.json), its ``fit`` and exchange ``threshold``."""
+    from continuum.params import get_rheology
+
+    if rheology is None and params.rheology is not None and threshold is None:
+        return params
+    return params.with_(rheology=get_rheology(rheology, fit, threshold))
 
 
 @njit(cache=True, inline="always")
@@ -245,8 +304,30 @@ def static_speed(s, R, small_slope, p):
     return v * abs(1.0 + (s - threshold(R, p)) * s / (2.0 * (1.0 + s * s)))
 
 
+# --------------------------------------------------------------------------- the five kernels
 @njit(cache=True, inline="always")
-def exchange_rate(s, R, small_slope, p):
+def face_flux(RL, RR, sf, sb, small_slope, p):
+    """q of the uphill reconstructed R at the face's free-surface and bed slopes (upwind)."""
+    return flux(RR, sf, sb, small_slope, p)
+
+
+@njit(cache=True, inline="always")
+def face_speed(RL, R0, RR, sf, sb, small_slope, p, dx):
+    """c_R + 2·D/dx (m/s) at a face, with R the largest of the three cells around it and
+    D = |dk/ds|·R^(5/2) the diffusivity of the free-surface slope."""
+    rr = max(RL, R0, RR)
+    diff = bagnold_dk(sf, sb, small_slope, p) * rr * rr * math.sqrt(rr)
+    return wave_speed(rr, sf, sb, small_slope, p) + 2.0 * diff / dx
+
+
+@njit(cache=True, inline="always")
+def cell_speed(R, s, small_slope, p):
+    """|∂E/∂s| (m/s), the static-phase waves."""
+    return static_speed(s, R, small_slope, p)
+
+
+@njit(cache=True, inline="always")
+def exchange_rate(R, s, small_slope, p):
     """|∂E/∂R| (1/s): the deposition below λ, and the threshold's own dependence on R."""
     lam = p[P_LAM]
     v = exchange_speed(s, small_slope, p)
@@ -259,146 +340,6 @@ def exchange_rate(s, R, small_slope, p):
         r = max(R, 0.0) + p[P_ELL]
         rate += v * A / (r * r)
     return rate
-
-
-@njit(cache=True, inline="always")
-def face_slopes(hg, Rg, j, dx, bcl):
-    """The free-surface and bed slopes (s_f, s_b) at face j; at an open foot (face 0)
-    those of face 1: the layer leaves as it arrives (no condition on it at the foot)."""
-    if j == 0 and bcl == OPEN:
-        j = 1
-    k = j + NG
-    sb = (hg[k] - hg[k - 1]) / dx
-    return sb + (Rg[k] - Rg[k - 1]) / dx, sb
-
-
-@njit(cache=True)
-def face_fluxes(hg, Rg, dx, p, limiter, small_slope, bcl, bcr, bcr_val, F):
-    """Fluxes at the N+1 faces: q of the uphill reconstructed R at the face's
-    free-surface slope ((h + R)_i − (h + R)_{i−1})/dx and bed slope (h_i − h_{i−1})/dx
-    (:func:`face_slopes`)."""
-    nf = F.size
-    for j in range(nf):
-        kr = j + NG
-        RR = Rg[kr]
-        if limiter != 0:
-            RR -= 0.5 * limited_slope(Rg[kr] - Rg[kr - 1], Rg[kr + 1] - Rg[kr], limiter)
-        sf, sb = face_slopes(hg, Rg, j, dx, bcl)
-        F[j] = flux(RR, sf, sb, small_slope, p)
-    if bcl == WALL:
-        F[0] = 0.0
-    if bcr == WALL:
-        F[nf - 1] = 0.0
-    elif bcr == INFLOW:
-        F[nf - 1] = -bcr_val
-
-
-@njit(cache=True)
-def euler_stage(h, R, S, SR, dx, dt, p, limiter, small_slope, bcl, bcl_val, bcr, bcr_val,
-                h_period, hg, Rg, F, slope, h_out, R_out):
-    """One forward-Euler stage (the update of :func:`continuum.kernels.euler_stage`);
-    ``SR`` (m/s) is a source of rolling grains (zero but for manufactured solutions)."""
-    n = h.size
-    fill_ghosts(h, R, hg, Rg, bcl, bcl_val, bcr, bcr_val, h_period)
-    face_fluxes(hg, Rg, dx, p, limiter, small_slope, bcl, bcr, bcr_val, F)
-    slope_angles(hg, dx, limiter, True, slope)  # the downhill-upwinded slope ∂h/∂x
-    c = dt / dx
-    for i in range(n):
-        r_star = R[i] - c * (F[i + 1] - F[i]) + dt * SR[i]
-        e = exchange(R[i], slope[i], small_slope, p)
-        if (bcl == WALL and i == 0) or r_star + dt * e <= 0.0:
-            R_out[i] = 0.0
-            h_out[i] = h[i] + dt * S[i] + r_star
-        else:
-            R_out[i] = r_star + dt * e
-            h_out[i] = h[i] + dt * (S[i] - e)
-    return F[0], F[n]
-
-
-@njit(cache=True)
-def stable_dt(h, R, dx, cfl, p, small_slope, bcl, bcl_val, bcr, bcr_val, h_period,
-              hg, Rg, slope):
-    """dt = ν/max(c_R/dx + 2·D/dx², c_h/dx, |∂E/∂R|) over the faces and cells, with
-    D = |∂q/∂s|·… = |dk/ds|·R^(5/2) the diffusivity of the free-surface slope; inf if
-    nothing moves."""
-    n = h.size
-    fill_ghosts(h, R, hg, Rg, bcl, bcl_val, bcr, bcr_val, h_period)
-    slope_angles(hg, dx, 0, True, slope)
-    rate = 0.0
-    for j in range(n + 1):
-        k = j + NG
-        sf, sb = face_slopes(hg, Rg, j, dx, bcl)
-        rr = max(Rg[k], Rg[k - 1], Rg[k + 1])
-        diff = bagnold_dk(sf, sb, small_slope, p) * rr * rr * math.sqrt(rr)
-        rate = max(rate, wave_speed(rr, sf, sb, small_slope, p) / dx + 2.0 * diff / (dx * dx))
-    for i in range(n):
-        rate = max(rate, static_speed(slope[i], R[i], small_slope, p) / dx,
-                   exchange_rate(slope[i], R[i], small_slope, p))
-    if rate > 0.0:
-        return cfl / rate
-    return np.inf
-
-
-@njit(cache=True)
-def advance(h0, R0, S, SR, dx, t0, t_end, cfl, max_steps, p, order, limiter, small_slope,
-            bcl, bcl_val, bcr, bcr_val, h_period):
-    """As :func:`continuum.kernels.advance` for the μ(I) model (same returns); ``SR``
-    (m/s, (N,)) a source of rolling grains (zeros but for manufactured solutions)."""
-    n = h0.size
-    h = h0.copy()
-    R = R0.copy()
-    h1 = np.empty(n)
-    R1 = np.empty(n)
-    h2 = np.empty(n)
-    R2 = np.empty(n)
-    hg = np.empty(n + 2 * NG)
-    Rg = np.empty(n + 2 * NG)
-    F = np.empty(n + 1)
-    slope = np.empty(n)
-    t = t0
-    steps = 0
-    m_foot = 0.0
-    m_top = 0.0
-    status = OK
-    while t < t_end:
-        if steps >= max_steps:
-            status = MAX_STEPS
-            break
-        dt = stable_dt(h, R, dx, cfl, p, small_slope, bcl, bcl_val, bcr, bcr_val, h_period,
-                       hg, Rg, slope)
-        last = False
-        if t + dt >= t_end or t + 1.0000001 * dt >= t_end:
-            dt = t_end - t
-            last = True
-        if order == 1:
-            f0, fn = euler_stage(h, R, S, SR, dx, dt, p, limiter, small_slope, bcl, bcl_val, bcr,
-                                 bcr_val, h_period, hg, Rg, F, slope, h1, R1)
-            m_foot += dt * f0
-            m_top += dt * fn
-            for i in range(n):
-                h[i] = h1[i]
-                R[i] = R1[i]
-        else:
-            f0, fn = euler_stage(h, R, S, SR, dx, dt, p, limiter, small_slope, bcl, bcl_val, bcr,
-                                 bcr_val, h_period, hg, Rg, F, slope, h1, R1)
-            g0, gn = euler_stage(h1, R1, S, SR, dx, dt, p, limiter, small_slope, bcl, bcl_val, bcr,
-                                 bcr_val, h_period, hg, Rg, F, slope, h2, R2)
-            m_foot += 0.5 * dt * (f0 + g0)
-            m_top += 0.5 * dt * (fn + gn)
-            for i in range(n):
-                h[i] = 0.5 * (h[i] + h2[i])
-                R[i] = 0.5 * (R[i] + R2[i])
-        t = t_end if last else t + dt
-        steps += 1
-        bad = False
-        for i in range(n):
-            if not (np.isfinite(R[i]) and np.isfinite(h[i])):
-                bad = True
-                break
-        if bad:
-            status = NOT_FINITE
-            break
-    return h, R, t, steps, m_foot, m_top, status
 
 
 # --------------------------------------------------------------------------- exact solutions

@@ -1,0 +1,88 @@
+"""The published validation's model cells, recomputed from its own published inputs.
+
+``docs/validation`` publishes the calibrations of every source, the law of the μ(I)
+model and the scenes' geometry. The drum's and the heap's model observables depend on
+nothing else (the DEM enters them only through those files; its profiles only through
+the drum's 𝓡(X) distance, left out here), so every converged drum and heap cell of the
+published matrix is recomputed here through the validation's own code
+(:mod:`runs.validate.models`) and must come out as published: to 1e-12 relative for
+the paper's four models (their solutions are the same to the bit,
+tests/test_continuum_reference.py; the matrix's value is the mean of the seeds'
+identical values, hence not the bit), to 1e-9 for μ(I) (measured 9.5e-12), whose stepper's time step now
+rounds once differently (a run to a steady state of 1 % tolerance keeps that far below
+its own tolerance). A change that moves a published verdict fails here before it is
+republished.
+"""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import continuum
+from runs.validate.common import source_options
+from runs.validate.models import predict_drum, predict_heap
+
+STORED = Path(__file__).resolve().parents[1] / "docs" / "validation"
+PAPER = [k for k, m in continuum.MODELS.items() if m.FLUX]
+#: observables that need the DEM's own profiles, not only the published files
+NEEDS_DEM = {"drum.R_perp_l1"}
+
+
+def _stored():
+    return json.loads((STORED / "validation.json").read_text())
+
+
+def _cells():
+    v = _stored()
+    out = {}
+    for r in v["matrix"]:
+        if r["scene"] in ("drum", "heap") and r["status"] == "ok" and \
+                r["observable"] not in NEEDS_DEM and r["model"] in continuum.MODELS:
+            out.setdefault((r["scene"], r["model"], r["source"]), {})[r["observable"]] = r
+    return out
+
+
+CELLS = _cells()
+
+
+def _params(model, source):
+    m = continuum.get_model(model)
+    cal = STORED / "calibrations" / ("heap.json" if m.RHEOLOGY else f"{source}.json")
+    params = continuum.load_calibration(cal)
+    if m.RHEOLOGY:
+        params = m.prepare(params, STORED / "calibrations" / "rheology.json",
+                           **source_options(model, source))
+    return params
+
+
+@pytest.mark.parametrize("scene,model,source", sorted(CELLS), ids=["/".join(k) for k in
+                                                                    sorted(CELLS)])
+def test_published_cell_is_reproduced(scene, model, source):
+    geo = _stored()["scene_geometry"][scene]
+    params = _params(model, source)
+    if scene == "drum":
+        ms = [dict(L=geo["L"], omega=geo["omega"], d=params.d, X=[0.0], R_perp=[1.0])]
+        per_seed, conv = predict_drum(model, params, ms)
+    else:
+        ms = [dict(L=geo["L"], Q=geo["Q"], d=params.d)]
+        per_seed, conv = predict_heap(model, params, ms)
+    assert conv["reached"]
+    tol = 1e-12 if model in PAPER else 1e-9
+    for name, row in CELLS[(scene, model, source)].items():
+        got, want = per_seed[0][name.split(".", 1)[1]], row["value"]
+        assert math.isclose(got, want, rel_tol=tol, abs_tol=1e-14 * max(1.0, abs(want))), \
+            (name, got, want)
+
+
+def test_every_published_drum_and_heap_cell_is_covered():
+    """The cells above are every scored drum and heap model cell but the DEM's profile."""
+    v = _stored()
+    assert {r["model"] for r in v["matrix"]} <= set(continuum.MODELS)
+    want = {(r["scene"], r["model"], r["source"]) for r in v["matrix"]
+            if r["scene"] in ("drum", "heap") and r["status"] == "ok"}
+    assert want == set(CELLS) and len(CELLS) >= 20
+    assert np.all([len(c) >= 3 for c in CELLS.values()])
