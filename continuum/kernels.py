@@ -316,11 +316,12 @@ def _cell(value):
 
 def model_key(module) -> str:
     """The key of a model module's build: its name and a digest of its source (and of
-    this file, whose kernels the build inlines)."""
+    this file's templates, which the build compiles); None for a module without a source
+    file."""
     try:
         source = inspect.getsource(module)
-    except (OSError, TypeError):   # no source on disk: a build per process
-        source = repr(id(module))
+    except (OSError, TypeError):   # no source on disk: a build of this process only
+        return None
     mine = "".join(inspect.getsource(t) for t in _TEMPLATES)
     return f"{module.__name__}:" + hashlib.sha256((source + mine).encode()).hexdigest()
 
@@ -333,6 +334,8 @@ def stepper(module):
     if missing:
         raise TypeError(f"model module {module.__name__} lacks the kernels {', '.join(missing)}")
     key = model_key(module)
+    cache = key is not None        # a module without a source file is built, never cached
+    key = key or f"{module.__name__}:{id(module)}"
     env = dict(globals())
     for name in MODEL_KERNELS:
         env[name] = getattr(module, name)
@@ -344,7 +347,7 @@ def stepper(module):
         fn.__qualname__ = f"stepper.{name}"
         fn.__doc__ = template.__doc__
         fn.__kwdefaults__ = None
-        env[name] = out[name] = njit(cache=True)(fn)
+        env[name] = out[name] = njit(cache=cache)(fn)
     return types.SimpleNamespace(**out)
 
 

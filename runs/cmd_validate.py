@@ -12,11 +12,11 @@ def register(subparsers):
                          "scene, with the seed scatter as the yardstick",
         description="Run the bundled drum, heap and avalanche for several seeds (the -small "
                     "scenes with --quick) on a process pool or a Dask cluster, fit every "
-                    "parameter of BCRE, saturated BCRE, Saint-Venant and modified BCRE to the "
-                    "grains (sources: drum, heap, both), take the depth-averaged μ(I) model's law "
-                    "from the rough incline (--rheology, written by avalanche rheology), solve "
-                    "every scene with every model and source, and judge each observable against "
-                    "the DEM's seed scatter. "
+                    "parameter of the models to the grains (sources: drum, heap, both; the "
+                    "models of the grains' law, as μ(I), take it from the rough incline: "
+                    "--rheology, written by avalanche rheology), solve every scene with every "
+                    "registered model (built in or plugged in, --models to choose) and source, "
+                    "and judge each observable against the DEM's seed scatter. "
                     "Writes validation.json, validation.md, matrix.png, drum.png, "
                     "observables.png and timings.json into DIR. A rerun into the same DIR "
                     "redoes only what had not finished (the tables are made again).")
@@ -27,9 +27,12 @@ def register(subparsers):
     p.add_argument("--seeds", type=int_range(1, 50), default=None,
                    help="seeds 1..N of each scene (default 3; 2 with --quick)")
     p.add_argument("--rheology", type=Path, default=None, metavar="FILE",
-                   help="the μ(I) model's rheology.json (default the suite's, docs/rheology/"
-                        "rheology.json, written by avalanche rheology); its fit "
-                        "mu_I_thick")
+                   help="the grains' law for the models that read it (default the suite's, "
+                        "docs/rheology/rheology.json, written by avalanche rheology)")
+    p.add_argument("--models", metavar="NAME", nargs="+", default=None,
+                   help="the models of the matrix, among the registered ones (default every "
+                        "one: the built-in models and those of the entry points "
+                        "avalanche.continuum_models)")
     add_pool_arguments(p, what="products (validation.json, validation.md, timings.json, the "
                        "figures, calibrations/)", example="docs/validation")
     p.set_defaults(func=run)
@@ -39,7 +42,8 @@ def run(args):
     from runs.validate import run_validation
     from runs.validate.report import headline
 
-    result = run_validation(args.out, rheology=args.rheology, **pool_run_options(args))
+    result = run_validation(args.out, rheology=args.rheology, models=args.models,
+                            **pool_run_options(args))
     out = args.out or Path("out") / ("validation-quick" if args.quick else "validation")
     if len(result["provenance"]["seeds"]) < 2:
         print("one seed: no seed scatter, no yardstick: nothing is judged (--seeds 2 or more)")

@@ -88,8 +88,20 @@ from continuum.errors import ContinuumError
 
 #: the entry-point group of out-of-tree models (docs/plugins.md)
 ENTRY_POINT_GROUP = "avalanche.continuum_models"
+#: the paper's four, first in tables and figures; every other module of this package is a
+#: built-in model too (found without importing it), in the order of its name
+PAPER = ("bcre", "bcre_saturated", "saint_venant", "bcre_modified")
+
+
+def _builtin():
+    import pkgutil
+
+    found = sorted(m.name for m in pkgutil.iter_modules(__path__) if not m.name.startswith("_"))
+    return tuple(PAPER) + tuple(n for n in found if n not in PAPER)
+
+
 #: the built-in models, in the order of tables and figures
-BUILTIN = ("bcre", "bcre_saturated", "saint_venant", "bcre_modified", "mu_i")
+BUILTIN = _builtin()
 #: the default model of the cases and of the command line
 DEFAULT = "saint_venant"
 _CYCLE = ("tab:green", "tab:brown", "tab:pink", "tab:olive", "tab:gray")
@@ -104,7 +116,7 @@ class Model:
     module: object
     color: str
     origin: str = "built in"
-    _stepper: list = field(default_factory=list, repr=False)
+    _stepper: list = field(default_factory=list, repr=False, init=False)
 
     def __getattr__(self, name):   # the module's optional names, with their defaults
         defaults = dict(FLUX=None, EXCHANGE=None, STARTS_FROM_REST=True, NEEDS=(),
@@ -130,13 +142,16 @@ class Model:
         return self.FLUX == "linear"
 
     def vector(self, params):
+        """The kernels' parameter vector ``p`` (the module's ``vector``)."""
         return self.module.vector(params)
 
     def theta_n(self, params) -> float:
+        """The angle (rad) a static bed of the model rests at."""
         return float(self.module.theta_n(params) if hasattr(self.module, "theta_n")
                      else self.vector(params)[2])
 
     def rate(self, params) -> float:
+        """The exchange speed ∂E/∂θ (m/s) at the resting angle."""
         return float(self.module.rate(params) if hasattr(self.module, "rate")
                      else self.vector(params)[1])
 
