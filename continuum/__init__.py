@@ -65,17 +65,40 @@ def drop_stale_kernel_caches(directory=None, sources=None):
 
 drop_stale_kernel_caches()   # before any kernel is loaded from its cache
 
-from continuum.cases import CASES, Case, build_case, case_names  # noqa: E402
 from continuum.errors import ContinuumError  # noqa: E402
-from continuum.models import MODELS, Model, get_model  # noqa: E402
-from continuum.params import (Parameters, Rheology, get_parameters,  # noqa: E402
-                              get_rheology, load_calibration, load_rheology)
-from continuum.runner import Result, run_case, solve, solve_case, solve_steady  # noqa: E402
-from continuum.solver import SCHEMES, Solver, get_scheme  # noqa: E402
-from continuum.state import Boundary, Grid, State  # noqa: E402
 
-__all__ = [
-    "CASES", "Case", "build_case", "case_names", "ContinuumError", "MODELS", "Model",
-    "get_model", "Parameters", "Rheology", "get_parameters", "get_rheology", "load_calibration",
-    "load_rheology", "Result", "run_case", "solve", "solve_case", "solve_steady", "SCHEMES", "Solver", "get_scheme", "Boundary", "Grid", "State",
-]
+#: the public names and the module of each, imported when first used (PEP 562): the
+#: command line's start-up and ``avalanche --help`` do not pay for numba and the kernels
+_LAZY = {
+    **dict.fromkeys(("CASES", "Case", "build_case", "case_names"), "cases"),
+    **dict.fromkeys(("MODELS", "Model", "get_model"), "models"),
+    **dict.fromkeys(("Parameters", "Rheology", "get_parameters", "get_rheology",
+                     "load_calibration", "load_rheology"), "params"),
+    **dict.fromkeys(("Result", "run_case", "solve", "solve_case", "solve_steady"), "runner"),
+    **dict.fromkeys(("SCHEMES", "Solver", "get_scheme"), "solver"),
+    **dict.fromkeys(("Boundary", "Grid", "State"), "state"),
+}
+
+
+def __getattr__(name):
+    import importlib
+
+    module = _LAZY.get(name)
+    if module is None:
+        if name in _SUBMODULES:   # continuum.models, continuum.cases, ... as attributes
+            return importlib.import_module(f"continuum.{name}")
+        raise AttributeError(f"module 'continuum' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"continuum.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+_SUBMODULES = ("analytic", "cases", "io", "kernels", "laws", "models", "params", "plot",
+               "runner", "solver", "state")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_LAZY) | set(_SUBMODULES))
+
+
+__all__ = ["ContinuumError", *_LAZY]

@@ -43,9 +43,10 @@ Periodic h is periodic up to ``h_period``: h(x + L) = h(x) + h_period.
 **One stepper, compiled per model.** :func:`stepper` builds :func:`face_fluxes`,
 :func:`euler_stage`, :func:`stable_dt` and :func:`advance` for a model module: the same
 code objects with the module's kernels as their globals, so that numba inlines them as
-it would a switch, and caches each model's build on disk under a key made of the
-model's name and a digest of its module's source (a closure variable, which numba's
-cache index hashes), so that a model edited or installed elsewhere gets its own build.
+it would a switch, and caches each build on disk under a key made of the kernels'
+names and a digest of their modules' sources (a closure variable, which numba's cache
+index hashes), so that a model edited or installed elsewhere gets its own build, and
+models with the same kernels (Saint-Venant and modified BCRE) share one.
 """
 from __future__ import annotations
 
@@ -56,11 +57,7 @@ import types
 import numpy as np
 from numba import njit
 
-# boundary codes
-OPEN = 0
-WALL = 1
-INFLOW = 2
-PERIODIC = 3
+from continuum.state import INFLOW, OPEN, PERIODIC, WALL  # the boundary codes
 
 NG = 2  # ghost cells on each side
 
@@ -315,15 +312,22 @@ def _cell(value):
 
 
 def model_key(module) -> str:
-    """The key of a model module's build: its name and a digest of its source (and of
-    this file's templates, which the build compiles); None for a module without a source
-    file."""
+    """The key of a model's build: the names of its five kernels and a digest of the
+    sources of the modules that define them (and of this file's templates, which the
+    build compiles); None when one has no source file. Two models with the same kernels
+    (the paper's Saint-Venant and modified BCRE) share one build."""
+    kernels = [getattr(module, k) for k in MODEL_KERNELS]
     try:
-        source = inspect.getsource(module)
-    except (OSError, TypeError):   # no source on disk: a build of this process only
+        sources = sorted({inspect.getsource(inspect.getmodule(k.py_func)) for k in kernels})
+    except (OSError, TypeError, AttributeError):   # no source on disk: this process only
         return None
+    names = ",".join(f"{k.py_func.__module__}.{k.py_func.__qualname__}" for k in kernels)
     mine = "".join(inspect.getsource(t) for t in _TEMPLATES)
-    return f"{module.__name__}:" + hashlib.sha256((source + mine).encode()).hexdigest()
+    return f"{names}:" + hashlib.sha256("".join(sources + [mine]).encode()).hexdigest()
+
+
+#: the builds of this process, by their kernels
+_BUILT = {}
 
 
 def stepper(module):
@@ -333,12 +337,14 @@ def stepper(module):
     missing = [k for k in MODEL_KERNELS if not hasattr(module, k)]
     if missing:
         raise TypeError(f"model module {module.__name__} lacks the kernels {', '.join(missing)}")
+    kernels = tuple(getattr(module, k) for k in MODEL_KERNELS)
+    if kernels in _BUILT:
+        return _BUILT[kernels]
     key = model_key(module)
-    cache = key is not None        # a module without a source file is built, never cached
+    cache = key is not None        # kernels without a source file are built, never cached
     key = key or f"{module.__name__}:{id(module)}"
     env = dict(globals())
-    for name in MODEL_KERNELS:
-        env[name] = getattr(module, name)
+    env.update(zip(MODEL_KERNELS, kernels))
     out = {}
     for make in _TEMPLATES:
         template = make(key)
@@ -346,9 +352,9 @@ def stepper(module):
         fn = types.FunctionType(template.__code__, env, name, None, (_cell(key),))
         fn.__qualname__ = f"stepper.{name}"
         fn.__doc__ = template.__doc__
-        fn.__kwdefaults__ = None
         env[name] = out[name] = njit(cache=cache)(fn)
-    return types.SimpleNamespace(**out)
+    _BUILT[kernels] = types.SimpleNamespace(**out)
+    return _BUILT[kernels]
 
 
 @njit(cache=True)

@@ -142,3 +142,26 @@ def linear_saturated_speed(R, s, small_slope, p):
 def quadratic_saturated_speed(R, s, small_slope, p):
     """max(Γ|R|, v) (m/s): the quadratic flux's rolling waves, the static waves."""
     return max(p[P_A] * abs(R), p[P_RATE])
+
+
+#: the kernels of each pair of the paper's laws, in the order of continuum.kernels.MODEL_KERNELS
+_KITS = {
+    ("linear", "bcre"): (linear_face_flux, no_face_speed, bcre_exchange, linear_bcre_speed,
+                         bcre_exchange_rate),
+    ("linear", "saturated"): (linear_face_flux, no_face_speed, saturated_exchange,
+                              linear_saturated_speed, saturated_exchange_rate),
+    ("quadratic", "saturated"): (quadratic_face_flux, no_face_speed, saturated_exchange,
+                                 quadratic_saturated_speed, saturated_exchange_rate),
+}
+
+
+def kernels(flux, exchange):
+    """The five kernels (face_flux, face_speed, exchange, cell_speed, exchange_rate) of the
+    paper's ``flux`` law ("linear", "quadratic") with its ``exchange`` law ("bcre",
+    "saturated"): a model module declares its laws and takes their kernels from here, so
+    that the two cannot disagree."""
+    try:
+        return _KITS[(flux, exchange)]
+    except KeyError:
+        raise ValueError(f"no kernels for the flux law {flux!r} with the exchange law "
+                         f"{exchange!r}; the paper has {sorted(_KITS)}") from None

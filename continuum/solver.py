@@ -23,7 +23,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from continuum import kernels
 from continuum.errors import ContinuumError
 from continuum.models import get_model
 from continuum.state import Boundary, State
@@ -119,7 +118,9 @@ class Solver:
             state.grid.dx, float(state.t), float(t_end), self.cfl, int(max_steps), self.p,
             self.scheme.order, self.scheme.limiter, self.small_slope, bcl, bcl_val, bcr,
             bcr_val, h_period)
-        if status == kernels.NOT_FINITE:
+        from continuum.kernels import NOT_FINITE
+
+        if status == NOT_FINITE:
             raise ContinuumError(f"the solution stopped being finite at t = {t:g} s "
                                  f"({self.model.name}, {self.scheme.name}, CFL {self.cfl:g})")
         out = State.__new__(State)
@@ -132,6 +133,8 @@ class Solver:
 
     def theta(self, state: State) -> np.ndarray:
         """Slope angle θ (rad, shape (n,)) the exchange sees in ``state``."""
+        from continuum import kernels
+
         bcl, bcl_val, bcr, bcr_val, h_period = self.boundary.codes()
         return kernels.angles(state.h, state.R, state.grid.dx, self.scheme.limiter,
                               self.small_slope, bcl, bcl_val, bcr, bcr_val, h_period)

@@ -10,11 +10,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from continuum import kernels
 from continuum.errors import ContinuumError
 
-LEFT_KINDS = {"open": kernels.OPEN, "wall": kernels.WALL, "periodic": kernels.PERIODIC}
-RIGHT_KINDS = {"wall": kernels.WALL, "inflow": kernels.INFLOW, "periodic": kernels.PERIODIC}
+# the boundary codes of the kernels (continuum.kernels), defined here so that a grid and
+# its boundaries are made without loading numba
+OPEN = 0
+WALL = 1
+INFLOW = 2
+PERIODIC = 3
+
+LEFT_KINDS = {"open": OPEN, "wall": WALL, "periodic": PERIODIC}
+RIGHT_KINDS = {"wall": WALL, "inflow": INFLOW, "periodic": PERIODIC}
 
 
 @dataclass(frozen=True)

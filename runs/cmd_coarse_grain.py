@@ -7,9 +7,11 @@ from runs.argcheck import check_out_dir, finite_float, fraction, positive_float,
 
 
 def _kernels():
-    from coarse_grain.kernels import KERNELS
+    """The kernel shapes (coarse_grain.DEFAULT_WIDTH_D has one width for each; the package
+    is light, its numba kernels are not loaded for the parser)."""
+    from coarse_grain import DEFAULT_WIDTH_D
 
-    return list(KERNELS)
+    return list(DEFAULT_WIDTH_D)
 
 
 def register(subparsers):

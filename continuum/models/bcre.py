@@ -25,11 +25,7 @@ NEEDS = ("v_d", "gamma")
 #: γ is fitted on the avalanche's runs whatever the calibration source
 FITTED_ON = ("avalanche",)
 
-face_flux = laws.linear_face_flux
-face_speed = laws.no_face_speed
-exchange = laws.bcre_exchange
-cell_speed = laws.linear_bcre_speed
-exchange_rate = laws.bcre_exchange_rate
+face_flux, face_speed, exchange, cell_speed, exchange_rate = laws.kernels(FLUX, EXCHANGE)
 
 
 def vector(params):

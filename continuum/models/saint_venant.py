@@ -19,11 +19,7 @@ COLOR = "tab:blue"
 FLUX = "quadratic"
 EXCHANGE = "saturated"
 
-face_flux = laws.quadratic_face_flux
-face_speed = laws.no_face_speed
-exchange = laws.saturated_exchange
-cell_speed = laws.quadratic_saturated_speed
-exchange_rate = laws.saturated_exchange_rate
+face_flux, face_speed, exchange, cell_speed, exchange_rate = laws.kernels(FLUX, EXCHANGE)
 
 
 def vector(params):

@@ -29,7 +29,11 @@ def add_arguments(parser):
     add_out_arguments(parser, NAME, RESULT)
     parser.add_argument("--quick", action="store_true",
                         help=f"smaller sweep: grids {QUICK_GRIDS[0]}-{QUICK_GRIDS[-1]} cells")
-    cases = exact_cases()
+    import continuum
+
+    # every case's name (no model is loaded for the parser); a case without an exact
+    # solution for any registered model is in no configuration
+    cases = list(continuum.CASES)
     parser.add_argument("--cases", nargs="+", default=None, choices=cases, metavar="CASE",
                         help="restrict to these cases (of: " + ", ".join(cases) + ")")
 
