@@ -4,12 +4,15 @@
 session, for every worker of ``pytest -n 2`` (they wait for each other on a lock and
 the second finds the stages current): a test reads that run and never writes into it
 (copy it first, ``shutil.copytree``). ``drum_small_trajectory`` is its drum's
-trajectory.
+trajectory. :func:`shared_quick_validation` is ``avalanche validate --quick --seeds 1``
+on those runs, made once per session the same way.
 """
 from __future__ import annotations
 
 import fcntl
+import json
 import os
+import shutil
 from pathlib import Path
 
 import pytest
@@ -41,6 +44,36 @@ def shared_run(tmp_path_factory):
             return run_pipeline(SCENES / f"{scene}.toml", root / scene, progress=False)
 
     return run
+
+
+def _shared_root(tmp_path_factory):
+    base = tmp_path_factory.getbasetemp()
+    return base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+
+
+@pytest.fixture(scope="session")
+def shared_quick_validation(tmp_path_factory, shared_run):
+    """``(out, result)`` of ``validate --quick --seeds 1``, its grains' stages copied from
+    the session's shared runs of the -small scenes (the validation finds them current and
+    runs no DEM), made once for every worker (the second waits on a lock and reads it).
+    Read only: a test that writes copies it first. ``result`` is validation.json's
+    content."""
+    from runs.validate import run_validation
+
+    root = _shared_root(tmp_path_factory) / "shared-validation"
+    root.mkdir(exist_ok=True)
+    out = root / "v"
+    with open(root / "lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not (out / "validation.json").is_file():
+            for scene in ("drum-small", "heap-small", "avalanche-small"):
+                run = shared_run(scene).out
+                for stage in ("dem", "cg"):
+                    dst = out / "grains" / scene / "seed-1" / stage
+                    if not dst.exists():
+                        shutil.copytree(run / stage, dst)
+            run_validation(out, quick=True, seeds=1, workers=2, progress=False)
+    return out, json.loads((out / "validation.json").read_text())
 
 
 @pytest.fixture(scope="session")

@@ -101,19 +101,16 @@ def test_continuum_command_solves_with_it(installed, tmp_path):
 
 
 @pytest.mark.slow
-def test_a_quick_validation_gives_it_rows(installed, tmp_path, shared_run):
-    """``validate --quick --seeds 1 --models surface_sv`` on the session's shared -small runs
-    (no DEM run): its rows, each cell solved or saying why not; on the heap its steady
-    layer is the uniform one it declares, 𝓡 = √(2Q/Γ0) of each source's calibration, to
-    the 1 % of the heap's steady criterion."""
+def test_a_quick_validation_gives_it_rows(installed, tmp_path, shared_quick_validation):
+    """``validate --quick --seeds 1 --models surface_sv`` on the grains of the session's
+    shared quick validation (no DEM run, its measures current): its rows, each cell solved
+    or saying why not; on the heap its steady layer is the uniform one it declares,
+    𝓡 = √(2Q/Γ0) of each source's calibration, to the 1 % of the heap's steady criterion."""
     import math
 
     _, env = installed
     out = tmp_path / "v"
-    for scene in ("drum-small", "heap-small", "avalanche-small"):
-        run = shared_run(scene).out
-        for stage in ("dem", "cg"):
-            shutil.copytree(run / stage, out / "grains" / scene / "seed-1" / stage)
+    shutil.copytree(shared_quick_validation[0] / "grains", out / "grains")
     r = _run(env, "-m", "runs.cli", "validate", "--quick", "--seeds", "1", "--workers", "2",
              "--models", "surface_sv", "-o", str(out), timeout=1800)
     assert r.returncode == 0, r.stderr[-3000:]

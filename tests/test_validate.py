@@ -86,17 +86,10 @@ def test_bad_arguments_are_refused_before_any_work(tmp_path):
 
 # --------------------------------------------------------------------------- end to end
 @pytest.fixture(scope="module")
-def quick_one_seed(tmp_path_factory, shared_run):
-    """``validate --quick --seeds 1``, its grains' stages copied from the session's shared
-    runs of the -small scenes (seed 1, the scene files' own): the validation finds them
-    current (the same stage hashes) and runs no DEM; its own measures and every model run."""
-    out = tmp_path_factory.mktemp("validate") / "v"
-    for scene in ("drum-small", "heap-small", "avalanche-small"):
-        run = shared_run(scene).out
-        for stage in ("dem", "cg"):
-            shutil.copytree(run / stage, out / "grains" / scene / "seed-1" / stage)
-    result = run_validation(out, quick=True, seeds=1, workers=2, progress=False)
-    return out, result
+def quick_one_seed(shared_quick_validation):
+    """``validate --quick --seeds 1`` on the shared -small runs (tests/conftest.py): no DEM
+    is run; its own measures and every model cell are."""
+    return shared_quick_validation
 
 
 @pytest.mark.slow
@@ -177,12 +170,22 @@ def test_quick_validation_grains_agree_with_the_regression_reference(quick_one_s
 
 @pytest.mark.slow
 def test_a_killed_validation_resumes_to_the_same_result(quick_one_seed, tmp_path):
-    """SIGKILL during the models' phase (the grains copied from the finished run, one
-    coarse-graining dropped so that it must be redone), then a rerun: validation.json is
-    the uninterrupted one's, to the byte, and the DEM is not run again."""
+    """SIGKILL during the models' phase (the grains and most cells copied from the finished
+    run, one coarse-graining and two models' cells dropped so that they must be redone),
+    then a rerun: validation.json is the uninterrupted one's, to the byte, and the DEM is
+    not run again."""
     done, _ = quick_one_seed
     out = tmp_path / "v"
     shutil.copytree(done / "grains", out / "grains")
+    # the finished cells kept but for two models' (cheap ones: the run gets to the models'
+    # phase, recomputes some and is killed there, then the rerun finishes the rest)
+    shutil.copytree(done / "models", out / "models")
+    dropped = [p for m in ("saint_venant", "bcre_saturated")
+               for p in (out / "models").glob(f"*/{m}/*/cell-*.json")]
+    assert len(dropped) >= 12
+    for p in dropped:
+        p.unlink()
+    kept = len(list((out / "models").rglob("cell-*.json")))
     aval = out / "grains" / "avalanche-small" / "seed-1"
     for p in list(aval.glob("validation-measure-*.json")) + [aval / "cg" / "stage-coarse-grain.json"]:
         p.unlink()
@@ -192,9 +195,9 @@ def test_a_killed_validation_resumes_to_the_same_result(quick_one_seed, tmp_path
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 300
     while time.monotonic() < deadline and proc.poll() is None:
-        if len(list((out / "models").rglob("cell-*.json"))) >= 3:
+        if len(list((out / "models").rglob("cell-*.json"))) >= kept + 3:
             break
-        time.sleep(0.2)
+        time.sleep(0.05)
     assert proc.poll() is None, "the run ended before it could be killed"
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
