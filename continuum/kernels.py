@@ -345,12 +345,16 @@ def stepper(module):
     key = key or f"{module.__name__}:{id(module)}"
     env = dict(globals())
     env.update(zip(MODEL_KERNELS, kernels))
+    # numba names a function's cache index after its qualified name: one name per build,
+    # so that two builds never share an index (numba's index is not safe for two writers
+    # adding different keys at once: one's data file can end under the other's key)
+    tag = hashlib.sha256(key.encode()).hexdigest()[:16]
     out = {}
     for make in _TEMPLATES:
         template = make(key)
         name = template.__name__
         fn = types.FunctionType(template.__code__, env, name, None, (_cell(key),))
-        fn.__qualname__ = f"stepper.{name}"
+        fn.__qualname__ = f"stepper_{tag}.{name}"
         fn.__doc__ = template.__doc__
         env[name] = out[name] = njit(cache=cache)(fn)
     _BUILT[kernels] = types.SimpleNamespace(**out)
