@@ -175,5 +175,21 @@ def main(argv=None) -> int:
         return EXIT_USAGE
 
 
+def console():
+    """The ``avalanche`` command: :func:`main`, and on an interrupt (status 130) the process
+    ended at once. CPython marks the interpreter as interrupted when Ctrl-C lands inside an
+    extension's code (an import of numba or pymunk that a command makes when it starts its
+    work), and kills itself with SIGINT at exit (status −2, measured at 0.8 s into
+    ``avalanche simulate``) even though the command caught the interrupt and said so.
+    Everything is written and closed by then; :func:`main` itself returns, for callers in
+    Python."""
+    rc = main()
+    if rc == 130:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(130)
+    return rc
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(console())

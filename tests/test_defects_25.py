@@ -500,9 +500,11 @@ def test_T11_sigint_early_in_a_real_process(tmp_path):
     import time
 
     env = dict(os.environ, PYTHONPATH=str(ROOT))
+    # at start-up (the imports of the parser, under 0.5 s) and once the command has started
+    # its work (its own imports of numba and pymunk, then the run): one line, status 130
     for delay in (0.3, 0.8, 1.2):
         proc = subprocess.Popen([sys.executable, "-m", "runs.cli", "simulate", "drum-small",
-                                 "-o", str(tmp_path / "o")], cwd=tmp_path, env=env,
+                                 "-o", str(tmp_path / f"o{delay}")], cwd=tmp_path, env=env,
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                 preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
         time.sleep(delay)
