@@ -100,7 +100,6 @@ XGAMMA_T = 0.5
 CHECK_DT = 0.02
 #: neighbour-list skin (d)
 SKIN = 0.1
-KINDS = ("drum", "heap", "avalanche", "incline")
 
 
 def require_lammps(where="<scene>"):
@@ -196,9 +195,9 @@ def time_step(scene):
 def check_scene(scene):
     """Refuse what this engine cannot run, in one line, before any work."""
     where = scene.path or "<scene>"
-    if scene.scene.kind not in KINDS:
+    if scene.scene.kind not in BUILDERS:
         raise SceneError(f"{where}: scene.kind = {scene.scene.kind!r} is not built by "
-                         f"engine.name = 'lammps' yet; allowed: {', '.join(map(repr, KINDS))} "
+                         f"engine.name = 'lammps' yet; allowed: {', '.join(map(repr, BUILDERS))} "
                          "(or engine.name = 'pymunk')")
     for key, e in (("grains.restitution", scene.grains.restitution),
                    ("walls.restitution", scene.walls.restitution)):
@@ -493,6 +492,12 @@ class _Watchdog:
 
 
 
+def _drum_class(scene):
+    from dem.lammps_drum import Drum
+
+    return Drum
+
+
 def _heap_class(scene):
     """The heap's, the heap-pile avalanche's or the poured avalanche's class."""
     from dem.lammps_heap import Avalanche, Heap, PourAvalanche
@@ -502,31 +507,26 @@ def _heap_class(scene):
     return Avalanche if scene.avalanche.build == "heap" else PourAvalanche
 
 
+def _incline_class(scene):
+    from dem.lammps_incline import Incline
+
+    return Incline
+
+
+#: the scene kinds this engine builds, each with the class of its setup (scene -> class)
+BUILDERS = {"drum": _drum_class, "heap": _heap_class, "avalanche": _heap_class,
+            "incline": _incline_class}
+
+
 def build_setup(scene, dt):
     """The scene's grains and walls in a new LAMMPS instance (the kind's class)."""
     rng = np.random.default_rng(scene.scene.seed)
-    if scene.scene.kind == "incline":
-        from dem.lammps_incline import Incline
-
-        return Incline(scene, rng, dt, Lammps, WALL_MASS_FACTOR)
-    if scene.scene.kind in ("heap", "avalanche"):
-        return _heap_class(scene)(scene, rng, dt, Lammps, WALL_MASS_FACTOR)
-    from dem.lammps_drum import Drum
-
-    return Drum(scene, rng, dt, Lammps, WALL_MASS_FACTOR)
+    return BUILDERS[scene.scene.kind](scene)(scene, rng, dt, Lammps, WALL_MASS_FACTOR)
 
 
 def restore_setup(state, restart):
     """The setup of a checkpoint (its plain ``state``) in LAMMPS restored from ``restart``."""
-    if state["scene"].scene.kind == "incline":
-        from dem.lammps_incline import Incline
-
-        return Incline.restored(state, restart)
-    if state["scene"].scene.kind in ("heap", "avalanche"):
-        return _heap_class(state["scene"]).restored(state, restart)
-    from dem.lammps_drum import Drum
-
-    return Drum.restored(state, restart)
+    return BUILDERS[state["scene"].scene.kind](state["scene"]).restored(state, restart)
 
 
 def _parameters(scene, dt, geometry, versions, lmp):

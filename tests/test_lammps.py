@@ -385,3 +385,12 @@ def test_settled_lammps_drum_walls_carry_the_weight_on_one_and_two_ranks(tmp_pat
             np.testing.assert_array_equal(b[k1], b2[k2])
             assert np.abs(f[k1] - f2[k2]).max() / weight < 1e-6
             assert np.abs(point[k1] - point2[k2]).max() / one.geometry["d"] < 1e-6
+
+
+def test_every_scene_kind_has_a_lammps_builder():
+    """The kinds are defined once (dem.scene.KINDS); the engine's table of builders covers
+    them all, and a kind it lacked would be refused in one line before any work."""
+    from dem.lammps_engine import BUILDERS
+    from dem.scene import KINDS
+
+    assert tuple(BUILDERS) == KINDS
