@@ -297,7 +297,7 @@ def get_parameters(calibration=None) -> Parameters:
 # --------------------------------------------------------------------------- the μ(I) law
 #: the fits of ``rheology.json`` the μ(I) model can read (``fits`` -> name)
 RHEOLOGY_FITS = ("mu_I", "mu_I_thick")
-#: the exchange thresholds of the μ(I) model (:mod:`continuum.mu_i`, "The threshold"):
+#: the exchange thresholds of the μ(I) model (:mod:`continuum.models.mu_i`, "The threshold"):
 #: ``theta_1`` tan θ_1, the thick-layer stopping angle of the measured θ_stop(h) (default);
 #: ``h_stop`` tan θ_stop(R), Pouliquen's law of that limit at the layer's own thickness;
 #: ``mu_s`` the law's μ(I → 0)

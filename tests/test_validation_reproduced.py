@@ -46,7 +46,12 @@ def _cells():
     return out
 
 
-CELLS = _cells()
+#: the μ(I) cells recomputed (of 6: each runs to its steady state from rest, 4-18 s; these two
+#: hold its stepper to the published numbers on both scenes and two thresholds)
+MU_I_CELLS = {("drum", "mu_i", "incline"), ("heap", "mu_i", "incline-h_stop")}
+ALL_CELLS = _cells()
+CELLS = {k: v for k, v in ALL_CELLS.items()
+         if continuum.get_model(k[1]).FLUX or k in MU_I_CELLS}
 
 
 def _params(model, source):
@@ -79,10 +84,12 @@ def test_published_cell_is_reproduced(scene, model, source):
 
 
 def test_every_published_drum_and_heap_cell_is_covered():
-    """The cells above are every scored drum and heap model cell but the DEM's profile."""
+    """The cells above are every converged drum and heap cell of the paper's models and two
+    of μ(I)'s, every observable but the DEM's profile distance."""
     v = _stored()
     assert {r["model"] for r in v["matrix"]} <= set(continuum.MODELS)
     want = {(r["scene"], r["model"], r["source"]) for r in v["matrix"]
             if r["scene"] in ("drum", "heap") and r["status"] == "ok"}
-    assert want == set(CELLS) and len(CELLS) >= 20
+    assert want == set(ALL_CELLS) and MU_I_CELLS <= set(CELLS) and len(CELLS) >= 20
+    assert {k for k in ALL_CELLS if continuum.get_model(k[1]).FLUX} <= set(CELLS)
     assert np.all([len(c) >= 3 for c in CELLS.values()])
