@@ -70,25 +70,34 @@ from continuum.errors import ContinuumError  # noqa: E402
 #: the public names and the module of each, imported when first used (PEP 562): the
 #: command line's start-up and ``avalanche --help`` do not pay for numba and the kernels
 _LAZY = {
-    **dict.fromkeys(("CASES", "Case", "build_case", "case_names"), "cases"),
-    **dict.fromkeys(("MODELS", "Model", "get_model"), "models"),
+    **dict.fromkeys(("CASES", "Case", "build_case", "case_names", "exact_models"), "cases"),
+    **dict.fromkeys(("MODELS", "Model", "get_model", "rheology_models"), "models"),
+    "DEFAULT_MODEL": "models:DEFAULT",
     **dict.fromkeys(("Parameters", "Rheology", "get_parameters", "get_rheology",
-                     "load_calibration", "load_rheology"), "params"),
-    **dict.fromkeys(("Result", "run_case", "solve", "solve_case", "solve_steady"), "runner"),
-    **dict.fromkeys(("SCHEMES", "Solver", "get_scheme"), "solver"),
+                     "load_calibration", "load_rheology", "CALIBRATION_KEYS", "ENTRY_FIELDS",
+                     "RHEOLOGY_FITS", "DEFAULT_RHEOLOGY"), "params"),
+    **dict.fromkeys(("Result", "run_case", "solve", "solve_case", "solve_steady",
+                     "estimate_time"), "runner"),
+    **dict.fromkeys(("SCHEMES", "DEFAULT_SCHEME", "Solver", "get_scheme"), "solver"),
     **dict.fromkeys(("Boundary", "Grid", "State"), "state"),
+    **dict.fromkeys(("write_solution", "read_solution", "write_json", "save_figure"), "io"),
+    "plot_result": "plot",
 }
+#: the submodules that are part of the public face: the exact solutions and the models'
+#: registry and plug-in interface (continuum.models, docs/plugins.md)
+PUBLIC_SUBMODULES = ("analytic", "models")
 
 
 def __getattr__(name):
     import importlib
 
-    module = _LAZY.get(name)
-    if module is None:
+    target = _LAZY.get(name)
+    if target is None:
         if name in _SUBMODULES:   # continuum.models, continuum.cases, ... as attributes
             return importlib.import_module(f"continuum.{name}")
         raise AttributeError(f"module 'continuum' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"continuum.{module}"), name)
+    module, _, attr = target.partition(":")
+    value = getattr(importlib.import_module(f"continuum.{module}"), attr or name)
     globals()[name] = value
     return value
 
@@ -101,4 +110,5 @@ def __dir__():
     return sorted(set(globals()) | set(_LAZY) | set(_SUBMODULES))
 
 
-__all__ = ["ContinuumError", *_LAZY]
+#: the public face: what the other parts of the suite (runs/) may use of this stage
+__all__ = ["ContinuumError", *_LAZY, *PUBLIC_SUBMODULES]

@@ -13,10 +13,7 @@ MAX_TIMES = 1000
 
 def register(subparsers):
     from runs.argcheck import float_range, int_range
-    from continuum.cases import CASES
-    from continuum.models import DEFAULT, MODELS
-    from continuum.params import RHEOLOGY_FITS
-    from continuum.solver import DEFAULT_SCHEME, SCHEMES
+    from continuum import CASES, DEFAULT_MODEL, DEFAULT_SCHEME, MODELS, RHEOLOGY_FITS, SCHEMES
 
     p = subparsers.add_parser(
         "continuum", help="solve a continuum case with one of the registered models",
@@ -29,7 +26,8 @@ def register(subparsers):
     p.add_argument("-o", "--out", metavar="DIR", required=True, help="output folder")
     p.add_argument("--model", choices=list(MODELS), default=None,
                    help=f"continuum model, built in or plugged in through the entry points "
-                   f"avalanche.continuum_models (default: {DEFAULT}, the case's own for waves)")
+                   f"avalanche.continuum_models (default: {DEFAULT_MODEL}, the case's own for "
+                   "waves)")
     p.add_argument("--rheology", metavar="JSON", default=None,
                    help="a model that reads the grains' law: rheology.json from "
                    "avalanche rheology (default: docs/rheology/rheology.json)")
@@ -77,14 +75,13 @@ def run(args) -> int:
 
     import numpy as np
 
-    from continuum.errors import ContinuumError
-    from continuum.runner import estimate_time, run_case
+    from continuum import ContinuumError, estimate_time, run_case
     from runs.argcheck import check_in_file, check_out_dir
 
     check_out_dir(args.out)  # a file in the way or an unwritable DIR: refused before solving
     check_in_file(args.calibration, "calibration")
     check_in_file(args.rheology, "rheology")
-    from continuum.models import get_model, rheology_models
+    from continuum import get_model, rheology_models
 
     reads_law = args.model is not None and get_model(args.model).RHEOLOGY
     if (args.rheology is not None or args.rheology_fit != "mu_I") and not reads_law:
@@ -153,7 +150,7 @@ PROBE_STEPS = 500
 def timed_estimate(case, *, scheme=None, cfl=None, steady=False, windows=3):
     """Seconds of wall time the run would take, from the model time a timed probe covers.
 
-    :func:`continuum.runner.estimate_time` extrapolates the first 20 steps' time step,
+    :func:`continuum.estimate_time` extrapolates the first 20 steps' time step,
     which the μ(I) drum's shrinks by orders of magnitude as its layer starts to flow
     (7.6 s estimated for about 2 h); this probe runs the case itself for up to
     PROBE_WALL_S s of wall time (or PROBE_FRACTION of its model time) and extrapolates
@@ -161,7 +158,7 @@ def timed_estimate(case, *, scheme=None, cfl=None, steady=False, windows=3):
     """
     import time
 
-    from continuum.solver import DEFAULT_SCHEME, Solver
+    from continuum import DEFAULT_SCHEME, Solver
 
     solver = Solver(case.model, case.params, case.boundary, scheme=scheme or DEFAULT_SCHEME,
                     cfl=cfl, small_slope=case.small_slope, source=case.source)
@@ -201,7 +198,7 @@ MIN_LENGTH_D = 5.0
 def _implausible(message):
     """The ContinuumError of a case that builds but means nothing (its message says why
     plainly, so :func:`_flag_at_fault` keeps it)."""
-    from continuum.errors import ContinuumError
+    from continuum import ContinuumError
 
     exc = ContinuumError(message)
     exc.implausible = True
@@ -209,14 +206,13 @@ def _implausible(message):
 
 
 def plausible_case(name, calibration, **kwargs):
-    """:func:`continuum.cases.build_case`, refused (ContinuumError) when the case has no
+    """:func:`continuum.build_case`, refused (ContinuumError) when the case has no
     meaning: a number that is not finite on the way (numpy's invalid and divide become
     errors, not warnings), a slope shorter than MIN_LENGTH_D d, or an exact rolling layer
     thicker than its pile is high."""
     import numpy as np
 
-    from continuum.cases import build_case
-    from continuum.errors import ContinuumError
+    from continuum import ContinuumError, build_case
 
     try:
         with np.errstate(invalid="raise", divide="raise"):
@@ -256,7 +252,7 @@ def _flag_at_fault(args, geometry, build, exc):
     """
     import math
 
-    from continuum.errors import ContinuumError
+    from continuum import ContinuumError
 
     for flag, (key, _cases) in GEOMETRY_FLAGS.items():
         if getattr(args, flag) is None or key not in geometry:
@@ -287,7 +283,7 @@ def _flag_at_fault(args, geometry, build, exc):
 
 
 def _builds(build, geometry):
-    from continuum.errors import ContinuumError
+    from continuum import ContinuumError
 
     try:
         build(**geometry)
@@ -320,7 +316,7 @@ def case_geometry(args):
     Returns (keywords, where they came from: a sentence, or None for the flags and the
     case's defaults). ContinuumError for a flag the case does not take.
     """
-    from continuum.errors import ContinuumError
+    from continuum import ContinuumError
 
     case = str(args.case).lower().replace("_", "-")
     given = {}

@@ -297,7 +297,7 @@ def build_stages(scene, out, *, calibration=None, cg_options=None, continuum_opt
     out = Path(out)
     kind = scene.scene.kind
     continuum_options = dict(continuum_options or {})
-    if kind == "drum":  # run to its measured steady state (continuum.runner.solve_steady)
+    if kind == "drum":  # run to its measured steady state (continuum.solve_steady)
         continuum_options.setdefault("n_cells", DRUM_CELLS)
     replicated = scene.run.replicas > 1
     if replicated and kind == "avalanche":

@@ -331,7 +331,7 @@ def output_schema(scene, stages="run"):
 
     Taken from the code that writes each file, for ``scene``'s kind:
     ``summary`` from the fields of :class:`dem.loop.SimulationResult`;
-    ``calibration`` from :data:`continuum.params.CALIBRATION_KEYS` (which the loader
+    ``calibration`` from :data:`continuum.CALIBRATION_KEYS` (which the loader
     refuses to go beyond) but the BCRE fits ``v_d`` and ``gamma`` (written by ``avalanche
     validate``), ``gamma0_flux`` for a heap and ``mu_stress`` with stresses only, as :class:`coarse_grain.Calibration` writes them; ``comparison``
     from the dictionary the kind's comparison builds (:func:`_written_dict`) and the
@@ -346,7 +346,7 @@ def output_schema(scene, stages="run"):
         return out
     kind = scene.scene.kind
     if kind != "avalanche":
-        from continuum.params import CALIBRATION_KEYS, ENTRY_FIELDS
+        from continuum import CALIBRATION_KEYS, ENTRY_FIELDS
 
         # v_d and gamma come from the model fits of avalanche validate, not from a run
         skip = {"v_d", "gamma"} | ({"gamma0_flux"} if kind != "heap" else set())

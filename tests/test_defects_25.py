@@ -659,14 +659,14 @@ def test_M4_interrupt_before_recording(tmp_path, capsys, monkeypatch):
 # --- H1, H4, M1, M2, S9: the continuum command's run time and its geometry's bounds -----------------
 
 def test_H1_mu_i_drum_warns_of_its_run_time(tmp_path, capsys, monkeypatch):
-    import continuum.runner
+    import continuum
 
     class Stop(Exception):
         pass
 
     def no_run(*a, **k):
         raise Stop
-    monkeypatch.setattr(continuum.runner, "run_case", no_run)
+    monkeypatch.setattr(continuum, "run_case", no_run)   # the command uses the stage's face
     with pytest.raises(Stop):
         _main(["continuum", "drum", "--model", "mu_i", "--quiet", "-o", tmp_path / "o"], capsys)
     err = capsys.readouterr().err

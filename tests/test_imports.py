@@ -156,3 +156,49 @@ def test_no_two_modules_import_each_other():
         lines += [f"  {m} -> {t} (line {line}{', inside a function' if lazy else ''})"
                   for m in comp for t, (line, lazy) in sorted(graph[m].items()) if t in comp]
     assert not lines, "\n".join(lines)
+
+
+#: the stages whose public face runs/ is held to (the names of their ``__all__``); the
+#: others' faces are not drawn yet (issue: the house)
+FACED = ("continuum",)
+
+
+def _face(pkg):
+    """The names of a stage's ``__all__`` (the package is imported: its face is computed
+    from its table of lazy names; importing it loads no submodule)."""
+    import importlib
+
+    return set(importlib.import_module(pkg).__all__)
+
+
+@pytest.mark.parametrize("pkg", FACED)
+def test_runs_uses_only_the_public_face(pkg):
+    """runs/ is the wiring: of a faced stage it uses only the names of its ``__all__``
+    (``from pkg import name``, ``pkg.name``): no ``from pkg.sub import``, no ``import
+    pkg.sub``, no ``pkg.sub.name`` past the face."""
+    face, bad = _face(pkg), []
+    for path in sorted((ROOT / "runs").rglob("*.py")):
+        tree = ast.parse(path.read_text(), filename=str(path))
+        where = path.relative_to(ROOT)
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and node.module:
+                if node.module.startswith(pkg + "."):
+                    bad.append(f"{where}:{node.lineno}: from {node.module} import ...")
+                elif node.module == pkg:
+                    bad += [f"{where}:{node.lineno}: from {pkg} import {a.name}"
+                            for a in node.names if a.name not in face]
+            elif isinstance(node, ast.Import):
+                bad += [f"{where}:{node.lineno}: import {a.name}" for a in node.names
+                        if a.name.startswith(pkg + ".")]
+            elif isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) \
+                    and node.value.id == pkg and node.attr not in face:
+                bad.append(f"{where}:{node.lineno}: {pkg}.{node.attr}")
+    assert not bad, "past the public face:\n" + "\n".join(bad)
+
+
+def test_the_face_resolves():
+    """Every name of continuum's face is there (its lazy table points at real names)."""
+    import continuum
+
+    missing = [n for n in continuum.__all__ if not hasattr(continuum, n)]
+    assert not missing, missing

@@ -42,7 +42,7 @@ def exact_cases():
     """The cases with an exact solution for at least one model (the benchmark's cases)."""
     import continuum
 
-    return [case for case in continuum.CASES if continuum.cases.exact_models(case)]
+    return [case for case in continuum.CASES if continuum.exact_models(case)]
 
 
 def configurations(cases=None):
@@ -53,7 +53,7 @@ def configurations(cases=None):
     for case in continuum.CASES:
         if cases and case not in cases:
             continue
-        for model in continuum.cases.exact_models(case):
+        for model in continuum.exact_models(case):
             if case == "homogeneous" and continuum.get_model(model).EXCHANGE != "bcre":
                 continue  # exact to round-off for the other laws (a test, not a benchmark)
             kw = {}
@@ -80,7 +80,7 @@ def throughput(n_cells=6400, repeat=3):
     from continuum import Solver
 
     out = {}
-    case = continuum.build_case("avalanche", model=continuum.models.DEFAULT, n_cells=n_cells,
+    case = continuum.build_case("avalanche", model=continuum.DEFAULT_MODEL, n_cells=n_cells,
                                 small_slope=True)
     for scheme in continuum.SCHEMES:
         solver = Solver(case.model, case.params, case.boundary, scheme=scheme,
@@ -98,14 +98,14 @@ def throughput(n_cells=6400, repeat=3):
 
 def run(args) -> int:
     import continuum
-    from continuum.io import save_figure, write_json
+    from continuum import save_figure, write_json
     from dem.atomic import write_atomic
 
     out = prepare_out(args, NAME, RESULT)
     grids = QUICK_GRIDS if args.quick else GRIDS
     configs = configurations(args.cases)
     if not configs:
-        from continuum.errors import ContinuumError
+        from continuum import ContinuumError
 
         raise ContinuumError(f"no exact case among {args.cases}: nothing to benchmark")
     rows = []

@@ -8,7 +8,7 @@ Two stages of :mod:`runs.pipeline` for an avalanche scene:
   θ = arctan ∂h/∂x) started from the DEM's own static height h(x) at the tilt,
   R = 0, open foot h(0) = 0 at x = 0 and a wall at the top of the pile, with one
   output at every DEM frame after the tilt; writes ``solution.h5``
-  (:func:`continuum.io.write_solution`) and ``solution.png``.
+  (:func:`continuum.write_solution`) and ``solution.png``.
 * :func:`compare` puts the two side by side on the DEM's grid and frames and
   writes ``comparison.json``, ``comparison.png`` and ``table.txt``.
 
@@ -156,12 +156,11 @@ def continuum_stage(cg_dir, cal_file, out_dir, *, scene=None, model=None,
     """Solve the avalanche from the DEM's own h(x) at the tilt; write ``solution.h5``.
 
     The pile (:func:`dem_pile`) is handed to :func:`solve_from_pile`; the result
-    goes to ``out_dir/solution.h5`` (:func:`continuum.io.write_solution`, t from
+    goes to ``out_dir/solution.h5`` (:func:`continuum.write_solution`, t from
     the tilt, ``info`` holding t_tilt, L_eff, θ0, δθ) and ``solution.png``.
     Returns a JSON-able summary.
     """
     import continuum
-    from continuum import io
 
     x, h0, times, geo, t_tilt = dem_pile(cg_dir)
     params = continuum.load_calibration(cal_file)
@@ -169,11 +168,9 @@ def continuum_stage(cg_dir, cal_file, out_dir, *, scene=None, model=None,
                           n_cells=n_cells, scheme=scheme, cfl=cfl, small_slope=small_slope)
     res.info["t_tilt"] = t_tilt
     out_dir = Path(out_dir)
-    io.write_solution(out_dir / "solution.h5", res)
+    continuum.write_solution(out_dir / "solution.h5", res)
     if figure:
-        from continuum import plot
-
-        plot.plot_result(res, out_dir / "solution.png")
+        continuum.plot_result(res, out_dir / "solution.png")
     i = res.info
     return dict(steps=res.steps, wall_time=res.wall_time, mass_error=res.mass_error,
                 model=res.model, scheme=res.scheme, n_cells=len(res.x), L_eff=i["L_eff"],
@@ -209,21 +206,20 @@ def solve_from_pile(x, h0, times, params, L, *, model=None, n_cells=None,
     x, h0 (m): the pile (NaN entries ignored), interpolated onto the cell centres;
     times (s, increasing, from 0); params: :class:`continuum.Parameters`; L (m);
     ``n_cells`` (default ``CELLS_PER_D`` per d). Open foot h(0) = 0, a wall at L
-    (:func:`continuum.cases.avalanche`), exact-angle form unless ``small_slope``.
+    (the avalanche case of :func:`continuum.build_case`), exact-angle form unless ``small_slope``.
     ``info`` of the result: L_eff, θ0 (the slope fitted over REGION), δθ = θ0 − θ_n,
     and the straight-slope R_max and front speed of that δθ (docs/design.md).
     Returns a :class:`continuum.Result`.
     """
     import continuum
-    from continuum import analytic
-    from continuum.solver import DEFAULT_SCHEME
+    from continuum import DEFAULT_SCHEME, analytic
 
     x = np.asarray(x, dtype=float)
     h0 = np.asarray(h0, dtype=float)
     times = np.asarray(times, dtype=float)
     ok = np.isfinite(h0)
     d = params.d
-    m = continuum.get_model(model or continuum.models.DEFAULT)
+    m = continuum.get_model(model or continuum.DEFAULT_MODEL)
     model = m.name
     theta_n = m.theta_n(params)
     theta0 = initial_angle(x[ok], h0[ok], L)
@@ -421,12 +417,12 @@ def _peak(R, t, x):
 def compare(cg_dir, cont_dir, cal_file, out_dir, *, scene=None):
     """DEM against the continuum avalanche on the DEM's grid and frames (module doc)."""
     from coarse_grain import read_fields
-    from continuum import io
+    from continuum import read_solution
 
     fields = read_fields(cg_dir)
     geo, _ = _trajectory_geometry(cg_dir)
     cal = json.loads(Path(cal_file).read_text())
-    sol = io.read_solution(Path(cont_dir) / "solution.h5")
+    sol = read_solution(Path(cont_dir) / "solution.h5")
     info = json.loads(sol["attrs"]["info"])
     d, g = float(geo["d"]), float(geo.get("g", 9.81))
     tau = math.sqrt(d / g)

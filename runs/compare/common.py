@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from continuum.errors import ContinuumError
+from continuum import ContinuumError
 
 
 def _errors(f_dem, f_model, X):
@@ -84,7 +84,7 @@ def model_steady_state(attrs, path):
     """The steady-state record of a continuum solution (its ``info["steady"]``).
 
     Raises :class:`NotSteadyError` when the solution was not run to a measured steady
-    state (``continuum.runner.solve_steady``): a drum is compared only at its steady state.
+    state (``continuum.solve_steady``): a drum is compared only at its steady state.
     """
     try:
         steady = json.loads(attrs.get("info", "{}")).get("steady")
@@ -115,6 +115,6 @@ def _save(fig, path):
 def default_model():
     """The continuum's default model (a solution file without a ``model`` attribute is one
     of it)."""
-    from continuum.models import DEFAULT
+    from continuum import DEFAULT_MODEL
 
-    return DEFAULT
+    return DEFAULT_MODEL

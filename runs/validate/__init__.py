@@ -118,7 +118,7 @@ def run_validation(out=None, *, quick=False, seeds=None, workers=2, scheduler=No
     """Run the validation (module doc) into ``out``; returns validation.json's content.
 
     ``rheology``: the ``rheology.json`` of the models that read the grains' law (default
-    the suite's measured one, :data:`continuum.params.DEFAULT_RHEOLOGY`); read and checked
+    the suite's measured one, :data:`continuum.DEFAULT_RHEOLOGY`); read and checked
     before any run starts. ``models``: the rows, names of registered models (default every
     one, :func:`~runs.validate.common.model_names`).
     """
@@ -126,7 +126,7 @@ def run_validation(out=None, *, quick=False, seeds=None, workers=2, scheduler=No
     import sys
 
     import continuum
-    from continuum.errors import ContinuumError
+    from continuum import ContinuumError
 
     from dem.atomic import write_json_atomic
     from runs import __version__
@@ -143,7 +143,7 @@ def run_validation(out=None, *, quick=False, seeds=None, workers=2, scheduler=No
                                                              else "validation")
     if out.exists() and not out.is_dir():
         raise ValidationError(f"{out}: exists and is not a directory")
-    rheology = Path(continuum.params.DEFAULT_RHEOLOGY if rheology is None else rheology)
+    rheology = Path(continuum.DEFAULT_RHEOLOGY if rheology is None else rheology)
     try:  # checked before any run; read again from the copy the model cells use
         continuum.load_rheology(rheology, fit=RHEOLOGY_FIT)
     except ContinuumError as exc:

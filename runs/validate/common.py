@@ -20,7 +20,7 @@ RHEOLOGY_FIT = "mu_I_thick"
 
 
 def _model(name):
-    from continuum.models import get_model
+    from continuum import get_model
 
     return get_model(name)
 
@@ -28,7 +28,7 @@ def _model(name):
 def model_names(selected=None):
     """The validation's rows: every registered model (built in, then the entry points'), or
     those of ``selected`` (names; ValidationError for one not registered)."""
-    from continuum.models import MODELS
+    from continuum import MODELS
 
     if selected is None:
         return tuple(MODELS)

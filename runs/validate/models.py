@@ -142,7 +142,7 @@ def _l1(f_dem, f_model, X):
 def model_task(task: ModelTask) -> dict:
     """Solve ``task`` (in a worker); its model values per seed, or the reason it cannot."""
     import continuum
-    from continuum.errors import ContinuumError
+    from continuum import ContinuumError
 
     params = continuum.load_calibration(task.calibration)
     model = continuum.get_model(task.model)

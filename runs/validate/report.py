@@ -21,7 +21,7 @@ from runs.validate.common import OBSERVABLES, SEED_AGREEMENT, Z_WITHIN, model_na
 def model_label(model):
     """A model's name in tables and figures (its module's LABEL; the key itself for a model
     no longer registered, as in an older validation.json)."""
-    from continuum.models import MODELS
+    from continuum import MODELS
 
     return MODELS[model].label if model in MODELS else model
 
@@ -45,9 +45,9 @@ def rows_of(result):
 
 def reference_model():
     """The model the findings hold the others against: the continuum's default."""
-    from continuum.models import DEFAULT
+    from continuum import DEFAULT_MODEL
 
-    return DEFAULT
+    return DEFAULT_MODEL
 
 
 def _f(v, spec=".3g"):
@@ -325,7 +325,7 @@ def _own_sources_against_reference(result):
     predicts: the μ(I) model's law from the incline) with its first source, against the
     reference model with each of its sources: observables within the scatter, and the
     median distance."""
-    from continuum.models import MODELS
+    from continuum import MODELS
 
     def score(model, src, scene):
         rows = [r for r in result["matrix"] if r["scene"] == scene and r["model"] == model
@@ -366,7 +366,7 @@ def _own_sources_against_reference(result):
 def _source_choices(result):
     """How the verdicts of a model with several sources of its own move with the choice
     (the μ(I) model's three exchange thresholds)."""
-    from continuum.models import MODELS
+    from continuum import MODELS
 
     out = []
     for model in _models(result):
@@ -555,7 +555,7 @@ def matrix_figure(result, path):
 def model_color(model, i=0):
     """A model's colour in figures (its module's COLOR; a colour of the cycle for a model no
     longer registered)."""
-    from continuum.models import MODELS
+    from continuum import MODELS
 
     return MODELS[model].color if model in MODELS else f"C{i}"
 

@@ -26,14 +26,13 @@ QUICK_GRIDS = (25, 100, 400, 1600)
 
 def extremes():
     """(label, case, model, parameter changes, case keywords) of the parameter extremes."""
-    from continuum.params import Parameters
-
     import continuum
+    from continuum import Parameters
 
     p = Parameters()
     d = p.d
     q0 = 0.5 * p.Gamma * (5 * d) ** 2
-    sv = continuum.models.DEFAULT
+    sv = continuum.DEFAULT_MODEL
     # the layer-thickness extremes need an exchange ∝ R (the paper's BCRE law), whose
     # homogeneous growth is exponential in R
     linear = [k for k, m in continuum.MODELS.items() if m.EXCHANGE == "bcre"][0]
@@ -64,9 +63,7 @@ def continuum_point(case, scheme, *, cfl=None, n_cells=200, model=None,
 
     ``bypass``: a CFL above the scheme's limit is not refused but run (a probe)."""
     import continuum
-    from continuum import ContinuumError, Solver
-
-    from continuum.params import Parameters
+    from continuum import ContinuumError, Parameters, Solver
     pars = Parameters(**params) if params else None
     built = continuum.build_case(case, pars, model=model, n_cells=n_cells, small_slope=True,
                                  n_out=2, **geometry)
@@ -122,7 +119,7 @@ def continuum_map(quick=False, log=print):
     continuum.solve("avalanche", n_cells=8, n_out=2)     # compile / load the numba cache
     cfls = QUICK_CFLS if quick else CFLS
     grids = QUICK_GRIDS if quick else GRIDS
-    out = dict(case="avalanche", model=continuum.models.DEFAULT, small_slope=True, cfl=[],
+    out = dict(case="avalanche", model=continuum.DEFAULT_MODEL, small_slope=True, cfl=[],
                grids=[],
                extremes=[], tolerance=TOL)
     for scheme, sch in continuum.SCHEMES.items():
