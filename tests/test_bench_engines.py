@@ -68,7 +68,37 @@ def test_quick_bench_end_to_end(tmp_path, capsys):
                and again[k]["overlap_mean"] == rows[k]["overlap_mean"] for k in rows)
 
 
+@needs_lammps
+@pytest.mark.slow
+def test_quick_bench_with_persistence_and_more_pymunk_replicas(tmp_path, capsys):
+    out, runs = tmp_path / "out", tmp_path / "runs"
+    argv = ["bench", "engines", "--quick", "--ranks", "1", "--stiffness", "300",
+            "--pymunk-replicas", "3", "--persistence", "1,3", "--out", str(out),
+            "--runs", str(runs)]
+    assert main(argv) == 0
+    result = json.loads((out / "engines.json").read_text())
+    rows = {r["setting"]: r for r in result["rows"]}
+    assert set(rows) == {"pymunk", "pymunk-p1", "lammps-k300"}
+    assert rows["pymunk"]["persistence"] == 3 and rows["pymunk-p1"]["persistence"] == 1
+    assert rows["lammps-k300"]["persistence"] is None
+    assert [rows[k]["replicas"] for k in ("pymunk", "pymunk-p1", "lammps-k300")] == [3, 3, 2]
+    # the replicas' own mean is the combined value (the combination's mean)
+    p1 = rows["pymunk-p1"]
+    assert p1["theta_dyn_replicas"] == pytest.approx(p1["theta_dyn"])
+    assert len(p1["per_replica"]["gamma0"]) == 3 and math.isfinite(p1["gamma0_replicas_err"])
+    # the persistence run against the scene's own: its difference and its line
+    assert p1["p_theta_dyn"] == pytest.approx(p1["theta_dyn"] - rows["pymunk"]["theta_dyn"])
+    notes = "\n".join(result["notes"])
+    assert "collision_persistence 1 (pymunk-p1, 3 replicas) against the scene's 3" in notes
+    assert "Pymunk − lammps-k300 on θ_dyn: known to" in notes
+    # the engine really ran with the persistence asked for
+    scene = json.loads((runs / "pymunk-p1" / "dem" / "replica-1" / "summary.json").read_text())
+    assert "collision_persistence = 1" in json.dumps(scene)
+
+
 @pytest.mark.parametrize("extra, message", [
+    (["--persistence", "0"], "0 is outside 1..1000"),
+    (["--pymunk-replicas", "1"], "must be in 2..512"),
     (["--ranks", "2"], "--ranks 2: include 1"),
     (["--scene", "heap-small"], "bench engines runs a drum"),
     (["--stiffness", "0,1000"], "0 is outside 1..1e+09"),
@@ -128,6 +158,76 @@ def test_settings_and_reference():
     assert reference == "lammps-k10000"
     # the several-rank run takes the listed stiffness nearest the scene's, in log
     assert settings_of([300.0, 1000.0], [1, 2], 3000.0)[0][-1].name == "lammps-k1000-r2"
+
+
+def test_persistence_settings_keep_the_scene_own_run():
+    from runs.bench.engines import settings_of
+
+    settings, reference = settings_of([3000.0], [1], 3000.0, [3, 1, 5], 3)
+    assert [s.name for s in settings] == ["pymunk", "pymunk-p1", "pymunk-p5", "lammps-k3000"]
+    by = {s.name: s for s in settings}
+    # the scene's own persistence is the run pymunk, whose scene (and cache key) is unchanged
+    assert by["pymunk"].changes(False) == {"name": "pymunk"}
+    assert by["pymunk-p1"].changes(False) == {"name": "pymunk", "collision_persistence": 1}
+    assert reference == "lammps-k3000"
+
+
+def test_replicas_of_each_engine():
+    import argparse
+
+    from dem.scene import load_scene
+    from runs.bench import engines
+
+    args = argparse.Namespace(replicas=4, pymunk_replicas=40)
+    base = load_scene(SCENES / "drum-small.toml")
+    for s, n in ((engines.Setting("pymunk-p1", "pymunk", persistence=1), 40),
+                 (engines.Setting("lammps-k3000", "lammps", 3000.0), 4)):
+        sc = engines.setting_scene(base, s, False, engines.replicas_of(s, args))
+        assert sc.run.replicas == n
+    sc = engines.setting_scene(base, engines.Setting("pymunk-p1", "pymunk", persistence=1),
+                               False, 2)
+    assert sc.engine.collision_persistence == 1 and sc.engine.name == "pymunk"
+
+
+def test_replicas_needed_is_the_cheapest_way_to_the_target():
+    from runs.bench.engines import replicas_needed
+
+    sigma, cost, target = (2.0, 1.5), (7.0, 260.0), 0.3
+
+    def err(n):
+        return math.hypot(sigma[0] / math.sqrt(n[0]), sigma[1] / math.sqrt(n[1]))
+
+    n = replicas_needed(sigma, cost, (4, 4), target)
+    assert err(n) <= target
+    best = min(((a, b) for a in range(4, 2000) for b in range(4, 200)
+                if err((a, b)) <= target), key=lambda ab: ab[0] * cost[0] + ab[1] * cost[1])
+    spent = n[0] * cost[0] + n[1] * cost[1]
+    assert spent <= 1.01 * (best[0] * cost[0] + best[1] * cost[1])
+    # a run already past its share keeps its replicas; the other makes up the rest
+    n = replicas_needed(sigma, cost, (1000, 4), target)
+    assert n[0] == 1000 and err(n) <= target and err((1000, n[1] - 1)) > target
+    # reached already: nothing more
+    assert replicas_needed(sigma, cost, (400, 100), target) == (400, 100)
+
+
+def test_persistence_against_the_scene_own_run():
+    from runs.bench.engines import add_errors, persistence_lines
+
+    def row(name, theta, gamma0, p):
+        return dict(setting=name, persistence=p, replicas=40, theta_dyn=theta,
+                    theta_dyn_err=0.2, surface=28.0, surface_err=0.1, gamma0=gamma0,
+                    gamma0_err=0.002, R_mean=3.2, R_mean_err=0.02)
+
+    rows = add_errors([row("pymunk", 24.0, 0.140, 3), row("pymunk-p1", 23.0, 0.140, 1),
+                       dict(row("lammps-k10000", 24.2, 0.130, None), replicas=20)],
+                      "lammps-k10000")
+    p1 = rows[1]
+    assert p1["p_theta_dyn"] == pytest.approx(-1.0)
+    assert p1["p_theta_dyn_err"] == pytest.approx(math.hypot(0.2, 0.2))
+    assert p1["p_resolved_theta_dyn"] is True and p1["p_resolved_gamma0"] is False
+    assert "p_theta_dyn" not in rows[0] and "p_theta_dyn" not in rows[2]
+    (line,) = persistence_lines(rows)
+    assert "θ_dyn 23.00 ± 0.20 against 24.00 ± 0.20 (Δ -1.00 ± 0.28° *)" in line
 
 
 def test_errors_against_the_reference():

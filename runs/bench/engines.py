@@ -1,9 +1,14 @@
 """Engines: the same drum on Pymunk (rigid contacts) and LAMMPS (soft spheres), side by side.
 
 One scene (default ``drum-small``) is run on both engines, each *run* (an engine
-setting) as ``--replicas`` independent seeds (seed, seed+1, ...):
+setting) as independent seeds (seed, seed+1, ...): ``--replicas`` of them per LAMMPS
+run, ``--pymunk-replicas`` (default ``--replicas``) per Pymunk run, which is ~30
+times cheaper:
 
 - ``pymunk``: the scene's own Pymunk knobs;
+- ``pymunk-pP``: the same with ``engine.collision_persistence`` = P, for each P of
+  ``--persistence`` other than the scene's own (default: none); its distance from
+  ``pymunk`` (the scene's persistence) is the persistence's effect;
 - ``lammps-kK``: LAMMPS on one rank at each stiffness K of ``--stiffness`` (ρ·d²·g;
   the time step follows it: t_c/``engine.contact_steps`` of the lightest pair,
   :func:`dem.lammps_engine.time_step`);
@@ -30,7 +35,9 @@ so each run gives, with its uncertainty over the replicas' time blocks:
 and its cost: the engine's wall time per simulated τ (its stepping loop, set-up left
 out) and grain-steps per second (the steps differ: a soft contact needs ~50 steps).
 The surface and 𝓡 are combined over the replicas as the calibration's quantities are
-(:func:`coarse_grain.combine.combine_estimates`).
+(:func:`coarse_grain.combine.combine_estimates`); each row also keeps the plain mean
+and standard error of its replicas' values (``*_replicas``: the scatter between
+seeds, blind to the time blocks).
 
 The *reference* is the stiffest LAMMPS run on one rank: its contacts are the
 stiffest, its overlaps the smallest and its step the shortest, so it is the nearest
@@ -38,6 +45,13 @@ of all runs to the hard-grain limit both engines approximate. Each run's *error*
 the distance of its θ_dyn (degrees) and Γ0 (relative) from the reference's, with
 both uncertainties in quadrature (the reference against itself: zero). A difference
 within two such uncertainties is not resolved by these replicas.
+
+The *next step* (:func:`replicas_needed`): a combined uncertainty shrinks as 1/√R, so
+one replica's scatter is σ1 = uncertainty·√R. For Pymunk against the reference to be
+known to ``TARGET`` (0.3° on θ_dyn, 5 % on Γ0), the replicas of both runs that reach it
+at the least machine time (n_i ∝ σ1_i/√c_i, c_i a replica's engine time; a run
+already past its share is kept as it is) are written in the notes with the core-hours
+still to run.
 
 Caching: every stage is a :class:`runs.stages.Stage` under ``--runs DIR`` (default
 ``out/bench/engines/runs/`` in the current directory, whatever ``--out``), so a rerun
@@ -50,7 +64,11 @@ results, ``runs/bench/results/engines/``, change only with
 ``--out runs/bench/results/engines --force``.
 
     avalanche bench engines [--quick] [--scene drum-small] [--replicas 4]
-        [--stiffness 1000,3000,10000] [--ranks 1,2] [--runs DIR] [--out DIR] [--force]
+        [--pymunk-replicas N] [--persistence P,P,...] [--stiffness 1000,3000,10000]
+        [--ranks 1,2] [--runs DIR] [--out DIR] [--force]
+
+Only some runs: ``--stiffness 10000 --ranks 1`` runs Pymunk and LAMMPS at k_n = 10⁴
+only; more replicas extend the cached ones (replica K is seed + K − 1 whatever R).
 
 ``--quick`` (the test's): drum-small for 55 τ recorded every 2 τ, 10 steps per
 contact, stiffnesses 300 and 1000, 2 replicas; seconds per run.
@@ -85,6 +103,8 @@ QUICK_STIFFNESS = (300.0, 1000.0)
 MEASURE_VERSION = 2
 #: a difference is resolved when it exceeds this many combined uncertainties
 RESOLVED = 2.0
+#: the issue's aim for Pymunk against the reference: θ_dyn (deg) and Γ0 (relative)
+TARGET = {"theta_dyn": 0.3, "gamma0": 0.05}
 
 
 # --------------------------------------------------------------------------- arguments
@@ -121,6 +141,13 @@ def add_arguments(parser):
     parser.add_argument("--replicas", type=int_range(2, 64), default=None, metavar="N",
                         help="seeds per run, seed..seed+N-1 (default 4, --quick 2; at least 2 "
                              "for an uncertainty over replicas); more extend a finished bench")
+    parser.add_argument("--pymunk-replicas", type=int_range(2, 512), default=None, metavar="N",
+                        help="seeds per Pymunk run (default: --replicas); Pymunk is ~30 times "
+                             "cheaper than LAMMPS")
+    parser.add_argument("--persistence", type=number_list(int, 1, 1000), default=None,
+                        metavar="P,P,...",
+                        help="also run Pymunk at these engine.collision_persistence values "
+                             "(runs pymunk-pP; the scene's own is the run pymunk)")
     parser.add_argument("--stiffness", type=number_list(float, 1.0, 1e9), default=None,
                         metavar="K,K,...",
                         help="LAMMPS stiffnesses k_n in ρ·d²·g (default 1000,3000,10000; "
@@ -142,19 +169,25 @@ class Setting:
     engine: str                 # "pymunk" or "lammps"
     stiffness: float | None = None
     ranks: int = 1
+    persistence: int | None = None      # Pymunk's collision_persistence; None: the scene's
 
     def changes(self, quick):
         """The ``[engine]`` keys this setting changes in the scene."""
         if self.engine == "pymunk":
-            return {"name": "pymunk"}
+            ch = {"name": "pymunk"}     # the scene's own run: its cache key unchanged
+            if self.persistence is not None:
+                ch["collision_persistence"] = int(self.persistence)
+            return ch
         ch = {"name": "lammps", "stiffness": float(self.stiffness)}
         return dict(ch, contact_steps=QUICK_CONTACT_STEPS) if quick else ch
 
 
-def settings_of(stiffness, ranks, scene_stiffness):
+def settings_of(stiffness, ranks, scene_stiffness, persistence=(), scene_persistence=3):
     """(the settings in running order, the reference's name); see the module doc."""
     ks = sorted(stiffness)
     out = [Setting("pymunk", "pymunk")]
+    out += [Setting(f"pymunk-p{p}", "pymunk", persistence=p)
+            for p in sorted(set(persistence)) if p != scene_persistence]
     out += [Setting(f"lammps-k{k:g}", "lammps", k) for k in ks]
     k_mid = min(ks, key=lambda k: abs(math.log(k / scene_stiffness)))
     out += [Setting(f"lammps-k{k_mid:g}-r{n}", "lammps", k_mid, n) for n in ranks if n > 1]
@@ -183,6 +216,8 @@ def plan(args):
                          else Path("out") / "bench" / NAME / "runs")
     if args.replicas is None:
         args.replicas = 2 if args.quick else 4
+    if args.pymunk_replicas is None:
+        args.pymunk_replicas = args.replicas
     base = load_scene(scene_path(args.scene))
     where = base.path or args.scene
     if base.scene.kind != "drum":
@@ -194,13 +229,19 @@ def plan(args):
     if args.quick:
         base = base.replace(run=QUICK_RUN)
     stiffness = args.stiffness or list(QUICK_STIFFNESS if args.quick else DEFAULT_STIFFNESS)
-    settings, reference = settings_of(stiffness, args.ranks, base.engine.stiffness)
+    settings, reference = settings_of(stiffness, args.ranks, base.engine.stiffness,
+                                      args.persistence or (), base.engine.collision_persistence)
     for s in settings:         # every scene and its LAMMPS time step, before any run
-        sc = setting_scene(base, s, args.quick, args.replicas)
+        sc = setting_scene(base, s, args.quick, replicas_of(s, args))
         if s.engine == "lammps":
             lammps_engine.check_scene(sc)
     lammps_engine.require_lammps(where)
     return base, settings, reference, runs, out
+
+
+def replicas_of(setting, args):
+    """The seeds of ``setting``'s run: ``--pymunk-replicas`` on Pymunk, ``--replicas`` on LAMMPS."""
+    return args.pymunk_replicas if setting.engine == "pymunk" else args.replicas
 
 
 def setting_scene(base, setting, quick, replicas):
@@ -410,7 +451,9 @@ def summarize(scene, setting, calib, measures, ran):
     from dem import lammps_engine
 
     row = dict(setting=setting.name, engine=setting.engine, stiffness=setting.stiffness,
-               ranks=setting.ranks, replicas=len(measures),
+               ranks=setting.ranks, persistence=(scene.engine.collision_persistence
+                                                 if setting.engine == "pymunk" else None),
+               replicas=len(measures),
                seeds=[int(scene.scene.seed) + k for k in range(len(measures))],
                dt_tau=(lammps_engine.time_step(scene) if setting.engine == "lammps"
                        else scene.engine.dt),
@@ -422,6 +465,14 @@ def summarize(scene, setting, calib, measures, ran):
                                 [m["layer"][key]["uncertainty"] for m in measures],
                                 [m["layer"][key]["n_blocks"] for m in measures])
         row[key], row[key + "_err"] = est["value"], est["uncertainty"]
+    per = calib.get("method", {}).get("per_replica", {})
+    row["per_replica"] = {
+        "theta_dyn": list(per.get("theta_dyn", {}).get("value", [])),
+        "gamma0": list(per.get("gamma0_dimensionless", {}).get("value", [])),
+        "surface": [m["layer"]["surface"]["value"] for m in measures],
+        "R_mean": [m["layer"]["R_mean"]["value"] for m in measures]}
+    for key, values in row["per_replica"].items():
+        row[key + "_replicas"], row[key + "_replicas_err"] = mean_and_error(values)
     ov = np.array([m["overlap"]["mean"] for m in measures], float)
     row["overlap_mean"] = float(ov.mean())
     row["overlap_mean_err"] = float(ov.std(ddof=1) / math.sqrt(ov.size)) if ov.size > 1 else math.nan
@@ -437,29 +488,93 @@ def summarize(scene, setting, calib, measures, ran):
     return row
 
 
+def mean_and_error(values):
+    """(mean, standard error) of the finite ``values``: NaN error below two of them."""
+    v = np.asarray(values, float)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return math.nan, math.nan
+    return float(v.mean()), (float(v.std(ddof=1) / math.sqrt(v.size)) if v.size > 1 else math.nan)
+
+
 # --------------------------------------------------------------------------- errors
+#: the compared quantities: (key, whether its difference is relative)
+COMPARED = (("theta_dyn", False), ("surface", False), ("gamma0", True), ("R_mean", True))
+
+
+def difference(r, ref, key, relative):
+    """(X − X_ref, both uncertainties in quadrature); relative: (X/X_ref − 1, its error)."""
+    v, u, v0, u0 = r[key], r[key + "_err"], ref[key], ref[key + "_err"]
+    if relative:
+        return v / v0 - 1.0, math.hypot(u / v0, v * u0 / v0**2)
+    return v - v0, math.hypot(u, u0)
+
+
 def add_errors(rows, reference):
     """Each row's distance from the reference (θ_dyn, surface in degrees; Γ0, 𝓡 relative).
 
     ``d_X`` = X − X_ref (relative: X/X_ref − 1), ``d_X_err`` both uncertainties in
     quadrature (zero for the reference itself), ``resolved_X``: |d| > 2 errors.
+    A Pymunk run at another ``collision_persistence`` also gets ``p_X``, ``p_X_err``
+    and ``p_resolved_X``: the same against the run ``pymunk`` (the scene's own).
     """
     ref = next(r for r in rows if r["setting"] == reference)
+    own = next((r for r in rows if r["setting"] == "pymunk"), None)
     for r in rows:
         me = r["setting"] == reference
-        for key, relative in (("theta_dyn", False), ("surface", False), ("gamma0", True),
-                              ("R_mean", True)):
-            v, u, v0, u0 = r[key], r[key + "_err"], ref[key], ref[key + "_err"]
-            if relative:
-                d = v / v0 - 1.0
-                e = math.hypot(u / v0, v * u0 / v0**2)
-            else:
-                d, e = v - v0, math.hypot(u, u0)
-            if me:
-                d, e = 0.0, 0.0
+        for key, relative in COMPARED:
+            d, e = (0.0, 0.0) if me else difference(r, ref, key, relative)
             r["d_" + key], r["d_" + key + "_err"] = d, e
             r["resolved_" + key] = bool(math.isfinite(e) and abs(d) > RESOLVED * e)
+            if own is not None and r["setting"].startswith("pymunk-p"):
+                d, e = difference(r, own, key, relative)
+                r["p_" + key], r["p_" + key + "_err"] = d, e
+                r["p_resolved_" + key] = bool(math.isfinite(e) and abs(d) > RESOLVED * e)
     return rows
+
+
+def replicas_needed(sigma, cost, have, target):
+    """The replicas of two runs that know their difference to ``target`` at the least cost.
+
+    The difference's uncertainty is √(σ1²/n1 + σ2²/n2) (σ_i one replica's scatter,
+    n_i its replicas); at a fixed total cost Σ c_i·n_i it is smallest for
+    n_i = σ_i·(Σ_j σ_j·√c_j)/(target²·√c_i). A run already past that keeps its
+    replicas. In whole replicas: each run's count rounded down and up (never below
+    what it has), the other's the fewest that then reach the target, the cheapest pair.
+
+    Parameters
+    ----------
+    sigma, cost, have : pair of float
+        One replica's scatter (the difference's unit), one replica's machine time
+        (any unit) and the replicas already run, of each run.
+    target : float
+        The uncertainty wanted (the difference's unit).
+
+    Returns
+    -------
+    (n1, n2) : the replicas each run needs in all (ints, at least ``have``).
+    """
+    s = [float(x) for x in sigma]
+    c = [float(x) for x in cost]
+    have = [int(x) for x in have]
+    T2 = float(target) ** 2
+    if sum(si**2 / h for si, h in zip(s, have)) <= T2 * (1 + 1e-12):
+        return tuple(have)
+    total = sum(si * math.sqrt(ci) for si, ci in zip(s, c))
+    best = None
+    for i in (0, 1):
+        o = 1 - i
+        x = max(float(have[i]), s[i] * total / (T2 * math.sqrt(c[i])))
+        for ni in {max(have[i], math.floor(x)), max(have[i], math.ceil(x))}:
+            left = T2 - s[i]**2 / ni
+            if left <= 0:
+                continue
+            n = [0, 0]
+            n[i], n[o] = ni, max(have[o], math.ceil(s[o]**2 / left * (1 - 1e-12)))
+            spent = n[0] * c[0] + n[1] * c[1]
+            if best is None or spent < best[0]:
+                best = (spent, tuple(n))
+    return best[1]
 
 
 # --------------------------------------------------------------------------- report
@@ -471,7 +586,7 @@ def _pm(v, e, spec):
 
 def table_lines(rows, reference):
     """The Markdown table: one row per setting."""
-    head = ("| run | engine | k_n (ρd²g) | ranks | dt (τ) | θ_dyn interface (°) | θ surface (°) "
+    head = ("| run | engine | k_n (ρd²g) | ranks | replicas | dt (τ) | θ_dyn interface (°) | θ surface (°) "
             "| Γ0√(d/g) | 𝓡 mean (d) | overlap mean (d) | overlap max (d) | wall s/τ "
             "| grain-steps/s | Δθ_dyn (°) | ΔΓ0 (%) |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
@@ -481,6 +596,7 @@ def table_lines(rows, reference):
         lines.append(
             f"| {r['setting']}{ref} | {r['engine']} | "
             f"{'—' if r['stiffness'] is None else format(r['stiffness'], 'g')} | {r['ranks']} | "
+            f"{r['replicas']} | "
             f"{r['dt_tau']:.3g} | {_pm(r['theta_dyn'], r['theta_dyn_err'], '.2f')} | "
             f"{_pm(r['surface'], r['surface_err'], '.2f')} | "
             f"{_pm(r['gamma0'], r['gamma0_err'], '.4f')} | {_pm(r['R_mean'], r['R_mean_err'], '.2f')} | "
@@ -552,6 +668,64 @@ def verdict_lines(rows, reference):
     return lines
 
 
+def persistence_lines(rows):
+    """Each Pymunk run at another ``collision_persistence`` against the scene's own."""
+    by = {r["setting"]: r for r in rows}
+    own = by.get("pymunk")
+    lines = []
+    for r in rows:
+        if own is None or not r["setting"].startswith("pymunk-p"):
+            continue
+
+        def one(key, label, spec, unit, k=1.0):     # k = 100: the Δ relative, in %
+            star = " *" if r["p_resolved_" + key] else ""
+            return (f"{label} {_pm(r[key], r[key + '_err'], spec)} against "
+                    f"{_pm(own[key], own[key + '_err'], spec)} (Δ "
+                    f"{_pm(k * r['p_' + key], k * r['p_' + key + '_err'], '+.2f')}{unit}{star})")
+
+        lines.append(
+            f"collision_persistence {r['persistence']} ({r['setting']}, {r['replicas']} "
+            f"replicas) against the scene's {own['persistence']} (pymunk, {own['replicas']}): "
+            + "; ".join([one("theta_dyn", "θ_dyn", ".2f", "°"),
+                         one("surface", "free surface", ".2f", "°"),
+                         one("gamma0", "Γ0√(d/g)", ".4f", " %", 100.0),
+                         one("R_mean", "𝓡 (d)", ".2f", " %", 100.0)])
+            + f"; * marks |Δ| > {RESOLVED:g} combined uncertainties (Γ0 and 𝓡 relative).")
+    return lines
+
+
+def next_step_lines(rows, reference):
+    """What Pymunk against the reference is known to, and the replicas that would reach TARGET."""
+    by = {r["setting"]: r for r in rows}
+    p, ref = by["pymunk"], by[reference]
+    lines = []
+    for key, label, unit, k in (("theta_dyn", "θ_dyn", "°", 1.0), ("gamma0", "Γ0", " %", 100.0)):
+        e, target = p[f"d_{key}_err"], TARGET[key]
+        if not math.isfinite(e):
+            continue
+        if key == "gamma0":     # one replica's scatter of the relative difference
+            s = (p[key + "_err"] / ref[key], p[key] * ref[key + "_err"] / ref[key] ** 2)
+        else:
+            s = (p[key + "_err"], ref[key + "_err"])
+        have = (p["replicas"], ref["replicas"])
+        sigma = tuple(si * math.sqrt(h) for si, h in zip(s, have))
+        cost = (p["wall_s_per_run"], ref["wall_s_per_run"])
+        if e <= target:
+            lines.append(f"Pymunk − {reference} on {label}: known to ±{k * e:.2f}{unit} "
+                         f"(target {k * target:g}{unit}): reached.")
+            continue
+        n = replicas_needed(sigma, cost, have, target)
+        more = sum((ni - hi) * ci for ni, hi, ci in zip(n, have, cost)) / 3600.0
+        lines.append(
+            f"Pymunk − {reference} on {label}: known to ±{k * e:.2f}{unit} (target "
+            f"{k * target:g}{unit}); one replica's scatter σ1 = {k * sigma[0]:.2f}{unit} "
+            f"(Pymunk), {k * sigma[1]:.2f}{unit} ({reference}); the target at least cost: "
+            f"{n[0]} Pymunk and {n[1]} {reference} replicas in all, "
+            f"{more:.1f} core-hours more of engine time ({cost[0]:.0f} s and "
+            f"{cost[1]:.0f} s a replica).")
+    return lines
+
+
 def _panel(ax, rows, key, k, unit, reference):
     import matplotlib.ticker
     markers = {("pymunk", 1): ("o", "C0", "Pymunk"), ("lammps", 1): ("s", "C1", "LAMMPS, 1 rank")}
@@ -609,16 +783,20 @@ def run(args):
     base, settings, reference, runs, out = plan(args)
     load0 = list(os.getloadavg())
     rows = []
-    print(f"bench engines: {base.name}, {len(settings)} runs × {args.replicas} replicas, "
-          f"cached in {runs}", flush=True)
+    print(f"bench engines: {base.name}, {len(settings)} runs × {args.replicas} replicas "
+          f"({args.pymunk_replicas} on Pymunk), cached in {runs}", flush=True)
     for s in settings:
-        scene = setting_scene(base, s, args.quick, args.replicas)
+        scene = setting_scene(base, s, args.quick, replicas_of(s, args))
         rows.append(run_setting(scene, s, runs / s.name))
     add_errors(rows, reference)
     table = table_lines(rows, reference)
     notes = verdict_lines(rows, reference)
+    notes += [""] + next_step_lines(rows, reference)
+    extra = persistence_lines(rows)
+    notes += [""] + extra if extra else []
     out.mkdir(parents=True, exist_ok=True)
     result = dict(scene=base.name, quick=bool(args.quick), replicas=args.replicas,
+                  pymunk_replicas=args.pymunk_replicas, target=TARGET,
                   schedule_tau=dict(settle=base.run.settle_time, warmup=base.run.warmup_time,
                                     record=base.run.record_time),
                   reference=reference,
@@ -627,7 +805,8 @@ def run(args):
                   rows=rows, notes=notes, runs_directory=str(runs),
                   load_average=dict(start=load0, end=list(os.getloadavg())),
                   provenance=provenance("runs.bench.engines"))
-    md = [f"Engines on {base.name} ({args.replicas} replicas per run; "
+    md = [f"Engines on {base.name} ({args.replicas} replicas per LAMMPS run, "
+          f"{args.pymunk_replicas} per Pymunk run; "
           f"{base.run.settle_time + base.run.warmup_time + base.run.record_time:g} τ per run of "
           f"which {base.run.record_time:g} τ recorded; uncertainties from the replicas' time "
           "blocks).", ""] + table + [""] + notes
