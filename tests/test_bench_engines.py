@@ -73,32 +73,34 @@ def test_quick_bench_end_to_end(tmp_path, capsys):
 def test_quick_bench_with_persistence_and_more_pymunk_replicas(tmp_path, capsys):
     out, runs = tmp_path / "out", tmp_path / "runs"
     argv = ["bench", "engines", "--quick", "--ranks", "1", "--stiffness", "300",
-            "--pymunk-replicas", "3", "--persistence", "1,3", "--out", str(out),
-            "--runs", str(runs)]
+            "--pymunk-replicas", "4", "--reference-replicas", "3", "--persistence", "1,3",
+            "--out", str(out), "--runs", str(runs)]
     assert main(argv) == 0
     result = json.loads((out / "engines.json").read_text())
     rows = {r["setting"]: r for r in result["rows"]}
     assert set(rows) == {"pymunk", "pymunk-p1", "lammps-k300"}
     assert rows["pymunk"]["persistence"] == 3 and rows["pymunk-p1"]["persistence"] == 1
     assert rows["lammps-k300"]["persistence"] is None
-    assert [rows[k]["replicas"] for k in ("pymunk", "pymunk-p1", "lammps-k300")] == [3, 3, 2]
+    assert [rows[k]["replicas"] for k in ("pymunk", "pymunk-p1", "lammps-k300")] == [4, 4, 3]
     # the replicas' own mean is the combined value (the combination's mean)
     p1 = rows["pymunk-p1"]
     assert p1["theta_dyn_replicas"] == pytest.approx(p1["theta_dyn"])
-    assert len(p1["per_replica"]["gamma0"]) == 3 and math.isfinite(p1["gamma0_replicas_err"])
+    assert len(p1["per_replica"]["gamma0"]) == 4 and math.isfinite(p1["gamma0_replicas_err"])
     # the persistence run against the scene's own: its difference and its line
     assert p1["p_theta_dyn"] == pytest.approx(p1["theta_dyn"] - rows["pymunk"]["theta_dyn"])
     notes = "\n".join(result["notes"])
-    assert "collision_persistence 1 (pymunk-p1, 3 replicas) against the scene's 3" in notes
+    assert "collision_persistence 1 (pymunk-p1, 4 replicas) against the scene's 3" in notes
     assert "Pymunk − lammps-k300 on θ_dyn: known to" in notes
     # the engine really ran with the persistence asked for
-    scene = json.loads((runs / "pymunk-p1" / "dem" / "replica-1" / "summary.json").read_text())
-    assert "collision_persistence = 1" in json.dumps(scene)
+    for name, p in (("pymunk-p1", 1), ("pymunk", 3)):
+        record = json.loads((runs / name / "dem" / "replica-1" / "stage-simulate.json").read_text())
+        assert record["settings"]["engine"]["collision_persistence"] == p
 
 
 @pytest.mark.parametrize("extra, message", [
     (["--persistence", "0"], "0 is outside 1..1000"),
     (["--pymunk-replicas", "1"], "must be in 2..512"),
+    (["--reference-replicas", "300"], "must be in 2..256"),
     (["--ranks", "2"], "--ranks 2: include 1"),
     (["--scene", "heap-small"], "bench engines runs a drum"),
     (["--stiffness", "0,1000"], "0 is outside 1..1e+09"),
@@ -178,11 +180,12 @@ def test_replicas_of_each_engine():
     from dem.scene import load_scene
     from runs.bench import engines
 
-    args = argparse.Namespace(replicas=4, pymunk_replicas=40)
+    args = argparse.Namespace(replicas=4, pymunk_replicas=40, reference_replicas=20)
     base = load_scene(SCENES / "drum-small.toml")
     for s, n in ((engines.Setting("pymunk-p1", "pymunk", persistence=1), 40),
-                 (engines.Setting("lammps-k3000", "lammps", 3000.0), 4)):
-        sc = engines.setting_scene(base, s, False, engines.replicas_of(s, args))
+                 (engines.Setting("lammps-k3000", "lammps", 3000.0), 4),
+                 (engines.Setting("lammps-k10000", "lammps", 10000.0), 20)):
+        sc = engines.setting_scene(base, s, False, engines.replicas_of(s, args, "lammps-k10000"))
         assert sc.run.replicas == n
     sc = engines.setting_scene(base, engines.Setting("pymunk-p1", "pymunk", persistence=1),
                                False, 2)

@@ -2,8 +2,9 @@
 
 One scene (default ``drum-small``) is run on both engines, each *run* (an engine
 setting) as independent seeds (seed, seed+1, ...): ``--replicas`` of them per LAMMPS
-run, ``--pymunk-replicas`` (default ``--replicas``) per Pymunk run, which is ~30
-times cheaper:
+run, ``--reference-replicas`` (default ``--replicas``) for the reference (below),
+which every difference is taken against, and ``--pymunk-replicas`` (default
+``--replicas``) per Pymunk run, which is 10-30 times cheaper:
 
 - ``pymunk``: the scene's own Pymunk knobs;
 - ``pymunk-pP``: the same with ``engine.collision_persistence`` = P, for each P of
@@ -64,7 +65,7 @@ results, ``runs/bench/results/engines/``, change only with
 ``--out runs/bench/results/engines --force``.
 
     avalanche bench engines [--quick] [--scene drum-small] [--replicas 4]
-        [--pymunk-replicas N] [--persistence P,P,...] [--stiffness 1000,3000,10000]
+        [--reference-replicas N] [--pymunk-replicas N] [--persistence P,P,...] [--stiffness 1000,3000,10000]
         [--ranks 1,2] [--runs DIR] [--out DIR] [--force]
 
 Only some runs: ``--stiffness 10000 --ranks 1`` runs Pymunk and LAMMPS at k_n = 10⁴
@@ -141,6 +142,10 @@ def add_arguments(parser):
     parser.add_argument("--replicas", type=int_range(2, 64), default=None, metavar="N",
                         help="seeds per run, seed..seed+N-1 (default 4, --quick 2; at least 2 "
                              "for an uncertainty over replicas); more extend a finished bench")
+    parser.add_argument("--reference-replicas", type=int_range(2, 256), default=None,
+                        metavar="N",
+                        help="seeds of the reference, the stiffest LAMMPS run (default: "
+                             "--replicas); every difference is taken against it")
     parser.add_argument("--pymunk-replicas", type=int_range(2, 512), default=None, metavar="N",
                         help="seeds per Pymunk run (default: --replicas); Pymunk is ~30 times "
                              "cheaper than LAMMPS")
@@ -218,6 +223,8 @@ def plan(args):
         args.replicas = 2 if args.quick else 4
     if args.pymunk_replicas is None:
         args.pymunk_replicas = args.replicas
+    if args.reference_replicas is None:
+        args.reference_replicas = args.replicas
     base = load_scene(scene_path(args.scene))
     where = base.path or args.scene
     if base.scene.kind != "drum":
@@ -232,16 +239,19 @@ def plan(args):
     settings, reference = settings_of(stiffness, args.ranks, base.engine.stiffness,
                                       args.persistence or (), base.engine.collision_persistence)
     for s in settings:         # every scene and its LAMMPS time step, before any run
-        sc = setting_scene(base, s, args.quick, replicas_of(s, args))
+        sc = setting_scene(base, s, args.quick, replicas_of(s, args, reference))
         if s.engine == "lammps":
             lammps_engine.check_scene(sc)
     lammps_engine.require_lammps(where)
     return base, settings, reference, runs, out
 
 
-def replicas_of(setting, args):
-    """The seeds of ``setting``'s run: ``--pymunk-replicas`` on Pymunk, ``--replicas`` on LAMMPS."""
-    return args.pymunk_replicas if setting.engine == "pymunk" else args.replicas
+def replicas_of(setting, args, reference):
+    """The seeds of ``setting``'s run: ``--pymunk-replicas`` on Pymunk,
+    ``--reference-replicas`` for the reference, ``--replicas`` for the other LAMMPS runs."""
+    if setting.engine == "pymunk":
+        return args.pymunk_replicas
+    return args.reference_replicas if setting.name == reference else args.replicas
 
 
 def setting_scene(base, setting, quick, replicas):
@@ -784,9 +794,10 @@ def run(args):
     load0 = list(os.getloadavg())
     rows = []
     print(f"bench engines: {base.name}, {len(settings)} runs × {args.replicas} replicas "
-          f"({args.pymunk_replicas} on Pymunk), cached in {runs}", flush=True)
+          f"({args.pymunk_replicas} on Pymunk, {args.reference_replicas} for the reference), "
+          f"cached in {runs}", flush=True)
     for s in settings:
-        scene = setting_scene(base, s, args.quick, replicas_of(s, args))
+        scene = setting_scene(base, s, args.quick, replicas_of(s, args, reference))
         rows.append(run_setting(scene, s, runs / s.name))
     add_errors(rows, reference)
     table = table_lines(rows, reference)
@@ -796,7 +807,8 @@ def run(args):
     notes += [""] + extra if extra else []
     out.mkdir(parents=True, exist_ok=True)
     result = dict(scene=base.name, quick=bool(args.quick), replicas=args.replicas,
-                  pymunk_replicas=args.pymunk_replicas, target=TARGET,
+                  pymunk_replicas=args.pymunk_replicas,
+                  reference_replicas=args.reference_replicas, target=TARGET,
                   schedule_tau=dict(settle=base.run.settle_time, warmup=base.run.warmup_time,
                                     record=base.run.record_time),
                   reference=reference,
@@ -806,7 +818,7 @@ def run(args):
                   load_average=dict(start=load0, end=list(os.getloadavg())),
                   provenance=provenance("runs.bench.engines"))
     md = [f"Engines on {base.name} ({args.replicas} replicas per LAMMPS run, "
-          f"{args.pymunk_replicas} per Pymunk run; "
+          f"{args.reference_replicas} for the reference, {args.pymunk_replicas} per Pymunk run; "
           f"{base.run.settle_time + base.run.warmup_time + base.run.record_time:g} τ per run of "
           f"which {base.run.record_time:g} τ recorded; uncertainties from the replicas' time "
           "blocks).", ""] + table + [""] + notes
