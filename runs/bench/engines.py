@@ -596,8 +596,8 @@ def _pm(v, e, spec):
 
 def table_lines(rows, reference):
     """The Markdown table: one row per setting."""
-    head = ("| run | engine | k_n (ρd²g) | ranks | replicas | dt (τ) | θ_dyn interface (°) | θ surface (°) "
-            "| Γ0√(d/g) | 𝓡 mean (d) | overlap mean (d) | overlap max (d) | wall s/τ "
+    head = ("| run | engine | k_n (ρd²g) | ranks | replicas | dt (τ) | θ_dyn interface (°) "
+            "| θ surface (°) | Γ0√(d/g) | 𝓡 mean (d) | overlap mean (d) | overlap max (d) | wall s/τ "
             "| grain-steps/s | Δθ_dyn (°) | ΔΓ0 (%) |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for r in rows:
