@@ -5,10 +5,18 @@ model and the scenes' geometry. The drum's and the heap's model observables depe
 nothing else (the DEM enters them only through those files; its profiles only through
 the drum's 𝓡(X) distance, left out here), so every converged drum and heap cell of the
 published matrix is recomputed here through the validation's own code
-(:mod:`runs.validate.models`) and must come out as published: to 1e-12 relative for
-the paper's four models (their solutions are the same to the bit,
-tests/test_continuum_reference.py; the matrix's value is the mean of the seeds'
-identical values, hence not the bit), to 1e-9 for μ(I) (measured 9.5e-12), whose stepper's time step now
+(:mod:`runs.validate.models`) and must come out as published: to 1e-10 relative for
+the paper's four models, to 1e-9 for μ(I) (measured 9.5e-12). On the machine that
+published them the paper's cells came out to 1.6e-16 (the matrix's value is the mean of
+the seeds' identical values, hence not the bit); on another machine with the same
+versions of Python, numpy and numba the drum's cells at the heap's and the joint
+calibration differ by up to 3.4e-12 (the bend at the heap's), the drum's own and every
+heap cell by ≤ 1.7e-16, and the 139 stored solutions of
+tests/test_continuum_reference.py stay bit-identical. Neither numba's CPU target
+(generic, haswell, skylake-avx512), OpenBLAS's kernel nor numpy's AVX-512 loops move
+those cells on either machine: the cause is not found (a libm call whose last bit
+differs between the machines' images, over those longer runs, is the guess). 1e-10 is
+thirty times that and far below any change of the physics. μ(I)'s stepper's time step now
 rounds once differently (a run to a steady state of 1 % tolerance keeps that far below
 its own tolerance). A change that moves a published verdict fails here before it is
 republished.
@@ -76,7 +84,7 @@ def test_published_cell_is_reproduced(scene, model, source):
         ms = [dict(L=geo["L"], Q=geo["Q"], d=params.d)]
         per_seed, conv = predict_heap(model, params, ms)
     assert conv["reached"]
-    tol = 1e-12 if model in PAPER else 1e-9
+    tol = 1e-10 if model in PAPER else 1e-9
     for name, row in CELLS[(scene, model, source)].items():
         got, want = per_seed[0][name.split(".", 1)[1]], row["value"]
         assert math.isclose(got, want, rel_tol=tol, abs_tol=1e-14 * max(1.0, abs(want))), \
