@@ -494,6 +494,105 @@ def fit_h_stop_thick(h, theta_stop, theta_err):
                not_constrained(("theta_1", "A"), p, err)), chi2
 
 
+#: the thresholds tan θ_stop(h) of :func:`fit_stop_outcomes` (h in d): the non-local
+#: fluidity's (:func:`tan_theta_stop_nonlocal`) and the thick limit of Pouliquen's law
+STOP_LAWS = ("nonlocal", "pouliquen_thick")
+
+
+def tan_theta_stop_nonlocal(h, mu_s, A):
+    """The non-local granular fluidity's threshold of a layer h (d) thick on a rough base:
+    tan θ_stop(h) = μ_s + (π·A/(2h))².
+
+    Derivation (the model's dynamical form, as Kamrin & Henann, Soft Matter 11, 179, 2015
+    use it for h_stop; the form of Henann & Kamrin, PNAS 110, 6730, 2013):
+    t_0·∂g/∂t = A²d²·∇²g − (μ_s − μ)·g − b·√(ρ_s d²/P)·μ·g², g the fluidity (γ̇ = g·μ).
+    In a uniform layer on an incline the stress ratio is μ = tan θ at every depth, so
+    about the layer at rest (g = 0) the linear part is t_0·∂g/∂t = A²d²·∂²g/∂z² +
+    (tan θ − μ_s)·g. With g = 0 on the rough base (z = 0) and ∂g/∂z = 0 at the free
+    surface (z = h), its modes are sin((2k + 1)·π·z/(2h)); the first grows, and the
+    layer flows, where tan θ − μ_s > (π·A·d/(2h))². (The boundary conditions are this
+    derivation's choice: with ∂g/∂z = 0 at both ends no layer would hold above μ_s, with
+    g = 0 at both the factor π/2 becomes π.)"""
+    return mu_s + (math.pi * A / (2.0 * np.asarray(h, float))) ** 2
+
+
+def _stop_threshold(law, h, q):
+    if law == "nonlocal":
+        return tan_theta_stop_nonlocal(h, q[0], q[1])
+    return q[0] + q[1] / np.asarray(h, float)
+
+
+def fit_stop_outcomes(h, theta, stopped, seeds, law="nonlocal", mu_s=None):
+    """Maximum-likelihood fit of a threshold to every run's outcome, stopped or not.
+
+    Each of the ``seeds`` runs at (h (d), θ (rad)) stops with the probability
+    Φ((tan θ_stop(h) − tan θ)/σ): a threshold of one of :data:`STOP_LAWS` blurred by σ,
+    the scatter of a finite layer's stopping angle from seed to seed (``stopped`` of them
+    stopped). This uses the runs inside a bracket, which the brackets of
+    :func:`fit_h_stop` leave out. ``law`` "nonlocal": parameters (μ_s, A, σ) of
+    :func:`tan_theta_stop_nonlocal`, or (A, σ) with ``mu_s`` given (the dense law's);
+    "pouliquen_thick": (tan θ_1, A, σ) of tan θ_1 + A/h.
+
+    The errors are the inverse Fisher information of the binomial outcomes,
+    Σ n·(∂p/∂q)(∂p/∂q)ᵀ/(p·(1 − p)), with ∂p/∂q by central differences. Returns
+    (:class:`Fit`, {"log_likelihood", "aic", "runs"})."""
+    from scipy.optimize import minimize
+    from scipy.stats import norm
+
+    if law not in STOP_LAWS:
+        raise CoarseGrainError(f"unknown threshold law {law!r}: one of {', '.join(STOP_LAWS)}")
+    h, t = np.asarray(h, float), np.tan(np.asarray(theta, float))
+    k, n = np.asarray(stopped, float), np.asarray(seeds, float)
+    if h.size < 3 or np.unique(h).size < 2:
+        raise CoarseGrainError("the stop outcomes need runs at 2 thicknesses or more")
+    fixed = mu_s is not None and law == "nonlocal"
+    names = (("A", "sigma") if fixed else
+             ("mu_s", "A", "sigma") if law == "nonlocal" else ("tan_theta_1", "A", "sigma"))
+
+    def full(q):
+        return np.concatenate([[mu_s], q]) if fixed else np.asarray(q)
+
+    def prob(q):
+        qq = full(q)
+        return norm.cdf((_stop_threshold(law, h, qq[:2]) - t) / qq[2])
+
+    def nll(q):
+        qq = full(q)
+        z = (_stop_threshold(law, h, qq[:2]) - t) / qq[2]
+        return -float(np.sum(k * norm.logcdf(z) + (n - k) * norm.logcdf(-z)))
+
+    bounds = ([(0.0, 50.0), (1e-4, 0.5)] if fixed else [(0.0, 2.0), (0.0, 50.0), (1e-4, 0.5)])
+    # starts on a grid: the likelihood has flat valleys (μ_s against A, A against σ)
+    firsts = [None] if fixed else list(np.linspace(t.min() - 0.1, t.min(), 6))
+    best = None
+    for f0 in firsts:
+        for a0 in (0.3, 1.0, 3.0):
+            for s0 in (0.005, 0.02):
+                start = [a0, s0] if fixed else [f0, a0, s0]
+                r = minimize(nll, start, method="L-BFGS-B", bounds=bounds)
+                if best is None or r.fun < best.fun:
+                    best = r
+    q = best.x
+    p = np.clip(prob(q), 1e-12, 1 - 1e-12)
+    J = np.empty((h.size, q.size))
+    for j in range(q.size):
+        step = 1e-6 * max(abs(q[j]), 1e-3)
+        up, dn = q.copy(), q.copy()
+        up[j] += step
+        dn[j] -= step
+        J[:, j] = (prob(up) - prob(dn)) / (2 * step)
+    info = (J * (n / (p * (1 - p)))[:, None]).T @ J
+    try:
+        err = np.sqrt(np.maximum(np.diag(np.linalg.inv(info)), 0.0))
+    except np.linalg.LinAlgError:
+        err = np.full(q.size, np.nan)
+    lo, hi = zip(*bounds)
+    fit = Fit(dict(zip(names, zip(q.tolist(), err.tolist()))),
+              not_constrained(names, q, err, (np.array(lo), np.array(hi))))
+    ll = -float(best.fun)
+    return fit, {"log_likelihood": ll, "aic": 2 * q.size - 2 * ll, "runs": int(n.sum())}
+
+
 def fit_h_stop(h, theta_stop, theta_err):
     """Fit θ_1, θ_2 (rad) and ℓ (d) to θ_stop(h) brackets; returns {name: (value, error)}, χ²_red."""
     h, th = np.asarray(h, float), np.asarray(theta_stop, float)

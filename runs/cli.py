@@ -30,6 +30,7 @@ COMMANDS = [
     "runs.cmd_signatures",
     "runs.cmd_bench",
     "runs.cmd_rheology",
+    "runs.cmd_locality",
 ]
 
 EXIT_USAGE = 2

@@ -139,3 +139,29 @@ def test_drum_stress_balance_and_friction(drum_with_stresses):
     mu, ms = cal["mu_dyn"], cal["mu_stress"]
     assert ms["value"] > 0
     assert abs(ms["value"] - mu["value"]) < 3 * math.hypot(ms["uncertainty"], mu["uncertainty"])
+
+
+def test_locality_profile_meets_the_calibrations_stress_ratio(drum_with_stresses):
+    """The locality measurement's μ at the interface (Z = 0) is the calibration's cross-check
+    σ_XZ/σ_ZZ there (the same frame and positions, averaged in another order: within three
+    combined errors), its ρ_g is the beads' mass per disk area, and the creeping bed's speed
+    falls with depth."""
+    import coarse_grain
+    from coarse_grain.locality import Locality
+
+    out, cal = drum_with_stresses
+    f = coarse_grain.read_fields(out)
+    loc = Locality().compute(f)
+    r = loc.results
+    k = int(np.argmin(np.abs(r["Z"])))
+    assert abs(r["Z"][k]) < 1e-12
+    mu, err = r["profiles"]["mu_avg"][k], r["profiles"]["mu_avg_err"][k]
+    ms = cal["mu_stress"]
+    assert abs(mu - ms["value"]) < 3 * math.hypot(err, ms["uncertainty"])
+    # a bead's mass over its disk's area is (4/3)πr³ρ/(πr²) = (4/3)·r·ρ; over radii uniform in
+    # [0.45, 0.55] d, <r³>/<r²> is d/2 within 0.3 %, and ρ/φ varies by up to 2 % where the
+    # sizes segregate (coarse_grain.rheology): 3 %
+    assert r["rho_g"] == pytest.approx(4.0 / 3.0 * 0.001 * 7800.0, rel=0.03)
+    s = r["profiles"]["speed_avg"]
+    bed = (r["Z"] < -0.5 * f.geometry["d"]) & np.isfinite(s)
+    assert np.all(np.diff(s[bed]) > -3 * r["profiles"]["speed_avg_err"][bed][1:])
