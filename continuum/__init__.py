@@ -82,6 +82,7 @@ _LAZY = {
     **dict.fromkeys(("Boundary", "Grid", "State"), "state"),
     **dict.fromkeys(("write_solution", "read_solution", "write_json", "save_figure"), "io"),
     "plot_result": "plot",
+    **dict.fromkeys(("steady_fluidity", "local_fluidity", "layer_profile"), "fluidity"),
 }
 #: the submodules that are part of the public face: the exact solutions and the models'
 #: registry and plug-in interface (continuum.models, docs/plugins.md)
@@ -102,8 +103,8 @@ def __getattr__(name):
     return value
 
 
-_SUBMODULES = ("analytic", "cases", "io", "kernels", "laws", "models", "params", "plot",
-               "runner", "solver", "state")
+_SUBMODULES = ("analytic", "cases", "fluidity", "io", "kernels", "laws", "models", "params",
+               "plot", "runner", "solver", "state")
 
 
 def __dir__():

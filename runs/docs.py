@@ -290,10 +290,11 @@ def api_page():
 
 
 # --------------------------------------------------------------------------- findings
-def findings_page(validation=VALIDATION):
+def findings_page(validation=VALIDATION, locality=None):
     """What the suite shows about the review's models: the stored validation's headline,
     parameters, tables and findings (``docs/validation/validation.md``), its figures and
     run times, and where the sweeps' figures are."""
+    locality = LOCALITY if locality is None else locality
     lines = [HEADER, "", "# Findings: the review's models against the grains", ""]
     md = Path(validation) / "validation.md"
     if not md.is_file():
@@ -316,6 +317,18 @@ def findings_page(validation=VALIDATION):
                   f"![the drum]({rel}/drum.png)", "", f"![every observable]({rel}/observables.png)"]
     lines += ["", "The sweeps (R_max against L, Γ0 against the rotation speed) are in "
               "[sweeps.md](sweeps.md).", ""]
+    loc = Path(locality) / "locality.json"
+    if loc.is_file():
+        data = json.loads(loc.read_text())
+        law = {k: data["method"]["law"][k] for k in ("mu_s", "mu_2", "I_0")}
+        lines += ["## Beyond the review: where the grains leave the local law", "",
+                  f"The drum's, the heap's and the avalanche's μ = τ/P, I and φ depth by depth "
+                  f"against the incline's law ({data['method']['command']}; the tables, the "
+                  "figure and the non-local fluidity's threshold from the incline are in "
+                  "[locality.md](locality.md)):", ""]
+        for name, sc in data["scenes"].items():
+            lines += _locality_reading(name, sc, law)
+        lines.append("")
     return "\n".join(lines)
 
 
@@ -782,6 +795,19 @@ def _locality_reading(name, sc, law):
                     "law allows no motion; ")
         txt += f"the creep length is ℓ_c = {_pm2(sc['creep_length']['value'], sc['creep_length']['uncertainty'])} d."
         out.append(txt)
+    f = sc.get("fluidity")
+    if f and f.get("log10_ratio_nonlocal_layer") is not None and \
+            f.get("log10_ratio_local_layer") is not None:
+        txt = (f"- **{name}**, the non-local fluidity with the incline's parameters under these "
+               f"stresses: the layer's I × {10 ** f['log10_ratio_nonlocal_layer']:.2g} of the "
+               f"measured (the local law × {10 ** f['log10_ratio_local_layer']:.2g})")
+        if f.get("log10_ratio_nonlocal_bed") is not None:
+            txt += (f", the bed's × {10 ** f['log10_ratio_nonlocal_bed']:.2g} (the local law "
+                    + (f"× {10 ** f['log10_ratio_local_bed']:.2g}" if f.get("log10_ratio_local_bed")
+                       is not None else "no flow")
+                    + (f", and I = 0 at {f['zero_local_bed']} of {f['nodes_bed']} moving nodes"
+                       if f.get("zero_local_bed") else "") + ")")
+        out.append(txt + ".")
     return out
 
 
@@ -835,6 +861,32 @@ def locality_page(locality=LOCALITY):
                 continue
             lines.append(f"| {Z[k]:g} | {s[k]:.3g} | {_pm2(float(mu[k]), float(mue[k]))} "
                          f"| {I[k]:.2g} | {phi[k]:.3f} | {_pm2(float(dmu[k]), float(dmue[k]))} |")
+        lines.append("")
+    fp = data.get("fluidity_parameters")
+    if fp:
+        lines += ["## The non-local fluidity under the measured stresses", "",
+                  "Each scene's column of dense nodes, from the deepest to the free surface, with "
+                  "its measured μ(Z) and P(Z), solved for the steady fluidity "
+                  "(`continuum.steady_fluidity`: g = 0 below the deepest node, ∂g/∂Z = 0 at the "
+                  "surface), I = μ·g·d/√(P/ρ_g); beside it the local law of the same "
+                  "parameters (A = 0), I = (μ − μ_s)/b. Nothing is fitted on the scenes: "
+                  f"μ_s = {_pm2(fp['mu_s'], fp['mu_s_err'])}, b = {_pm2(fp['b'], fp['b_err'])}, "
+                  f"A = {_pm2(fp['A'], fp['A_err'])} ({fp['source']}). The figures are the "
+                  "median over the nodes of the prediction over the measured I (nodes where "
+                  "both are > 0; a local law's I = 0 where the grains move is counted apart).",
+                  "", "| scene | layer: fluidity | layer: local law | bed: fluidity | bed: local law |",
+                  "|---|---|---|---|---|"]
+
+        def ratio(f, name, part):
+            r = f.get(f"log10_ratio_{name}_{part}")
+            z = f.get(f"zero_{name}_{part}", 0)
+            txt = "—" if r is None else f"× {10 ** r:.2g}"
+            return txt + (f" ({z} of {f[f'nodes_{part}']} nodes at I = 0)" if z else "")
+        for name, sc in data["scenes"].items():
+            f = sc.get("fluidity")
+            if f:
+                lines.append(f"| {name} | {ratio(f, 'nonlocal', 'layer')} | {ratio(f, 'local', 'layer')} "
+                             f"| {ratio(f, 'nonlocal', 'bed')} | {ratio(f, 'local', 'bed')} |")
         lines.append("")
     th = data.get("incline_thresholds", {})
     if th:

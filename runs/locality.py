@@ -29,6 +29,13 @@ from runs.stages import write_json_atomic
 SCENES = {"full": ("drum", "heap", "avalanche"),
           "quick": ("drum-small", "heap-small", "avalanche-small")}
 SEEDS = {"full": 2, "quick": 1}
+#: the incline's thick layers added to the rheology's runs to separate the thresholds'
+#: forms (the non-local μ_s + (πA/2h)² and Pouliquen's tan θ_1 + A/h differ by 0.5° at
+#: 48 d with the stored fits): every (H, θ) × seeds a run of :mod:`runs.rheology`'s sweep
+#: (the incline scene, cached in DIR/incline); none with --quick
+STOP_SWEEP = {"full": dict(thicknesses=(32.0, 48.0),
+                           angles=(14.0, 14.5, 15.0, 15.5, 16.0, 16.5, 17.0, 17.5), seeds=2),
+              "quick": None}
 #: what ``--publish`` copies
 PRODUCTS = ("locality.json", "*.png")
 #: the quantities kept per node, and their unit's scale from SI (d, g, ρ_g)
@@ -176,7 +183,29 @@ def leaves_the_law(scene, n_sigma=2.0, dense=0.5):
     return out
 
 
-def incline_thresholds(rheology):
+def stop_tasks(level, out):
+    """The incline runs of :data:`STOP_SWEEP` (``runs.sweep`` tasks under ``out``)."""
+    from runs.rheology import make_sweep
+    from runs.sweep import tasks_of
+
+    spec = STOP_SWEEP[level]
+    if spec is None:
+        return []
+    sweep = make_sweep(False, spec["seeds"], Path(out), angles=spec["angles"],
+                       thicknesses=spec["thicknesses"])
+    return tasks_of(sweep, Path(out) / "runs")
+
+
+def run_task(task):
+    """One task of the pool: a scene's locality run or an incline run (its flow.json)."""
+    if isinstance(task, LocalityTask):
+        return measure_task(task)
+    from runs.rheology import measure_task as incline_task
+
+    return incline_task(task)
+
+
+def incline_thresholds(rheology, extra_points=()):
     """The stopping thresholds fitted to every incline run's outcome (stopped or flowing;
     :func:`coarse_grain.rheology.fit_stop_outcomes`) of the layers thicker than the
     thinnest (the rheology's "thick" rule): the non-local fluidity's μ_s + (πA/2h)² with
@@ -189,7 +218,8 @@ def incline_thresholds(rheology):
     from coarse_grain.errors import CoarseGrainError
     from coarse_grain.rheology import fit_stop_outcomes
 
-    pts = [p for p in rheology.get("points", []) if "stopped" in p and "seeds" in p]
+    pts = [p for p in list(rheology.get("points", [])) + list(extra_points)
+           if "stopped" in p and "seeds" in p]
     if not pts:
         return {}
     thin = min(p["thickness_d"] for p in pts)
@@ -220,6 +250,70 @@ def incline_thresholds(rheology):
     return out
 
 
+def fluidity_parameters(rheology, thresholds):
+    """The non-local fluidity's parameters from the incline alone: μ_s and b of the dense
+    linear law μ = μ_s + b·I (its local part; ``mu_linear_dense``), A of the stopping
+    threshold fitted with that μ_s (``nonlocal_mu_s_dense_linear``); None when missing."""
+    lin = rheology.get("fits", {}).get("mu_linear_dense", {})
+    th = thresholds.get("nonlocal_mu_s_dense_linear", {})
+    if "mu_min" not in lin or "parameters" not in th:
+        return None
+    A = th["parameters"]["A"]
+    return {"mu_s": lin["mu_min"]["value"], "mu_s_err": lin["mu_min"]["uncertainty"],
+            "b": lin["b"]["value"], "b_err": lin["b"]["uncertainty"],
+            "A": A["value"], "A_err": A["uncertainty"],
+            "source": "mu_s, b: rheology.json mu_linear_dense; A: the stopping threshold "
+                      "mu_s + (pi A/2h)^2 fitted to the incline's stop/flow outcomes with "
+                      "that mu_s"}
+
+
+def predict_profile(scene, params, dense=0.5):
+    """The fluidity model's I(Z) under one scene's measured stresses, and the local law's.
+
+    The column: the dense nodes (φ ≥ ``dense`` × the profile's largest, P > 0) from the
+    deepest to the surface, each node a cell of the steady column of
+    :func:`continuum.steady_fluidity` (g = 0 below the deepest, ∂g/∂Z = 0 above the top)
+    with the measured μ(Z) and P(Z); I = μ·g·d/√(P/ρ_g). The local law (A = 0):
+    I = (μ − μ_s)/b where μ > μ_s, else 0. Returns {Z, I_nonlocal, I_local, I_measured,
+    and the median log10 ratio of each prediction to the measurement in the layer and the
+    bed (nodes where both are > 0)} or None (fewer than 3 nodes)."""
+    import numpy as np
+
+    from continuum import steady_fluidity
+
+    Z, mu, P, I, phi = (np.array([np.nan if v is None else v for v in scene[k]], float)
+                        for k in ("Z", "mu", "P", "I", "phi"))
+    ok = np.isfinite(mu) & np.isfinite(P) & (P > 0) & np.isfinite(phi) & \
+        (phi >= dense * np.nanmax(phi))
+    idx = np.nonzero(ok)[0]
+    if idx.size < 3:
+        return None
+    lo, hi = idx[0], idx[-1]
+    sel = np.arange(lo, hi + 1)
+    if not ok[sel].all():      # a gap: fill μ and P linearly (a node lost to noise)
+        good = ok[sel]
+        for arr in (mu, P):
+            arr[sel] = np.interp(Z[sel], Z[sel][good], arr[sel][good])
+    dz = Z[1] - Z[0]
+    H = dz * sel.size
+    # units of d, ρ_g and g: P in ρ_g·g·d, so g comes out in √(g/d) and I = μ·g/√P
+    g, info = steady_fluidity(mu[sel], P[sel], H, mu_s=params["mu_s"], b=params["b"],
+                              A=params["A"], d=1.0, rho_g=1.0)
+    I_nl = mu[sel] * g / np.sqrt(P[sel])
+    I_loc = np.where(mu[sel] > params["mu_s"], (mu[sel] - params["mu_s"]) / params["b"], 0.0)
+    I_m = I[sel]
+    out = {"Z": Z[sel].tolist(), "I_nonlocal": _clean(I_nl), "I_local": _clean(I_loc),
+           "I_measured": _clean(I_m), "converged": bool(info["converged"])}
+    for part, mask in (("layer", Z[sel] > 0), ("bed", Z[sel] <= 0)):
+        for name, pred in (("nonlocal", I_nl), ("local", I_loc)):
+            both = mask & (pred > 0) & (I_m > 0)
+            out[f"log10_ratio_{name}_{part}"] = (
+                float(np.median(np.log10(pred[both] / I_m[both]))) if both.any() else None)
+            out[f"zero_{name}_{part}"] = int(np.sum(mask & (pred <= 0) & (I_m > 0)))
+        out[f"nodes_{part}"] = int(np.sum(mask & (I_m > 0)))
+    return out
+
+
 def run_locality(out=None, *, quick=False, seeds=None, workers=2, scheduler=None, progress=None,
                  rheology=None):
     """Run every (scene, seed), measure it, combine the seeds; write locality.json and
@@ -235,26 +329,38 @@ def run_locality(out=None, *, quick=False, seeds=None, workers=2, scheduler=None
     rheology = Path(rheology) if rheology is not None else Path(DEFAULT_RHEOLOGY)
     r = get_rheology(rheology, "mu_I_thick")      # a clear error for a file that is not one
     law = (float(r.mu_s), float(r.mu_2), float(r.I_0))
-    thresholds = incline_thresholds(json.loads(rheology.read_text()))
+    rheology_data = json.loads(rheology.read_text())
     out.mkdir(parents=True, exist_ok=True)
     show = sys.stderr.isatty() if progress is None else progress
     t0 = time.perf_counter()
     tasks = [LocalityTask(s, k, str(out / "grains" / s / f"seed-{k}"), law)
              for s in SCENES[level] for k in range(1, n_seeds + 1)]
-    records, failures = [], {}
-    for t, rec, exc in run_tasks(measure_task, tasks, workers=workers, scheduler=scheduler,
-                                 desc="locality", unit="run", progress=show):
-        if exc is None:
-            records.append(rec)
-        else:
+    incline = stop_tasks(level, out / "incline")
+    records, stops, failures = [], [], {}
+    # the incline's runs first: the heaps' long builds then fill the pool's end
+    for t, rec, exc in run_tasks(run_task, incline + tasks, workers=workers,
+                                 scheduler=scheduler, desc="locality", unit="run",
+                                 progress=show):
+        if exc is not None:
             failures[t.name] = failure_line(exc)
             write_failure(t.out, exc)
+        elif isinstance(t, LocalityTask):
+            records.append(rec)
+        else:
+            stops.append(rec)
+    from runs.rheology import points as incline_points
+
+    extra = incline_points(stops) if stops else []
+    thresholds = incline_thresholds(rheology_data, extra)
+    fluidity = fluidity_parameters(rheology_data, thresholds)
     scenes = {}
     for s in SCENES[level]:
         got = sorted((r for r in records if r["scene"] == s), key=lambda r: r["seed"])
         if got:
             scenes[s] = combine(got)
             scenes[s]["leaves_the_law"] = leaves_the_law(scenes[s])
+            if fluidity is not None:
+                scenes[s]["fluidity"] = predict_profile(scenes[s], fluidity)
     result = {"method": {
         "command": "avalanche locality" + (" --quick" if quick else ""),
         "measure": "coarse_grain.locality.Locality: profiles along the normals of the fitted "
@@ -267,9 +373,13 @@ def run_locality(out=None, *, quick=False, seeds=None, workers=2, scheduler=None
         "leaves_the_law": "the nodes whose phi is at least half the profile's largest and whose "
                           "|delta_mu| exceeds 2 errors",
         "units": UNITS, "seeds": n_seeds, "workers": workers,
+        "incline_runs_added": {"spec": STOP_SWEEP[level], "runs": len(stops),
+                               "points": [{k: p[k] for k in ("thickness_d", "theta_deg", "seeds",
+                                                             "stopped")} for p in extra]},
         "wall_time_s": time.perf_counter() - t0,
         "runs_computed": sum(r["dem_ran"] for r in records)},
-        "scenes": scenes, "incline_thresholds": thresholds, "runs": records,
+        "scenes": scenes, "incline_thresholds": thresholds, "fluidity_parameters": fluidity,
+        "runs": records,
         "failures": failures}
     write_json_atomic(out / "locality.json", result)
     if scenes:
@@ -292,7 +402,8 @@ def figure(result, path, rheology):
 
     law = {k: result["method"]["law"][k] for k in ("mu_s", "mu_2", "I_0")}
     data = json.loads(Path(rheology).read_text())
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.6))
+    fig, axes = plt.subplots(2, 2, figsize=(13, 9.5))
+    axes = axes.ravel()
     ax = axes[0]
     pts = [p for p in data["points"] if p.get("stopped") == 0 and "I_bulk" in p]
     ax.errorbar([p["I_bulk"]["value"] for p in pts],
@@ -325,6 +436,14 @@ def figure(result, path, rheology):
             zz = np.linspace(np.nanmin(Z[ok]), 0.0, 20)
             s0 = np.interp(0.0, Z[ok], s[ok])
             axes[2].plot(zz, s0 * np.exp(zz / lc), "--", color=c, lw=1)
+        fl = sc.get("fluidity")
+        if fl:
+            zf = np.array(fl["Z"])
+            for key, style, lab in (("I_measured", "o", "grains"), ("I_nonlocal", "-", "fluidity"),
+                                    ("I_local", ":", "local law")):
+                v = np.array([np.nan if x is None else x for x in fl[key]], float)
+                v = np.where(v > 0, v, np.nan)
+                axes[3].plot(zf, v, style, color=c, ms=3, lw=1.3, label=f"{name}: {lab}")
     ax.set_xscale("log")
     ax.set_xlim(1e-4, 2.0)
     ax.set_xlabel("I")
@@ -344,6 +463,15 @@ def figure(result, path, rheology):
     ax.set_ylabel("downhill speed (√(g d)) relative to the static phase")
     ax.set_title("(c) the creep tail, s ∝ exp(Z/ℓ_c)")
     ax.legend(fontsize=8)
+    ax = axes[3]
+    ax.set_yscale("log")
+    ax.set_xlabel("Z (d)")
+    ax.set_ylabel("I")
+    fp = result.get("fluidity_parameters")
+    ax.set_title("(d) I under the measured stresses: non-local fluidity and local law"
+                 + (f"\n(μ_s = {fp['mu_s']:.3f}, b = {fp['b']:.3f}, A = {fp['A']:.2f}, all from "
+                    "the incline)" if fp else ""), fontsize=10)
+    ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()
     save_figure_atomic(fig, path, dpi=110)
     plt.close(fig)

@@ -292,3 +292,29 @@ def test_locality_command_refuses_a_missing_rheology_file(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "nope.json" in err and "Traceback" not in err
     assert not (tmp_path / "o").exists()
+
+
+def test_fluidity_prediction_under_a_measured_stress_profile():
+    """A thick uniform layer (μ = tan θ, P linear, in units of d, ρ_g, g) whose measured I is
+    the local linear law's: the local prediction matches it exactly, the fluidity's matches it
+    inside the layer (ξ = 3.3 d ≪ 60 d), and both are zero where the profile is empty."""
+    from runs.locality import fluidity_parameters, predict_profile
+
+    Z = np.round(np.arange(-10.0, 50.0, 0.25), 9)
+    mu = np.full(Z.size, math.tan(math.radians(21.8)))
+    P = 0.8 * (50.0 - Z) * math.cos(math.radians(21.8))
+    params = dict(mu_s=0.27, b=0.94, A=1.2)
+    I = (mu - 0.27) / 0.94
+    scene = {"Z": Z.tolist(), "mu": mu.tolist(), "P": P.tolist(), "I": I.tolist(),
+             "phi": [0.8] * Z.size}
+    out = predict_profile(scene, params)
+    assert out["converged"]
+    assert out["log10_ratio_local_layer"] == pytest.approx(0.0, abs=1e-12)
+    assert abs(out["log10_ratio_nonlocal_layer"]) < 0.01
+    assert out["zero_local_bed"] == 0 and out["nodes_bed"] == 41
+    rheo = {"fits": {"mu_linear_dense": {"mu_min": {"value": 0.27, "uncertainty": 0.01},
+                                         "b": {"value": 0.94, "uncertainty": 0.04}}}}
+    th = {"nonlocal_mu_s_dense_linear": {"parameters": {"A": {"value": 1.2, "uncertainty": 0.1}}}}
+    fp = fluidity_parameters(rheo, th)
+    assert (fp["mu_s"], fp["b"], fp["A"]) == (0.27, 0.94, 1.2)
+    assert fluidity_parameters({"fits": {}}, th) is None
