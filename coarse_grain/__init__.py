@@ -23,23 +23,34 @@ from coarse_grain.errors import CoarseGrainError
 #: command line's start-up and ``avalanche --help`` do not pay for scipy and numba
 _LAZY = {
     **dict.fromkeys(("Calibration", "fit_profile", "sample_normal"), "calibrate"),
+    **dict.fromkeys(("combine_calibrations", "combine_estimates", "mean_fields"), "combine"),
     **dict.fromkeys(("FieldSet", "KernelFields"), "fields"),
+    "save_figure": "figures:_save",
     "FixedFrame": "frame",
-    **dict.fromkeys(("read_fields", "write_fields", "write_json"), "io"),
+    **dict.fromkeys(("read_fields", "write_fields", "write_json", "trajectory_id"), "io"),
     **dict.fromkeys(("KERNELS", "cutoff", "spread_contacts", "spread_grains"), "kernels"),
+    **dict.fromkeys(("Locality", "flowing_blocks", "mu_law", "inertial_law"), "locality"),
     **dict.fromkeys(("ModelFit", "fit_directory", "fit_gamma", "fit_vd", "rolling_flux"),
                     "model_fits"),
+    **dict.fromkeys(("InclineFlow", "fit_h_stop", "fit_h_stop_thick", "fit_linear_mu",
+                     "fit_mu_I", "fit_phi_I", "fit_stop_outcomes", "mu_I", "tan_theta_stop",
+                     "tan_theta_stop_nonlocal"), "rheology"),
     **dict.fromkeys(("INTERFACES", "FlowingLayer", "bulk_phi", "free_surface"), "surface"),
 }
+#: the submodules that are part of the public face: the kernels (their benchmark times them)
+PUBLIC_SUBMODULES = ("kernels",)
 
 
 def __getattr__(name):
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module 'coarse_grain' has no attribute {name!r}")
     import importlib
 
-    value = getattr(importlib.import_module(f"coarse_grain.{module}"), name)
+    target = _LAZY.get(name)
+    if target is None:
+        if name in PUBLIC_SUBMODULES:
+            return importlib.import_module(f"coarse_grain.{name}")
+        raise AttributeError(f"module 'coarse_grain' has no attribute {name!r}")
+    module, _, attr = target.partition(":")
+    value = getattr(importlib.import_module(f"coarse_grain.{module}"), attr or name)
     globals()[name] = value
     return value
 
@@ -47,14 +58,11 @@ def __getattr__(name):
 def __dir__():
     return sorted(set(globals()) | set(_LAZY))
 
+#: the public face: what the other parts of the suite (runs/) may use of this stage
 __all__ = [
-    "KernelFields", "FieldSet", "FlowingLayer", "Calibration", "FixedFrame",
-    "spread_grains", "spread_contacts", "cutoff", "KERNELS", "INTERFACES",
-    "bulk_phi", "free_surface", "fit_profile", "sample_normal",
-    "read_fields", "write_fields", "write_json",
+    "CoarseGrainError", "DEFAULT_WIDTH_D", "FIELDS_FILE", "CALIBRATION_FILE",
     "coarse_grain_trajectory", "calibrate_directory", "layer_fields",
-    "CoarseGrainError", "DEFAULT_WIDTH_D",
-    "ModelFit", "fit_vd", "fit_gamma", "fit_directory", "rolling_flux",
+    *_LAZY, *PUBLIC_SUBMODULES,
 ]
 
 #: default kernel width in d: the Gaussian's standard deviation, Lucy's cutoff

@@ -37,7 +37,7 @@ EXIT_USAGE = 2
 
 
 def _user_errors():
-    from coarse_grain.errors import CoarseGrainError
+    from coarse_grain import CoarseGrainError
     from continuum import ContinuumError
     from dem.errors import DEMError
     from runs.sweep import SweepError

@@ -96,7 +96,7 @@ def fields_header(fields_file):
 
 def run_calibrate(args):
     import coarse_grain
-    from coarse_grain.errors import CoarseGrainError
+    from coarse_grain import CoarseGrainError
 
     directory = Path(args.directory)
     if directory.is_dir():

@@ -83,8 +83,8 @@ def check_fields_source(fields_path, trajectory):
     """
     import h5netcdf
 
-    from coarse_grain.errors import CoarseGrainError
-    from coarse_grain.io import trajectory_id
+    from coarse_grain import CoarseGrainError
+    from coarse_grain import trajectory_id
 
     try:
         with h5netcdf.File(fields_path, "r") as f:
@@ -114,8 +114,8 @@ def check_fields_source(fields_path, trajectory):
 
 def _phi_at(trajectory, method, time):
     """φ (z, x) of ``trajectory``'s frame at ``time`` on the grid of ``method``; None if no frame."""
-    from coarse_grain.errors import CoarseGrainError
-    from coarse_grain.fields import KernelFields
+    from coarse_grain import CoarseGrainError
+    from coarse_grain import KernelFields
 
     x0, x1, z0, z1 = method["grid_extent_m"]
     half = 0.5 * method["grid_spacing_m"]

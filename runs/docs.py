@@ -765,7 +765,7 @@ def _locality_reading(name, sc, law):
     """The computed sentences on one scene: the layer's and the bed's departure."""
     import numpy as np
 
-    from coarse_grain.locality import inertial_law
+    from coarse_grain import inertial_law
 
     Z, mu, I, phi = _arr(sc["Z"]), _arr(sc["mu"]), _arr(sc["I"]), _arr(sc["phi"])
     dmu, err = _arr(sc["delta_mu"]), _arr(sc["delta_mu_err"])

@@ -83,7 +83,7 @@ def measure_task(task: LocalityTask) -> dict:
     import numpy as np
 
     from coarse_grain import read_fields
-    from coarse_grain.locality import Locality, flowing_blocks
+    from coarse_grain import Locality, flowing_blocks
     from runs.pipeline import grain_stages
 
     scene = stress_scene(task.scene, task.seed)
@@ -215,8 +215,8 @@ def incline_thresholds(rheology, extra_points=()):
     not_constrained}}."""
     import numpy as np
 
-    from coarse_grain.errors import CoarseGrainError
-    from coarse_grain.rheology import fit_stop_outcomes
+    from coarse_grain import CoarseGrainError
+    from coarse_grain import fit_stop_outcomes
 
     pts = [p for p in list(rheology.get("points", [])) + list(extra_points)
            if "stopped" in p and "seeds" in p]
@@ -397,7 +397,7 @@ def figure(result, path, rheology):
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from coarse_grain.locality import mu_law
+    from coarse_grain import mu_law
     from runs.figures import save_figure_atomic
 
     law = {k: result["method"]["law"][k] for k in ("mu_s", "mu_2", "I_0")}

@@ -250,7 +250,7 @@ def combined_stage(scene, out, replicas, external=None):
     import json
 
     from coarse_grain import read_fields, write_fields, write_json
-    from coarse_grain.combine import combine_calibrations, mean_fields
+    from coarse_grain import combine_calibrations, mean_fields
 
     seeds = [sc.scene.seed for _, sc, _ in replicas]
 

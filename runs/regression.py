@@ -116,7 +116,7 @@ INCLINE_BLOCKS = 6
 def measure_incline(scene, out):
     """Run ``scene`` (an incline) into ``out`` and write ``out/flow.json``, the summary of
     its :class:`coarse_grain.rheology.InclineFlow`; returns the InclineFlow."""
-    from coarse_grain.rheology import InclineFlow
+    from coarse_grain import InclineFlow
     from dem.loop import simulate
 
     out = Path(out)

@@ -99,7 +99,7 @@ def make_sweep(quick=False, seeds=None, out=Path("out/rheology"), angles=None, t
 
 def measure_task(task):
     """Simulate one task (:func:`runs.sweep.run_task`) and measure its flow; returns flow.json's dict."""
-    from coarse_grain.rheology import InclineFlow
+    from coarse_grain import InclineFlow
     from runs.sweep import run_task
 
     out = Path(task.out)
@@ -325,8 +325,8 @@ def analyse(records):
     """The fits and checks of rheology.json from the tasks' flow.json records."""
     import numpy as np
 
-    from coarse_grain.errors import CoarseGrainError
-    from coarse_grain.rheology import (fit_h_stop, fit_h_stop_thick, fit_linear_mu, fit_mu_I,
+    from coarse_grain import CoarseGrainError
+    from coarse_grain import (fit_h_stop, fit_h_stop_thick, fit_linear_mu, fit_mu_I,
                                        fit_phi_I)
 
     rows = points(records)
@@ -474,7 +474,7 @@ def figures(result, records, out):
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from coarse_grain.rheology import mu_I, tan_theta_stop
+    from coarse_grain import mu_I, tan_theta_stop
     from runs.figures import save_figure_atomic
 
     rows = [r for r in result["points"] if r["stopped"] == 0 and "I_bulk" in r]

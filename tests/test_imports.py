@@ -158,9 +158,9 @@ def test_no_two_modules_import_each_other():
     assert not lines, "\n".join(lines)
 
 
-#: the stages whose public face runs/ is held to (the names of their ``__all__``); the
-#: others' faces are not drawn yet (issue: the house)
-FACED = ("continuum",)
+#: the stages whose public face runs/ is held to (the names of their ``__all__``); dem's
+#: is not drawn yet (issue: the house)
+FACED = ("continuum", "coarse_grain")
 
 
 def _face(pkg):
@@ -196,9 +196,11 @@ def test_runs_uses_only_the_public_face(pkg):
     assert not bad, "past the public face:\n" + "\n".join(bad)
 
 
-def test_the_face_resolves():
-    """Every name of continuum's face is there (its lazy table points at real names)."""
-    import continuum
+@pytest.mark.parametrize("pkg", FACED)
+def test_the_face_resolves(pkg):
+    """Every name of a faced stage's face is there (its lazy table points at real names)."""
+    import importlib
 
-    missing = [n for n in continuum.__all__ if not hasattr(continuum, n)]
+    mod = importlib.import_module(pkg)
+    missing = [n for n in mod.__all__ if not hasattr(mod, n)]
     assert not missing, missing

@@ -113,7 +113,7 @@ def _cost(traj, tmp):
 
 def _calibrate(traj, tmp, kernel, width, spacing):
     import coarse_grain
-    from coarse_grain.errors import CoarseGrainError
+    from coarse_grain import CoarseGrainError
 
     out = Path(tempfile.mkdtemp(dir=tmp))
     row = {"kernel": kernel, "width_d": width, "spacing_d": spacing,
@@ -172,7 +172,7 @@ def _plot(report, path):
     matplotlib.use("Agg", force=True)
     import matplotlib.pyplot as plt
 
-    from coarse_grain.figures import _save
+    from coarse_grain import save_figure as _save
 
     fig, axes = plt.subplots(1, 3, figsize=(14, 4))
     thr = report["throughput"]
@@ -208,7 +208,7 @@ def _plot(report, path):
 
 
 def run(args):
-    from coarse_grain.io import write_json
+    from coarse_grain import write_json
     from dem.atomic import write_atomic
 
     from runs import scene_path

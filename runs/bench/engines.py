@@ -333,7 +333,7 @@ def layer_measures(fields):
     over the layer's central flowing columns, those of the interface's line.
     Returns {name: (value, standard error over the blocks, usable blocks)}.
     """
-    from coarse_grain.surface import FlowingLayer
+    from coarse_grain import FlowingLayer
 
     geo = fields.geometry
     d = float(geo["d"])
@@ -457,7 +457,7 @@ def _entry(calib, key):
 
 def summarize(scene, setting, calib, measures, ran):
     """One row of the table: the combined numbers and costs of a setting's replicas."""
-    from coarse_grain.combine import combine_estimates
+    from coarse_grain import combine_estimates
     from dem import lammps_engine
 
     row = dict(setting=setting.name, engine=setting.engine, stiffness=setting.stiffness,

@@ -159,7 +159,7 @@ def run_task(base, setting, seed):
     A run the watchdog stops, or whose layer cannot be calibrated, is a result
     too (``status`` "stopped" or "failed" with the message).
     """
-    from coarse_grain.errors import CoarseGrainError
+    from coarse_grain import CoarseGrainError
     from dem.errors import DEMError
 
     scene = task_scene(base, setting, seed)

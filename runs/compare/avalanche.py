@@ -713,7 +713,7 @@ def combine_replicas(comparisons, observables, seeds, out_dir):
     replicas"); a number a replica does not have (no front) leaves it out, and the
     count ``n`` says how many replicas the mean is over.
     """
-    from coarse_grain.combine import combine_estimates
+    from coarse_grain import combine_estimates
 
     def combined(values):
         v = np.asarray(values, dtype=float)

@@ -71,7 +71,7 @@ def _fit_entry(fit):
 def measure_drum(out, scene):
     """The drum's calibration, its layer along the chord and v_d from its steady flux."""
     from coarse_grain import read_fields
-    from coarse_grain.model_fits import fit_vd
+    from coarse_grain import fit_vd
     from runs.compare.drum import dem_profile
     from runs.pipeline import _continuum_geometry
 
@@ -103,7 +103,7 @@ def measure_drum(out, scene):
 def measure_heap(out, scene):
     """The heap's own calibration, its steady layer and v_d from its rolling flux."""
     from coarse_grain import read_fields
-    from coarse_grain.model_fits import fit_directory
+    from coarse_grain import fit_directory
     from runs.compare.common import _trajectory_geometry
     from runs.compare.heap import dem_layer
     from runs.pipeline import _continuum_geometry

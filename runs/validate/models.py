@@ -68,7 +68,7 @@ def source_parameters(measures):
 
 def fit_gamma_per_source(aval_dirs, params):
     """γ of BCRE from each avalanche's growing layer, with θ_n = θ_dyn of each source."""
-    from coarse_grain.model_fits import fit_directory
+    from coarse_grain import fit_directory
 
     for src, p in params.items():
         values, errs, fits = [], [], []

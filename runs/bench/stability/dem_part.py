@@ -52,7 +52,7 @@ def plans(quick):
 def _gamma0(trajectory, work):
     """(Γ0·√(d/g), its uncertainty, note) from coarse-graining ``trajectory``."""
     import coarse_grain
-    from coarse_grain.errors import CoarseGrainError
+    from coarse_grain import CoarseGrainError
 
     cg_dir = Path(work) / "cg"
     try:
