@@ -751,6 +751,12 @@ def _pm2(v, err):
     return f"{v:.{dec}f} ± {err:.{dec}f}"
 
 
+def _times(log10_ratio):
+    """A ratio 10^x as "× 1.6", "× 0.84", "× 48"."""
+    x = 10 ** log10_ratio
+    return f"× {x:.2f}" if x < 1 else f"× {x:.1f}" if x < 10 else f"× {x:.0f}"
+
+
 def _span(a, b, fmt=".3f"):
     return f"{a:{fmt}} to {b:{fmt}}"
 
@@ -799,16 +805,31 @@ def _locality_reading(name, sc, law):
     if f and f.get("log10_ratio_nonlocal_layer") is not None and \
             f.get("log10_ratio_local_layer") is not None:
         txt = (f"- **{name}**, the non-local fluidity with the incline's parameters under these "
-               f"stresses: the layer's I × {10 ** f['log10_ratio_nonlocal_layer']:.2g} of the "
-               f"measured (the local law × {10 ** f['log10_ratio_local_layer']:.2g})")
+               f"stresses: the layer's I {_times(f['log10_ratio_nonlocal_layer'])} the measured "
+               f"(its local part, μ_s + b·I, {_times(f['log10_ratio_local_layer'])})")
         if f.get("log10_ratio_nonlocal_bed") is not None:
-            txt += (f", the bed's × {10 ** f['log10_ratio_nonlocal_bed']:.2g} (the local law "
-                    + (f"× {10 ** f['log10_ratio_local_bed']:.2g}" if f.get("log10_ratio_local_bed")
+            txt += (f", the bed's {_times(f['log10_ratio_nonlocal_bed'])} (the local part "
+                    + (_times(f['log10_ratio_local_bed']) if f.get("log10_ratio_local_bed")
                        is not None else "no flow")
                     + (f", and I = 0 at {f['zero_local_bed']} of {f['nodes_bed']} moving nodes"
                        if f.get("zero_local_bed") else "") + ")")
         out.append(txt + ".")
     return out
+
+
+def _added_runs(method):
+    """The sentence on the incline runs the locality command added for the thresholds."""
+    add = method.get("incline_runs_added") or {}
+    pts = add.get("points") or []
+    if not pts:
+        return [""]
+    by_h = {}
+    for p in pts:
+        by_h.setdefault(p["thickness_d"], []).append(f"{p['theta_deg']:g}° {p['stopped']}/{p['seeds']}")
+    return ["", f"Added to the rheology's runs by this command, to separate 1/h² from 1/h: "
+            f"{add['runs']} runs, " + "; ".join(f"H = {h:g} d: " + ", ".join(v)
+                                               for h, v in sorted(by_h.items()))
+            + " (angle, runs stopped of runs).", ""]
 
 
 def locality_page(locality=LOCALITY):
@@ -880,7 +901,7 @@ def locality_page(locality=LOCALITY):
         def ratio(f, name, part):
             r = f.get(f"log10_ratio_{name}_{part}")
             z = f.get(f"zero_{name}_{part}", 0)
-            txt = "—" if r is None else f"× {10 ** r:.2g}"
+            txt = "—" if r is None else _times(r)
             return txt + (f" ({z} of {f[f'nodes_{part}']} nodes at I = 0)" if z else "")
         for name, sc in data["scenes"].items():
             f = sc.get("fluidity")
@@ -897,9 +918,10 @@ def locality_page(locality=LOCALITY):
                   "Φ((tan θ_stop(h) − tan θ)/σ). `nonlocal` is the fluidity model's "
                   "tan θ_stop(h) = μ_s + (πA/2h)² (`tan_theta_stop_nonlocal`: the first "
                   "unstable mode of its dynamical form with g = 0 on the base and ∂g/∂z = 0 at the "
-                  "surface; with g = 0 at both, every A below halves), with μ_s free or given; "
+                  "surface; with g = 0 at both, the fluidity's A below halves), with μ_s free or given; "
                   "`pouliquen_thick` is tan θ_1 + A/h (A in d). Henann & Kamrin (PNAS 110, 6730, "
                   "2013) give A = 0.48 for glass beads (3D, with μ_s = 0.3819, b = 0.9377).", "",
+                  ] + _added_runs(m) + [
                   "| threshold | μ_s given | parameters | log-likelihood | AIC | runs |",
                   "|---|---|---|---|---|---|"]
         for name, f in th.items():
