@@ -111,6 +111,21 @@ def pool_run_options(args) -> dict:
                 scheduler=args.scheduler, progress=False if args.no_progress else None)
 
 
+def finish_pool_run(result, out, publish, products, what):
+    """The end of a pool command: each failed run on a line, the wall time and where
+    ``what`` went, the ``products`` copied to ``publish`` when asked; the exit status
+    (1 when a run failed)."""
+    for name, err in result["failures"].items():
+        print(f"run {name} failed: {err}")
+    print(f"\n{result['method']['wall_time_s']:.0f} s; {what} in {out}")
+    if publish is not None:
+        from runs import copy_products
+
+        copy_products(out, publish, products)
+        print(f"copied to {publish}")
+    return 1 if result["failures"] else 0
+
+
 # -- output paths --------------------------------------------------------------------------
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from runs.argcheck import add_pool_arguments, int_range, pool_run_options
+from runs.argcheck import add_pool_arguments, finish_pool_run, int_range, pool_run_options
 
 
 def register(subparsers):
@@ -51,15 +51,7 @@ def run(args):
         vals = ", ".join(f"{k} = {v['value']:.4g} ± {v['uncertainty'] or float('nan'):.2g}"
                          for k, v in f["parameters"].items())
         print(f"{law:>26}: {vals} (log-likelihood {f['log_likelihood']:.2f})")
-    for name, err in result["failures"].items():
-        print(f"run {name} failed: {err}")
-    print(f"\n{result['method']['wall_time_s']:.0f} s; locality.json and locality.png in {out}")
-    if args.publish is not None:
-        from runs import copy_products
-
-        copy_products(out, args.publish, PRODUCTS)
-        print(f"copied to {args.publish}")
-    return 1 if result["failures"] else 0
+    return finish_pool_run(result, out, args.publish, PRODUCTS, "locality.json and locality.png")
 
 
 def _pm(v):

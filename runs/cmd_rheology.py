@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from runs.argcheck import add_pool_arguments, int_range, pool_run_options
+from runs.argcheck import add_pool_arguments, finish_pool_run, int_range, pool_run_options
 
 
 def register(subparsers):
@@ -40,12 +40,4 @@ def run(args):
             print(f"{name:>10}: {vals}")
         elif isinstance(fit, dict):
             print(f"{name:>10}: {fit['error']}")
-    for name, err in result["failures"].items():
-        print(f"run {name} failed: {err}")
-    print(f"\n{result['method']['wall_time_s']:.0f} s; rheology.json and figures in {out}")
-    if args.publish is not None:
-        from runs import copy_products
-
-        copy_products(out, args.publish, PRODUCTS)
-        print(f"copied to {args.publish}")
-    return 1 if result["failures"] else 0
+    return finish_pool_run(result, out, args.publish, PRODUCTS, "rheology.json and figures")
