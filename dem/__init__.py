@@ -1,17 +1,68 @@
 """The DEM stage: grains, scenes (drum, heap, avalanche), the Pymunk engine loop, H5MD I/O.
 
 ``import dem.h5md`` does not import Pymunk, so readers of trajectories (the
-coarse-graining stage) do not need it; :func:`simulate`, :func:`resume` and :func:`load_scene`
-are imported on first use.
+coarse-graining stage) do not need it; :func:`load_scene` is imported on first use.
+:func:`simulate` and :func:`resume` are the engine switch: a scene (or a checkpoint)
+of ``engine.name = "lammps"`` goes to :mod:`dem.lammps_engine` without importing the
+Pymunk loop (:mod:`dem.loop`) nor its scenes, any other to :func:`dem.loop.simulate`
+and :func:`dem.loop.resume`.
 """
 
 __all__ = ["simulate", "resume", "load_scene", "Scene"]
 
 
+def simulate(scene, out, *, force=False, progress=None, resume=False,
+             piles=None) -> "SimulationResult":
+    """Run a scene and write ``out/trajectory.h5`` and ``out/summary.json``.
+
+    The arguments are :func:`dem.loop.simulate`'s (``piles`` is the Pymunk engine's
+    only); a scene of ``engine.name = "lammps"`` runs in :mod:`dem.lammps_engine`
+    (:func:`dem.lammps_engine.simulate`), any other in the Pymunk loop.
+    """
+    from dem.scene import Scene, load_scene
+
+    if not isinstance(scene, Scene):
+        scene = load_scene(scene)
+    if scene.engine.name == "lammps":       # the second engine: no Pymunk loop imported
+        from dem import lammps_engine
+        from dem.result import SimulationResult, versions
+
+        return lammps_engine.simulate(scene, out, force=force, progress=progress, resume=resume,
+                                      versions=versions(), result=SimulationResult)
+    from dem import loop
+
+    return loop.simulate(scene, out, force=force, progress=progress, resume=resume, piles=piles)
+
+
+def resume(out, *, progress=None) -> "SimulationResult":
+    """Continue the run killed or interrupted in ``out`` from its last checkpoint.
+
+    :func:`dem.loop.resume`'s; the checkpoint's header names the engine
+    (``engine = "lammps"``: :func:`dem.lammps_engine.resume`, without the Pymunk loop).
+    """
+    from pathlib import Path
+
+    from dem import checkpoint
+    from dem.errors import CheckpointError
+
+    ck_path = Path(out) / checkpoint.FILENAME
+    try:
+        engine = checkpoint.read_header(ck_path).get("engine")
+    except CheckpointError:
+        engine = None               # none there, or not one: the loop says which, in one line
+    if engine == "lammps":          # a run of the second engine (dem.lammps_engine)
+        from dem import lammps_engine
+        from dem.result import SimulationResult, versions
+
+        head, payload = checkpoint.load(ck_path, versions())
+        return lammps_engine.resume(Path(out), payload, versions=versions(),
+                                    result=SimulationResult, progress=progress)
+    from dem import loop
+
+    return loop.resume(out, progress=progress)
+
+
 def __getattr__(name):
-    if name in ("simulate", "resume"):
-        from dem import loop
-        return getattr(loop, name)
     if name in ("load_scene", "Scene"):
         from dem import scene
         return getattr(scene, name)

@@ -53,7 +53,6 @@ takes the same pile kept by a heap run (the same :func:`dem.heap.pile_key`), and
 """
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
@@ -61,33 +60,12 @@ import numpy as np
 from dem.diagnostics import pile_surface_angle
 from dem.engine import GrainSlots, Hook, Phase, Setup, ShapeCoefficients, draw_radii, make_space
 from dem.errors import SceneError
+# the engine-neutral part (dem.geometry), imported back so that ``from dem.avalanche import ...``
+# works
+from dem.geometry import POUR_TIME, FlowMonitor, pile_scene  # noqa: F401
+from dem.geometry import avalanche_geometry as _geometry
 from dem.heap import POUR_DAMPING, SETTLED_PACKING, Remover, build_base, pile_parts, wedge_positions
 from dem.skips import Skipper, configure_sleep
-
-#: τ of pouring the 20° wedge through the viscous medium before the feed starts
-POUR_TIME = 20.0
-
-
-class FlowMonitor:
-    """Whether grains flow now, and whether the flow has stopped for ``stop_time``."""
-
-    def __init__(self, flow_speed, stop_time):
-        self.flow_speed, self.stop_time = flow_speed, stop_time
-        self.flowing = True
-        self.last_flow = 0.0
-
-    def update(self, loop):
-        _, vel, _ = loop.read()
-        speed = np.hypot(vel[:, 0], vel[:, 1])
-        with np.errstate(invalid="ignore"):
-            self.flowing = bool(np.nanmax(speed, initial=0.0) > self.flow_speed)
-        if self.flowing:
-            self.last_flow = loop.t
-        return self.flowing
-
-    def stopped(self, loop):
-        self.update(loop)
-        return loop.phase_time >= self.stop_time and loop.t - self.last_flow >= self.stop_time
 
 
 class _Schedule:
@@ -163,27 +141,6 @@ class _Schedule:
                 & (p[:, 1] > -m) & (p[:, 1] < self.H + 10.0))
 
 
-def pile_scene(scene):
-    """The heap scene whose build makes the pile of avalanche ``scene`` (None: ``build = "pour"``).
-
-    See the module doc for what it takes from the avalanche; the other heap keys are
-    the heap's defaults, the ``[run]`` keys after the build do not act.
-    """
-    from dem.scene import Heap, SceneInfo
-
-    a = scene.avalanche
-    if a.build != "heap":
-        return None
-    heap = Heap(length_d=a.length_d, flux=a.flux, steady_window=a.steady_window,
-                steady_tolerance=a.steady_tolerance, max_build_time=a.build_time,
-                removal_margin_d=a.removal_margin_d, packing_fraction=SETTLED_PACKING,
-                initial_angle_deg=20.0)
-    return dataclasses.replace(
-        scene, scene=SceneInfo(kind="heap", name=f"{scene.name}-pile", seed=scene.scene.seed),
-        heap=heap, avalanche=type(a)(), run=dataclasses.replace(scene.run, settle_time=POUR_TIME),
-        skips=dataclasses.replace(scene.skips, freeze=False), text="", changes={})
-
-
 def build(scene, rng) -> Setup:
     """Build the avalanche scene of ``build = "pour"`` (grain units): pour, rest, tilt, record.
 
@@ -216,15 +173,6 @@ def build(scene, rng) -> Setup:
                          geometry, L, H)
     phases = [Phase("settle", r_run.settle_time, start=schedule.pour, until=schedule.at_rest)]
     return _setup(scene, schedule, phases, [remover.hook()], (base, space.static_body))
-
-
-def _geometry(scene, L, H, n_base):
-    g, a, d = scene.grains, scene.avalanche, scene.grains.diameter
-    return dict(kind="avalanche", g=scene.run.g, d=d, density=g.density, flow_direction=-1,
-                build=a.build, delta=math.radians(a.delta_deg), base_z=0.0, base_length=L * d,
-                wall_x=L * d, foot_x=0.0, removal_x=-a.removal_margin_d * d,
-                wall_height=H * d, wall_grain_diameter=scene.walls.wall_grain_d * d,
-                n_base_grains=n_base)
 
 
 def _setup(scene, schedule, phases, hooks, wall_bodies):

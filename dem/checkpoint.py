@@ -35,6 +35,7 @@ import contextlib
 import hashlib
 import json
 import pickle
+import sys
 from pathlib import Path
 
 from dem.atomic import dumps_json, write_atomic
@@ -60,7 +61,13 @@ class _TwoShapes:
 
 @contextlib.contextmanager
 def _linear_space_pickling():
-    """Make Pymunk's ``Space.__getstate__`` linear in the number of contacts (see the module)."""
+    """Make Pymunk's ``Space.__getstate__`` linear in the number of contacts (see the module).
+
+    Without Pymunk imported there is no space to pickle (a LAMMPS run's state): nothing is
+    patched, and Pymunk is not imported for it."""
+    if "pymunk" not in sys.modules:
+        yield
+        return
     import pymunk.space as pspace
 
     original = getattr(pspace, "_arbiter_to_dict", None)

@@ -14,32 +14,13 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 import pymunk
 
 from dem.engine import (BEAD_MASS_FACTOR, POUR_DAMPING, Phase, Setup, ShapeCoefficients, add_grains,
                         check_no_overlap, draw_radii, make_space)
-from dem.scene import check_drum_holds, drum_lattice, estimate_grain_count
-
-
-def omega(scene):
-    """Rotation rate in grain units (1/τ), from the Froude number."""
-    return math.sqrt(scene.drum.froude / (scene.drum.diameter_d / 2))
-
-
-def fill_positions(rng, R, n, size_max):
-    """``n`` lattice sites inside a disk of radius ``R`` (d), lowest first, jittered.
-
-    A triangular lattice of spacing 1.05·size_max leaves a gap of at least
-    0.05·size_max between any two grains, so the jitter (a quarter of the gap)
-    cannot create an overlap.
-    """
-    gap = 1.05 * size_max - size_max  # as the lattice computes it (the jitter's bits)
-    pts = drum_lattice(R, size_max)
-    if len(pts) < n:
-        return None
-    pts = pts[np.lexsort((pts[:, 0], pts[:, 1]))][:n]
-    return pts + rng.uniform(-gap / 4, gap / 4, size=pts.shape)
+# the engine-neutral part (dem.geometry), imported back so that ``from dem.drum import ...`` works
+from dem.geometry import fill_positions, omega  # noqa: F401
+from dem.scene import check_drum_holds, estimate_grain_count
 
 
 class _Schedule:

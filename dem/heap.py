@@ -36,25 +36,20 @@ state (``piles``) for an avalanche to go on from.
 """
 from __future__ import annotations
 
-import dataclasses
 import functools
-import hashlib
-import json
 import math
-from collections import deque
 
 import numpy as np
 import pymunk
 
 from dem.engine import POUR_DAMPING, GrainSlots, Hook, Phase, Setup, ShapeCoefficients, draw_radii, make_space
 from dem.errors import SceneError
-from dem.scene import mean_disk_area
+# the engine-neutral part (dem.geometry), imported back so that ``from dem.heap import ...`` works
+from dem.geometry import (FEED_PILE_SPEED, FEED_TRIES, LATTICE_SPACING,  # noqa: F401
+                          PILE_IGNORED, SETTLED_PACKING, SteadyDetector, feed_rate, pile_key,
+                          pile_parameters, wedge_positions)
 from dem.skips import Skipper
 
-#: loose lattice spacing in grain sizes: φ ≈ 0.45, jitter ±0.15 d, so the pour is disordered
-LATTICE_SPACING = 1.3
-#: bulk packing fraction of a settled pile of slightly polydisperse frictional disks
-SETTLED_PACKING = 0.82
 ALL = pymunk.ShapeFilter()
 
 
@@ -76,30 +71,6 @@ def build_base(space, coeffs, L, wall_height, wall_grain_d):
     wall.friction, wall.elasticity = coeffs.wall_friction, coeffs.wall_elasticity
     space.add(wall)
     return base, n
-
-
-def wedge_positions(rng, L, top, size_max, height_factor=1.0):
-    """Jittered loose-lattice sites under the surface ``z = height_factor·top(x)``, 0 < x < L.
-
-    The lattice of spacing ``LATTICE_SPACING·size_max`` leaves a gap of at least
-    0.3·size_max between grains; the jitter (a quarter of the gap each way)
-    cannot create an overlap. Poured at φ ≈ 0.45, the wedge settles to
-    φ ≈ 0.82: ``height_factor`` = 0.82/0.45 makes the settled pile about
-    ``top(x)`` high.
-    """
-    s = LATTICE_SPACING * size_max
-    gap = s - size_max
-    hmax = height_factor * float(np.max(top(np.array([0.0, L]))))
-    rows = np.arange(0.5 * s, hmax + s, s * math.sqrt(3) / 2)
-    pts = []
-    for k, z in enumerate(rows):
-        xs = np.arange(0.5 * s, L - 0.5 * s, s) + (s / 2 if k % 2 else 0.0)
-        xs = xs[xs < L - 0.5 * s]
-        zz = np.full_like(xs, z)
-        keep = zz + 0.5 * s <= height_factor * top(xs)
-        pts.append(np.column_stack([xs[keep], zz[keep]]))
-    pts = np.concatenate(pts) if pts else np.zeros((0, 2))
-    return pts + rng.uniform(-gap / 4, gap / 4, size=pts.shape)
 
 
 class Remover:
@@ -133,8 +104,8 @@ class Feeder:
     ``n_waits`` counts the waits).
     """
 
-    TRIES = 8
-    PILE_SPEED = 0.5    # √(g·d): slower grains belong to the pile, faster ones are falling
+    TRIES = FEED_TRIES
+    PILE_SPEED = FEED_PILE_SPEED    # √(g·d): slower grains are the pile's, faster ones fall
     BACKOFF = 5         # steps to wait after a failed insertion (the falling grain moves on)
 
     def __init__(self, space, slots, rng, scene, rate, x_min, x_max, top, drop):
@@ -214,34 +185,6 @@ class Feeder:
             loop.invalidate()
 
 
-class SteadyDetector:
-    """The build ends when the outflow over the last ``window`` τ matches the inflow."""
-
-    def __init__(self, slots, feeder, window, tolerance, geometry, tau):
-        self.slots, self.feeder = slots, feeder
-        self.window, self.tolerance = window, tolerance
-        self.geometry, self.tau = geometry, tau
-        self.history = deque()
-        self.ratio = math.nan
-
-    def __call__(self, loop):
-        t = loop.t
-        self.history.append((t, self.slots.inserted, self.slots.removed))
-        while len(self.history) > 1 and self.history[1][0] <= t - self.window:
-            self.history.popleft()
-        t0, ins0, rem0 = self.history[0]
-        if t - t0 < self.window - 1e-9:
-            return False
-        inflow = self.slots.inserted - ins0
-        outflow = self.slots.removed - rem0
-        self.ratio = outflow / inflow if inflow else math.nan
-        if inflow > 0 and abs(self.ratio - 1.0) <= self.tolerance:
-            self.geometry.update(steady_reached=True, steady_time=t * self.tau,
-                                 steady_outflow_ratio=self.ratio)
-            return True
-        return False
-
-
 class _Schedule:
     """What the heap's phases do: pour the wedge, then feed (picklable, for checkpoints)."""
 
@@ -265,11 +208,6 @@ class _Schedule:
     def extra(self):
         """Slots still needed once recording starts: the feed to come, its backlog included."""
         return int(math.ceil(self.record_feed + self.feeder.due)) + 8
-
-
-def feed_rate(scene):
-    """Grains per τ for the bulk flux Q = ``heap.flux`` (d²/τ)."""
-    return scene.heap.flux * scene.heap.packing_fraction / mean_disk_area(scene.grains)
 
 
 def build(scene, rng) -> Setup:
@@ -330,60 +268,6 @@ def build(scene, rng) -> Setup:
                  geometry=geometry, slots=slots, hooks=[feeder.hook(), remover.hook()],
                  extra_capacity=schedule.extra, skips=skipper,
                  wall_bodies=(base, space.static_body))
-
-
-#: what the state at the end of the build does not depend on, and why: it acts after
-#: the build (warm-up, recording, its frames and contacts, the replicas), only bounds
-#: the build (``max_build_time``: a kept pile says how long its build took, and a run
-#: with a shorter limit does not take it) or only stops a run that blew up (the
-#: watchdog's limits: a pile is kept by a run that did not blow up, and it records its
-#: largest overlap). The name, text and path of the file are not physics.
-PILE_IGNORED = {"run": ("warmup_time", "record_time", "record_interval", "fields", "stresses",
-                        "replicas"),
-                "heap": ("max_build_time",), "watchdog": ("max_overlap", "speed_factor")}
-
-
-def pile_parameters(scene) -> dict:
-    """The keys of a heap ``scene`` that make its state at the end of the build.
-
-    A flat ``{"table.key": value}``: the seed, every key of ``[grains]``, ``[walls]``
-    and ``[engine]`` (the contact physics and the solver's order of work), of
-    ``[heap]`` but ``max_build_time`` (the wall height as built: ``wall_height_d`` = 0
-    is L), ``run.g``, ``run.settle_time`` (the pour), ``run.checkpoint_interval`` (a
-    run goes on from its restored checkpoints: they are part of the trajectory),
-    ``watchdog.check_interval`` (the steady state is detected at the checks) and the
-    ``[skips]`` that act while it builds: all of them when it freezes, else only
-    ``sleep`` with its thresholds and the pass that sleeps (``freeze_speed`` wakes a
-    sleeping pile, ``freeze_interval`` times the pass). ``grains.diameter``,
-    ``density`` and ``run.g`` do not enter the integration (grain units) but make
-    another physical pile. Everything else (:data:`PILE_IGNORED`) acts after the build.
-    """
-    out = {"scene.seed": scene.scene.seed}
-    for table in ("grains", "walls", "engine", "heap"):
-        for k, v in dataclasses.asdict(getattr(scene, table)).items():
-            if k not in PILE_IGNORED.get(table, ()):
-                out[f"{table}.{k}"] = v
-    h = scene.heap
-    out["heap.wall_height_d"] = h.wall_height_d or h.length_d * math.tan(math.radians(45.0))
-    sk = scene.skips
-    if sk.freeze:
-        skips = dataclasses.asdict(sk)
-    else:
-        skips = dict(freeze=False, sleep=sk.sleep)
-        if sk.sleep:
-            skips.update(sleep_speed=sk.sleep_speed, sleep_time=sk.sleep_time,
-                         freeze_speed=sk.freeze_speed, freeze_interval=sk.freeze_interval)
-    out.update({f"skips.{k}": v for k, v in skips.items()})
-    out.update({"run.g": scene.run.g, "run.settle_time": scene.run.settle_time,
-                "run.checkpoint_interval": scene.run.checkpoint_interval,
-                "watchdog.check_interval": scene.watchdog.check_interval})
-    return out
-
-
-def pile_key(scene) -> str:
-    """The hash of :func:`pile_parameters` (16 hex digits): the name of the kept pile."""
-    text = json.dumps(pile_parameters(scene), sort_keys=True, separators=(",", ":"))
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 def pile_parts(setup):

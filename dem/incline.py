@@ -68,16 +68,16 @@ kinetic energy's trend over the window relative to its mean),
 from __future__ import annotations
 
 import math
-from collections import deque
 
 import numpy as np
 import pymunk
 
 from dem.engine import (BEAD_MASS_FACTOR, BEAD_MOMENT_FACTOR, POUR_DAMPING, Hook, Phase, Setup,
-                        GrainSlots, ShapeCoefficients, check_no_overlap, draw_radii, kinetic_energy,
-                        make_space)
+                        GrainSlots, ShapeCoefficients, check_no_overlap, draw_radii, make_space)
 from dem.errors import SceneError
-from dem.heap import LATTICE_SPACING
+# the engine-neutral part (dem.geometry), imported back so that ``from dem.incline import ...``
+# works
+from dem.geometry import SteadyFlow, base_grains, incline_geometry, layer_positions  # noqa: F401
 
 #: collision categories: grains keep Pymunk's default filter (every category, every mask)
 BASE_CATEGORY = 0b01
@@ -92,20 +92,6 @@ BASE_FILTER = pymunk.ShapeFilter(categories=BASE_CATEGORY)
 WRAP_HYSTERESIS = 0.25
 
 
-def base_grains(L, wall_grain_d, spacing=1.0):
-    """The base's wall grains over one period, and one image beyond each end: ``(x, z, r, n)``.
-
-    Grain k of the n = L/(spacing·d_w) in a period sits at x = (k + ½)·spacing·d_w
-    with its top at z = 0; the images of the last grain at x < 0 and of the first
-    at x > L continue the pattern across the seam (every engine builds this base).
-    """
-    pitch = spacing * wall_grain_d
-    n = int(round(L / pitch))
-    x = (np.arange(-1, n + 1) + 0.5) * pitch
-    rw = wall_grain_d / 2
-    return x, np.full_like(x, -rw), np.full_like(x, rw), n
-
-
 def build_periodic_base(space, coeffs, L, wall_grain_d, spacing=1.0):
     """The rough base (:func:`base_grains`) as circles of a static body; returns it and n."""
     base = pymunk.Body(body_type=pymunk.Body.STATIC)
@@ -117,31 +103,6 @@ def build_periodic_base(space, coeffs, L, wall_grain_d, spacing=1.0):
         c.filter = BASE_FILTER
         space.add(c)
     return base, n
-
-
-def layer_positions(rng, L, n, size_max):
-    """``n`` sites of a jittered loose lattice over 0 < x < L, lowest rows first (d).
-
-    Rows ``LATTICE_SPACING·size_max·√3/2`` apart, sites at least
-    ``LATTICE_SPACING·size_max`` apart along a row (and across the seam), the rows
-    shifted by a quarter of a site spacing: neighbours in adjacent rows are at
-    least 0.90·``LATTICE_SPACING``·size_max = 1.17·size_max apart before a jitter of
-    up to 0.075·size_max per coordinate, so two grains of the largest size can
-    overlap by at most 0.04·size_max in the worst jitter; ``check_no_overlap``
-    refuses that (it has not happened in the runs made so far).
-    """
-    s = LATTICE_SPACING * size_max
-    gap = s - size_max
-    per_row = int(math.floor(L / s))
-    if per_row < 1:
-        return None
-    n_rows = int(math.ceil(n / per_row))
-    pts = []
-    for k in range(n_rows):
-        xs = (np.arange(per_row) + (0.5 if k % 2 else 0.25)) * (L / per_row)
-        pts.append(np.column_stack([xs, np.full(per_row, 0.5 * s + 0.1 + k * s * math.sqrt(3) / 2)]))
-    pts = np.concatenate(pts)[:n]
-    return pts + rng.uniform(-gap / 4, gap / 4, size=pts.shape)
 
 
 class Seam:
@@ -221,58 +182,6 @@ class Seam:
             loop.invalidate()
 
 
-class SteadyFlow:
-    """Whether the tilted layer flows steadily, or has stopped (the flow phase's ``until``).
-
-    The kinetic energy E(t) is sampled at every watchdog check. Once the layer
-    has flowed for ``window`` τ, a straight line is fitted to E over the last
-    ``window``: the flow is steady when the line's change over the window is
-    below ``tolerance`` × the mean of E and below twice E's standard deviation
-    about the line (flat within its own fluctuations). The layer has stopped
-    when no grain has been faster than ``flow_speed`` for ``stop_time``.
-    """
-
-    def __init__(self, mass, radius, window, tolerance, flow_speed, stop_time, geometry, tau):
-        self.mass, self.radius = mass, radius
-        self.window, self.tolerance = window, tolerance
-        self.flow_speed, self.stop_time = flow_speed, stop_time
-        self.geometry, self.tau = geometry, tau
-        self.history = deque()
-        self.last_flow = None
-        self.stopped = False
-
-    def _sample(self, loop):
-        _, vel, ang = loop.read()
-        t = loop.t
-        if self.last_flow is None:
-            self.last_flow = t
-        if float(np.nanmax(np.hypot(vel[:, 0], vel[:, 1]), initial=0.0)) > self.flow_speed:
-            self.last_flow = t
-        self.history.append((t, kinetic_energy(vel, ang, self.mass, self.radius)))
-        while self.history and self.history[0][0] < t - self.window - 1e-9:
-            self.history.popleft()
-        return t
-
-    def __call__(self, loop):
-        t = self._sample(loop)
-        if t - self.last_flow >= self.stop_time and loop.phase_time >= self.stop_time:
-            self.stopped = True
-            self.geometry.update(stopped=True, stop_time=t * self.tau)
-            return True
-        if loop.phase_time < self.window or len(self.history) < 8:
-            return False
-        tt, E = np.array(self.history).T
-        slope, icpt = np.polyfit(tt - tt.mean(), E, 1)
-        drift = abs(slope) * self.window
-        mean = float(E.mean())
-        fluct = float(np.std(E - (icpt + slope * (tt - tt.mean()))))
-        if mean > 0 and drift <= self.tolerance * mean and drift <= 2.0 * fluct:
-            self.geometry.update(steady_reached=True, steady_time=t * self.tau,
-                                 steady_drift=drift / mean, steady_fluctuation=fluct / mean)
-            return True
-        return False
-
-
 class _Schedule:
     """What the incline's phases do (picklable, for checkpoints)."""
 
@@ -305,30 +214,6 @@ class _Schedule:
     def inside(self, p):
         """Which grains are within the domain (the watchdog's test)."""
         return (p[:, 0] > -2.0) & (p[:, 0] < self.L + 2.0) & (p[:, 1] > -2.0) & (p[:, 1] < self.top)
-
-
-def incline_geometry(scene, radius, n_base):
-    """``/parameters/geometry`` of an incline of grains of ``radius`` (d) on ``n_base`` base
-    grains per period (SI, radians; every engine's): the phases fill in the tilt, steady
-    and stop entries as the run goes."""
-    from dem.scene import mean_disk_area
-
-    g, inc, w, r_run = scene.grains, scene.incline, scene.walls, scene.run
-    L, H, theta = inc.length_d, inc.thickness_d, math.radians(inc.angle_deg)
-    d, tau = g.diameter, scene.tau
-    return dict(kind="incline", g=r_run.g, d=d, density=g.density, flow_direction=-1,
-                gravity_angle=-theta, incline_angle=theta, thickness=H * d, period=L * d,
-                base_z=0.0, base_length=L * d, seam_x=L * d, seam_margin=inc.seam_margin_d * d,
-                wall_grain_diameter=w.wall_grain_d * d, base_spacing=inc.base_spacing,
-                n_base_grains=n_base, n_grains=len(radius),
-                grain_mass_per_area=float(g.density * d * BEAD_MASS_FACTOR * np.mean(radius**3)
-                                          / (math.pi * np.mean(radius**2))),
-                packing_fraction=inc.packing_fraction, mean_disk_area=mean_disk_area(g) * d * d,
-                start_angle=math.radians(inc.start_angle_deg), start_duration=inc.start_time * tau,
-                tilt_time=math.nan, steady_reached=False, steady_time=math.nan,
-                stopped=False, stop_time=math.nan, steady_drift=math.nan,
-                steady_fluctuation=math.nan, steady_window=inc.steady_window * tau,
-                steady_tolerance=inc.steady_tolerance)
 
 
 def build(scene, rng) -> Setup:

@@ -39,8 +39,8 @@ class Drum:
               ("record", "record_time", True, None, None))
 
     def __init__(self, scene, rng, dt, lammps, wall_mass_factor):
-        from dem import drum as pdrum
-        from dem.engine import BEAD_MASS_FACTOR, POUR_DAMPING, check_no_overlap, draw_radii
+        from dem import geometry
+        from dem.grains import BEAD_MASS_FACTOR, POUR_DAMPING, check_no_overlap, draw_radii
         from dem.scene import check_drum_holds, estimate_grain_count
 
         g, dr, w, r_run = scene.grains, scene.drum, scene.walls, scene.run
@@ -51,13 +51,13 @@ class Drum:
         wall_pos = (R + rw) * np.column_stack([np.cos(a), np.sin(a)])
         check_drum_holds(scene, scene.path)
         n = estimate_grain_count(scene)
-        pos = pdrum.fill_positions(rng, R, n, g.size_max)       # the Pymunk drum's draws
+        pos = geometry.fill_positions(rng, R, n, g.size_max)       # the Pymunk drum's draws
         radius = draw_radii(rng, n, g.size_min, g.size_max)
         check_no_overlap(pos, radius)
         self.scene, self.dt = scene, dt
         self.radius, self.mass = radius, BEAD_MASS_FACTOR * radius**3
         self.all_radius = np.concatenate([radius, np.full(n_wall, rw)])
-        self.omega = pdrum.omega(scene)
+        self.omega = geometry.omega(scene)
         self.limit = R + 2 * rw
         self.damping = scene.engine.damping
         self.keep = min(self.damping, POUR_DAMPING)   # the pour's damping until the spin-up

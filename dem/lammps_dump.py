@@ -251,9 +251,9 @@ def _write(dump, scene, path, first, snaps, units, dt):
     """Write the checked snapshots to ``path``; (frames, grains)."""
     from dem import drum
     from dem.atomic import dumps_json
-    from dem.engine import BEAD_MASS_FACTOR
+    from dem.grains import BEAD_MASS_FACTOR
     from dem.h5md import TrajectoryWriter
-    from dem.loop import versions
+    from dem.result import versions
 
     fields = scene.run.fields
     d, rho, tau = scene.grains.diameter, scene.grains.density, scene.tau

@@ -169,7 +169,7 @@ def contact_time(kn, meff, e):
 
 
 def bead_mass(radius):
-    from dem.engine import BEAD_MASS_FACTOR
+    from dem.grains import BEAD_MASS_FACTOR
     return BEAD_MASS_FACTOR * np.asarray(radius, dtype=float) ** 3
 
 
@@ -671,7 +671,7 @@ class _Run:
 
     def variable_writer_args(self, radius):
         """The writer's arguments of a run whose grains come and go, ``radius`` per slot (d)."""
-        from dem.engine import BEAD_MASS_FACTOR
+        from dem.grains import BEAD_MASS_FACTOR
 
         scene = self.st["scene"]
         d, rho = scene.grains.diameter, scene.grains.density
@@ -855,9 +855,9 @@ class _Run:
 def simulate(scene, out, *, versions, result, force=False, progress=None, resume=False):
     """Run ``scene`` on LAMMPS and write ``out/trajectory.h5`` and ``out/summary.json``.
 
-    Called by :func:`dem.loop.simulate` for ``engine.name = "lammps"``, with its
-    arguments, the run's ``versions`` (:func:`dem.loop.versions`) and the
-    ``result`` class to return (:class:`dem.loop.SimulationResult`). With
+    Called by :func:`dem.simulate` (and :func:`dem.loop.simulate`) for ``engine.name =
+    "lammps"``, with its arguments, the run's ``versions`` (:func:`dem.result.versions`)
+    and the ``result`` class to return (:class:`dem.result.SimulationResult`). With
     ``resume``, a checkpoint of this same scene in ``out`` is gone on from.
     ``progress``: a progress bar (None: only on a terminal).
     """

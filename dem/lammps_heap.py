@@ -41,9 +41,9 @@ import math
 
 import numpy as np
 
-from dem.engine import SlotCapacity
 from dem.errors import SceneError, WatchdogError
-from dem.heap import Feeder
+from dem.geometry import FEED_PILE_SPEED, FEED_TRIES
+from dem.grains import SlotCapacity
 
 
 class Slots(SlotCapacity):
@@ -107,8 +107,8 @@ class Heap:
         """``wedge``, ``wall_height``: the surface z(x) of the wedge drawn and the wall's height
         (d), for the avalanche of ``build = "pour"`` (:class:`PourAvalanche`); the heap's by
         default (``heap.initial_angle_deg``, ``heap.wall_height_d``)."""
-        from dem import heap as pheap
-        from dem.engine import BEAD_MASS_FACTOR, POUR_DAMPING, draw_radii
+        from dem import geometry
+        from dem.grains import BEAD_MASS_FACTOR, POUR_DAMPING, draw_radii
 
         g, h, w, r_run = scene.grains, scene.heap, scene.walls, scene.run
         L = h.length_d
@@ -121,8 +121,8 @@ class Heap:
         slope = math.tan(math.radians(h.initial_angle_deg))
         pos = np.zeros((0, 2))
         if wedge is not None or slope > 0:
-            pos = pheap.wedge_positions(rng, L, wedge or (lambda x: slope * x), g.size_max,
-                                        height_factor=pheap.SETTLED_PACKING / 0.45)
+            pos = geometry.wedge_positions(rng, L, wedge or (lambda x: slope * x), g.size_max,
+                                           height_factor=geometry.SETTLED_PACKING / 0.45)
         radius = draw_radii(rng, len(pos), g.size_min, g.size_max) if len(pos) else np.zeros(0)
         self.scene, self.dt, self.rng, self.t, self.period = scene, dt, rng, 0.0, None
         self.mass_factor = BEAD_MASS_FACTOR
@@ -132,7 +132,7 @@ class Heap:
         self.base_ids = np.arange(n0 + 1, n0 + n_base + 1)
         self.base_pos = base
         self.next_atom = n0 + n_base + 1
-        self.rate = pheap.feed_rate(scene)
+        self.rate = geometry.feed_rate(scene)
         self.x_max = L - h.feed_gap_d
         self.x_min = self.x_max - h.feed_width_d
         self.top = H + 2.0 + h.drop_height_d
@@ -154,8 +154,8 @@ class Heap:
             packing_fraction=h.packing_fraction, wall_grain_diameter=w.wall_grain_d * d,
             n_base_grains=n_base, steady_reached=False, steady_time=math.nan,
             steady_window=h.steady_window * tau, steady_tolerance=h.steady_tolerance)
-        self.steady = pheap.SteadyDetector(self.slots, None, h.steady_window, h.steady_tolerance,
-                                           self.geometry, tau)
+        self.steady = geometry.SteadyDetector(self.slots, None, h.steady_window,
+                                              h.steady_tolerance, self.geometry, tau)
         self.record_feed = self.rate * r_run.record_time
         self.phases = [("settle", r_run.settle_time, False, "pour", None),
                        ("build", h.max_build_time, False, "start_feed", "build_done"),
@@ -297,7 +297,7 @@ class Heap:
         self.last_t = view.t
         if self.due < 1.0:
             return
-        from dem.engine import draw_radii
+        from dem.grains import draw_radii
 
         g = self.scene.grains
         pos = np.vstack([pos, self.base_pos])
@@ -305,7 +305,7 @@ class Heap:
         keep[:n] &= ~out
         x_all, r_all = pos[keep], self.all_radius[keep]
         speed = np.hypot(vel[:, 0], vel[:, 1])
-        slow = np.concatenate([speed < Feeder.PILE_SPEED, np.ones(len(self.base_radius), bool)])[keep]
+        slow = np.concatenate([speed < FEED_PILE_SPEED, np.ones(len(self.base_radius), bool)])[keep]
         while self.due >= 1.0:
             r = self.slots.next_radius()            # drawn when recording started
             if r is None:
@@ -340,7 +340,7 @@ class Heap:
 
     def _place(self, r, x_all, r_all, slow):
         """A free position for a grain of radius ``r`` in the feed zone, or None (Pymunk's rule)."""
-        for _ in range(Feeder.TRIES):
+        for _ in range(FEED_TRIES):
             x = float(self.rng.uniform(self.x_min + r, self.x_max - r))
             dx = np.abs(x_all[:, 0] - x)
             reach = r + r_all
@@ -359,7 +359,7 @@ class Heap:
 
     def open_trajectory(self):
         """Compact and lock the slots when recording starts; the capacity's radii."""
-        from dem.engine import draw_radii
+        from dem.grains import draw_radii
 
         g = self.scene.grains
         extra = int(math.ceil(self.record_feed + self.due)) + 8
@@ -392,13 +392,12 @@ class Avalanche(Heap):
     """
 
     def __init__(self, scene, rng, dt, lammps, wall_mass_factor):
-        from dem import avalanche as pav
-        from dem import heap as pheap
+        from dem import geometry
 
-        pile = pav.pile_scene(scene)
+        pile = geometry.pile_scene(scene)
         super().__init__(pile, rng, dt, lammps, wall_mass_factor)
         a, r_run = scene.avalanche, scene.run
-        self.pile_geometry, self.pile_key = self.geometry, pheap.pile_key(pile)
+        self.pile_geometry, self.pile_key = self.geometry, geometry.pile_key(pile)
         L, H = a.length_d, self.pile_geometry["wall_height"] / self.pile_geometry["d"]
         self._avalanche(scene, L, H, a.depth_d, self.pile_geometry["n_base_grains"])
         self.geometry["pile_key"] = self.pile_key
@@ -409,17 +408,17 @@ class Avalanche(Heap):
 
     def _avalanche(self, scene, L, H, D, n_base):
         """What both builds share once their pile is made: the avalanche's geometry
-        (:func:`dem.avalanche._geometry`), its tilt, record intervals, monitors and speed cap."""
-        from dem import avalanche as pav
+        (:func:`dem.geometry.avalanche_geometry`), its tilt, record intervals, monitors and speed cap."""
+        from dem import geometry
 
         a = scene.avalanche
         self.scene, self.L, self.H, self.D = scene, L, H, D
-        self.geometry = pav._geometry(scene, L, H, n_base)
+        self.geometry = geometry.avalanche_geometry(scene, L, H, n_base)
         self.repose, self.delta = math.radians(a.repose_angle_deg), math.radians(a.delta_deg)
         self.flow_record_interval, self.record_interval = (a.flow_record_interval,
                                                            scene.run.record_interval)
-        self.settle_monitor = pav.FlowMonitor(a.flow_speed, a.stop_time)
-        self.monitor = pav.FlowMonitor(a.flow_speed, a.stop_time)
+        self.settle_monitor = geometry.FlowMonitor(a.flow_speed, a.stop_time)
+        self.monitor = geometry.FlowMonitor(a.flow_speed, a.stop_time)
         self.record_feed = 0.0
         self.max_speed = scene.watchdog.speed_factor * math.sqrt(2 * (H + L))
 
@@ -491,7 +490,7 @@ class PourAvalanche(Avalanche):
     def __init__(self, scene, rng, dt, lammps, wall_mass_factor):
         import dataclasses
 
-        from dem.heap import SETTLED_PACKING
+        from dem.geometry import SETTLED_PACKING
         from dem.scene import Heap as HeapKeys
 
         a, r_run = scene.avalanche, scene.run

@@ -47,8 +47,8 @@ class Incline:
     OPENS_AT_FIRST_FRAME = True
 
     def __init__(self, scene, rng, dt, lammps, wall_mass_factor):
-        from dem.engine import BEAD_MASS_FACTOR, POUR_DAMPING, check_no_overlap, draw_radii
-        from dem.incline import SteadyFlow, base_grains, incline_geometry, layer_positions
+        from dem.geometry import SteadyFlow, base_grains, incline_geometry, layer_positions
+        from dem.grains import BEAD_MASS_FACTOR, POUR_DAMPING, check_no_overlap, draw_radii
         from dem.scene import estimate_grain_count
 
         g, inc, w, r_run = scene.grains, scene.incline, scene.walls, scene.run

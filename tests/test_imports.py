@@ -158,6 +158,34 @@ def test_no_two_modules_import_each_other():
     assert not lines, "\n".join(lines)
 
 
+#: the LAMMPS engine's modules and the engine-neutral ones they share with the Pymunk
+#: scenes (docs/design.md, dem/): none of them, nor any repository module they import (at
+#: the top or in a function), imports Pymunk, so the LAMMPS engine runs without it
+NO_PYMUNK = ("dem.grains", "dem.geometry", "dem.result", "dem.lammps_engine", "dem.lammps_drum",
+             "dem.lammps_heap", "dem.lammps_incline")
+#: the Pymunk imports the rule allows, both inside a function: the version strings a run
+#: records (dem.result.versions) and the checkpoint's pickling patch (only when Pymunk is
+#: imported already: there is a space to pickle)
+PYMUNK_ALLOWED = {("dem.result", "pymunk"), ("dem.checkpoint", "pymunk.space")}
+
+
+def test_the_lammps_engine_and_the_neutral_modules_import_no_pymunk():
+    graph, mods = import_graph(), repo_modules()
+    reach, todo = set(), list(NO_PYMUNK)
+    while todo:
+        name = todo.pop()
+        if name not in reach:
+            reach.add(name)
+            todo += graph.get(name, {})
+    assert {"dem.scene", "dem.grains", "dem.geometry"} <= reach
+    bad = [f"{mods[name].relative_to(ROOT)}:{line} imports {target}"
+           + (" (inside a function)" if lazy else "")
+           for name in sorted(reach)
+           for target, line, lazy in import_statements(name, mods[name], mods)
+           if target.split(".")[0] == "pymunk" and not (lazy and (name, target) in PYMUNK_ALLOWED)]
+    assert not bad, "\n".join(bad)
+
+
 #: the stages whose public face runs/ is held to (the names of their ``__all__``); dem's
 #: is not drawn yet (issue: the house)
 FACED = ("continuum", "coarse_grain")

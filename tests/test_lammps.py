@@ -394,3 +394,82 @@ def test_every_scene_kind_has_a_lammps_builder():
     from dem.scene import KINDS
 
     assert tuple(BUILDERS) == KINDS
+
+
+#: the modules of the LAMMPS engine (a scene of engine.name = "lammps" is built and run by them)
+LAMMPS_PATH = ("dem.lammps_engine", "dem.lammps_drum", "dem.lammps_heap", "dem.lammps_incline")
+#: the Pymunk engine's modules: none of them is imported by a LAMMPS run
+PYMUNK_ENGINE = ("dem.loop", "dem.engine", "dem.drum", "dem.heap", "dem.incline",
+                 "dem.avalanche", "dem.skips")
+#: a subprocess's start: records the stack (the files) of whoever first imports Pymunk
+WATCH_PYMUNK = """
+import json, sys, traceback
+
+class Watch:
+    importers = []
+
+    def find_spec(self, name, path=None, target=None):
+        if name == "pymunk":
+            self.importers.append([f.filename for f in traceback.extract_stack()])
+        return None
+
+sys.meta_path.insert(0, Watch())
+"""
+
+
+def _in_subprocess(code, timeout=120):
+    """Run ``WATCH_PYMUNK`` + ``code`` in a fresh interpreter (the repository's root as its
+    directory); the JSON of its last line of output."""
+    import json
+    import subprocess
+    import sys
+
+    from conftest import ROOT
+
+    r = subprocess.run([sys.executable, "-c", WATCH_PYMUNK + code], cwd=ROOT,
+                       capture_output=True, text=True, timeout=timeout)
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def test_the_lammps_path_imports_no_pymunk():
+    """Importing the LAMMPS engine (and dem, and a checkpoint's pickling) loads no Pymunk:
+    the engine-neutral parts it shares with the Pymunk scenes are dem.grains and dem.geometry."""
+    got = _in_subprocess(f"""
+import dem, {", ".join(LAMMPS_PATH)}
+from dem import checkpoint
+checkpoint.loads(checkpoint.dumps({{"state": 1}}))
+print(json.dumps(dict(pymunk="pymunk" in sys.modules, importers=Watch.importers,
+                      engine=[m for m in {PYMUNK_ENGINE!r} if m in sys.modules])))
+""")
+    assert got == dict(pymunk=False, importers=[], engine=[])
+
+
+@needs_lammps
+def test_a_lammps_run_imports_no_pymunk_engine(tmp_path):
+    """``dem.simulate`` of a LAMMPS scene (a tiny drum, a few steps, checkpoints) switches
+    engines before the Pymunk loop: no module of the Pymunk engine is imported, and Pymunk
+    itself only by :func:`dem.result.versions` (the version strings every run records)."""
+    from conftest import TINY_DRUM
+
+    text = TINY_DRUM.format(seed=3)
+    for old, new in (("settle_time = 10.0", "settle_time = 0.5"),
+                     ("warmup_time = 10.0", "warmup_time = 0.0"),
+                     ("record_time = 20.0", "record_time = 1.0"),
+                     ("record_interval = 2.0", "record_interval = 0.5\ncheckpoint_interval = 0.5")):
+        assert old in text
+        text = text.replace(old, new)
+    scene_file = tmp_path / "tiny-lammps.toml"
+    scene_file.write_text(text + '[engine]\nname = "lammps"\n')
+    got = _in_subprocess(f"""
+import dem
+res = dem.simulate({str(scene_file)!r}, {str(tmp_path / "out")!r}, progress=False)
+print(json.dumps(dict(frames=res.frames, checkpoints=res.checkpoints, importers=Watch.importers,
+                      engine=[m for m in {PYMUNK_ENGINE!r} if m in sys.modules])))
+""")
+    assert got["frames"] == 3 and got["checkpoints"] >= 2
+    assert got["engine"] == []
+    assert len(got["importers"]) == 1           # the first import of pymunk, by versions()
+    stack = [f.replace("\\", "/") for f in got["importers"][0]]
+    assert any(f.endswith("dem/result.py") for f in stack), stack
+    assert not any(f.endswith(("dem/loop.py", "dem/engine.py")) for f in stack), stack
