@@ -1,14 +1,41 @@
 """The DEM stage: grains, scenes (drum, heap, avalanche), the Pymunk engine loop, H5MD I/O.
 
 ``import dem.h5md`` does not import Pymunk, so readers of trajectories (the
-coarse-graining stage) do not need it; :func:`load_scene` is imported on first use.
+coarse-graining stage) do not need it; :func:`load_scene` and the other names of ``__all__`` are imported on first use.
 :func:`simulate` and :func:`resume` are the engine switch: a scene (or a checkpoint)
 of ``engine.name = "lammps"`` goes to :mod:`dem.lammps_engine` without importing the
 Pymunk loop (:mod:`dem.loop`) nor its scenes, any other to :func:`dem.loop.simulate`
 and :func:`dem.loop.resume`.
 """
 
-__all__ = ["simulate", "resume", "load_scene", "Scene"]
+#: the public names and the module of each, imported when first used (PEP 562): ``import
+#: dem`` loads no engine, so the command line's start-up and the readers of trajectories do
+#: not pay for Pymunk
+_LAZY = {
+    **dict.fromkeys(("check_replaceable", "replace", "write_atomic", "write_json_atomic",
+                     "dumps_json"), "atomic"),
+    **dict.fromkeys(("block_stats", "count_rate", "free_surface_angle", "pile_surface_angle"),
+                    "diagnostics"),
+    "CONTACTS_REVISION": "engine",
+    **dict.fromkeys(("DEMError", "SceneError", "TrajectoryError", "WatchdogError",
+                     "CheckpointError"), "errors"),
+    "omega": "geometry",
+    "TrajectoryReader": "h5md",
+    "import_dump": "lammps_dump",
+    **dict.fromkeys(("grain_overlaps", "mpi_world", "require_lammps", "time_step"),
+                    "lammps_engine"),
+    "RunState": "loop",
+    **dict.fromkeys(("SimulationResult", "versions"), "result"),
+    **dict.fromkeys(("KINDS", "Scene", "TABLES", "estimate_grain_count", "load_scene",
+                     "load_scene_from_trajectory", "parse_scene"), "scene"),
+    "surface_depth": "skips",
+}
+#: the submodules that are part of the public face: the checkpoint format, the scene
+#: files, the second engine (its availability and MPI world)
+PUBLIC_SUBMODULES = ("checkpoint", "lammps_engine", "scene")
+
+#: the public face: what the other parts of the suite (runs/) may use of this stage
+__all__ = ["simulate", "resume", *_LAZY, *PUBLIC_SUBMODULES]
 
 
 def simulate(scene, out, *, force=False, progress=None, resume=False,
@@ -63,7 +90,17 @@ def resume(out, *, progress=None) -> "SimulationResult":
 
 
 def __getattr__(name):
-    if name in ("load_scene", "Scene"):
-        from dem import scene
-        return getattr(scene, name)
-    raise AttributeError(f"module 'dem' has no attribute {name!r}")
+    import importlib
+
+    module = _LAZY.get(name)
+    if module is None:
+        if name in PUBLIC_SUBMODULES:
+            return importlib.import_module(f"dem.{name}")
+        raise AttributeError(f"module 'dem' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"dem.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_LAZY) | set(PUBLIC_SUBMODULES))

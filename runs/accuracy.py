@@ -32,7 +32,7 @@ def knob_bias(scene, path=KNOBS):
     source) when ``scene`` is the bench's scene (same scene name) run with the knobs
     of one of its settings, else None.
     """
-    from dem.scene import load_scene
+    from dem import load_scene
     from runs import scene_path
 
     if scene is None or not Path(path).is_file():

@@ -209,7 +209,7 @@ def check_out_file(path, force=False):
     if existing != parent:
         raise FileNotFoundError(errno.ENOENT, "no such directory", str(parent))
     _writable(parent)
-    from dem.atomic import check_replaceable
+    from dem import check_replaceable
 
     check_replaceable(path)         # a device or a FIFO is never renamed over, --force or not
     if path.exists() and not force:

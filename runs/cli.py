@@ -39,7 +39,7 @@ EXIT_USAGE = 2
 def _user_errors():
     from coarse_grain import CoarseGrainError
     from continuum import ContinuumError
-    from dem.errors import DEMError
+    from dem import DEMError
     from runs.sweep import SweepError
     from runs.report import ReportError
     from runs.validate import ValidationError

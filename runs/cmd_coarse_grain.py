@@ -61,7 +61,7 @@ def register(subparsers):
 def run_coarse_grain(args):
     import coarse_grain
 
-    from dem.h5md import TrajectoryReader
+    from dem import TrajectoryReader
 
     check_out_dir(args.out)
     if Path(args.trajectory).exists():

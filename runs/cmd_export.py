@@ -131,7 +131,7 @@ def _phi_at(trajectory, method, time):
 def drawable_frames(reader, stride=1):
     """The indices of every ``stride``-th committed frame, refused when there is nothing to
     draw: no committed frame, or no grain with a finite position in any of them."""
-    from dem.errors import TrajectoryError
+    from dem import TrajectoryError
 
     idx = list(range(0, reader.n_frames, stride))
     if not idx:
@@ -190,7 +190,7 @@ def _write_block(fh, fr, ok, props, has_velocity):
 
 
 def run_export(args):
-    from dem.h5md import TrajectoryReader
+    from dem import TrajectoryReader
 
     out = _target(args, "trajectory.extxyz")
     with TrajectoryReader(args.trajectory) as tr:
@@ -235,13 +235,13 @@ def run_movie(args):
     from matplotlib.collections import EllipseCollection
     from tqdm import tqdm
 
-    from dem.h5md import TrajectoryReader
+    from dem import TrajectoryReader
 
     out = _target(args, "movie.gif")
     if args.fields is not None and not args.fields.is_file():
         _missing_input(args.fields, "fields")
     if out.suffix not in (".mp4", ".gif"):
-        from dem.errors import TrajectoryError
+        from dem import TrajectoryError
 
         raise TrajectoryError(f"{out}: the movie must end in .mp4 or .gif")
     if out.suffix == ".mp4" and shutil.which("ffmpeg") is None:

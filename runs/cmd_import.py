@@ -33,8 +33,8 @@ def register(subparsers):
 
 
 def run(args):
-    from dem.lammps_dump import import_dump
-    from dem.scene import load_scene
+    from dem import import_dump
+    from dem import load_scene
 
     check_in_file(args.dump, "dump")
     scene = load_scene(scene_path(args.scene))

@@ -41,7 +41,7 @@ def check_chain_scene(scene):
     An incline has no continuum counterpart (its use is ``avalanche rheology``), and
     coarse-graining needs the velocities (``run.fields``).
     """
-    from dem.errors import SceneError
+    from dem import SceneError
 
     where = scene.path or "<scene>"
     if scene.scene.kind == "incline":
@@ -57,7 +57,7 @@ def check_chain_scene(scene):
 def run(args):
     import sys
 
-    from dem.scene import load_scene
+    from dem import load_scene
     from runs.pipeline import run_pipeline
 
     check_out_dir(args.out)

@@ -45,7 +45,7 @@ def run(args):
     import sys
 
     import dem
-    from dem.errors import SceneError
+    from dem import SceneError
 
     scene = None
     given = [x for x in (args.scene, args.from_trajectory, args.resume) if x is not None]
@@ -62,8 +62,8 @@ def run(args):
     if args.from_trajectory is not None:
         import pymunk
 
-        from dem.h5md import TrajectoryReader
-        from dem.scene import load_scene_from_trajectory
+        from dem import TrajectoryReader
+        from dem import load_scene_from_trajectory
 
         scene = load_scene_from_trajectory(args.from_trajectory)
         with TrajectoryReader(args.from_trajectory) as tr:
@@ -86,7 +86,7 @@ def run(args):
     lammps = (scene.engine.name == "lammps" if scene is not None
               else _checkpoint_engine(out) == "lammps")
     if lammps:
-        from dem.lammps_engine import require_lammps
+        from dem import require_lammps
 
         require_lammps(scene.path if scene is not None else str(out))  # before any output
     if args.ranks > 1 and not os.environ.get(MPI_CHILD):
@@ -105,7 +105,7 @@ def run(args):
               file=sys.stderr)
         return 130
     if lammps:
-        from dem.lammps_engine import mpi_world
+        from dem import mpi_world
 
         if mpi_world()[0] != 0:
             return 0                    # under mpiexec, rank 0 speaks for all
@@ -130,7 +130,7 @@ def _under_mpiexec(args):
     import subprocess
     import sys
 
-    from dem.errors import SceneError
+    from dem import SceneError
 
     here = str(Path(sys.executable).parent)
     launcher = shutil.which("mpiexec", path=here + os.pathsep + os.environ.get("PATH", ""))

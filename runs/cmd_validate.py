@@ -72,7 +72,7 @@ def publish(out, target):
     """
     import json
 
-    from dem.atomic import write_atomic, write_json_atomic
+    from dem import write_atomic, write_json_atomic
     from runs import copy_products
     from runs.validate.report import changes_markdown, verdict_changes
 

@@ -674,7 +674,7 @@ def _against_published(fits):
                         f"{pub['source']}; {pub['conditions']} |")
     if not rows:
         return []
-    from dem.scene import load_scene
+    from dem import load_scene
     from runs import scene_path
 
     g = load_scene(scene_path("incline")).grains
@@ -948,7 +948,7 @@ PAGES = {"scenes.md": scenes_page, "benchmarks.md": benchmarks_page, "api.md": a
 
 def generate(out_dir):
     """Write every generated page into ``out_dir``; returns their paths."""
-    from dem.atomic import write_atomic
+    from dem import write_atomic
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -63,7 +63,7 @@ class LocalityTask:
 def stress_scene(name, seed):
     """The bundled scene ``name`` at ``seed`` with its contacts recorded (and, where the
     kind has them, freezing and sleeping off: a frozen grain carries no contact impulse)."""
-    from dem.scene import load_scene
+    from dem import load_scene
     from runs import scene_path
 
     scene = load_scene(scene_path(name))

@@ -77,8 +77,8 @@ def _scene_settings(scene):
     contacts also holds :data:`dem.engine.CONTACTS_REVISION`, so that a change of what is
     recorded makes those runs, and only those, stale.
     """
-    from dem.engine import CONTACTS_REVISION
-    from dem.scene import KINDS
+    from dem import CONTACTS_REVISION
+    from dem import KINDS
 
     d = dataclasses.asdict(scene)
     d.pop("text", None)
@@ -427,7 +427,7 @@ def _continuum_geometry(scene):
     """The continuum case's geometry from the scene, in SI."""
     d = scene.grains.diameter
     if scene.scene.kind == "drum":
-        from dem.drum import omega
+        from dem import omega
 
         R = scene.drum.diameter_d / 2 * d
         return dict(L=drum_chord_half_length(R, scene.drum.fill_fraction),
@@ -453,7 +453,7 @@ MATERIAL_KEYS = (("grains", "diameter"), ("grains", "size_min"), ("grains", "siz
 
 
 def _bundled(name):
-    from dem.scene import load_scene
+    from dem import load_scene
     from runs import SCENES
 
     return load_scene(SCENES / f"{name}.toml")
@@ -477,7 +477,7 @@ def size_class_drum(scene):
 
 def check_same_materials(scene, drum):
     """Refuse (one :class:`~dem.errors.SceneError` line) a drum of other grains than ``scene``'s."""
-    from dem.errors import SceneError
+    from dem import SceneError
 
     for table, key in MATERIAL_KEYS:
         mine, its = getattr(getattr(scene, table), key), getattr(getattr(drum, table), key)
@@ -496,7 +496,7 @@ def calibration_scene(scene):
     class (:func:`size_class_drum`), whose materials must be the scene's
     (:data:`MATERIAL_KEYS`, else a :class:`~dem.errors.SceneError`).
     """
-    from dem.scene import load_scene
+    from dem import load_scene
     from runs import scene_path
 
     path = scene_path(size_class_drum(scene))
@@ -568,8 +568,8 @@ def check_inputs(scene, out, calibration=None, calibrate_on=None):
     an avalanche without a file, the calibration drum (its materials) and its
     output directory. Returns (scene, out, drum scene or None, drum's directory or None).
     """
-    from dem.errors import SceneError
-    from dem.scene import Scene, load_scene
+    from dem import SceneError
+    from dem import Scene, load_scene
     from runs.argcheck import check_out_dir
 
     if not isinstance(scene, Scene):

@@ -40,7 +40,7 @@ import subprocess
 import tempfile
 from pathlib import Path
 
-from dem.atomic import write_json_atomic
+from dem import write_json_atomic
 
 ROOT = Path(__file__).resolve().parents[1]
 REFERENCE = ROOT / "tests" / "regression" / "reference.json"
@@ -117,7 +117,7 @@ def measure_incline(scene, out):
     """Run ``scene`` (an incline) into ``out`` and write ``out/flow.json``, the summary of
     its :class:`coarse_grain.rheology.InclineFlow`; returns the InclineFlow."""
     from coarse_grain import InclineFlow
-    from dem.loop import simulate
+    from dem import simulate
 
     out = Path(out)
     simulate(scene, out, progress=False)
@@ -196,7 +196,7 @@ def figures_of(run_dir, scene):
 
 
 def _measure(scene, seed, workdir):
-    from dem.scene import load_scene
+    from dem import load_scene
     from runs import scene_path
     from runs.pipeline import run_pipeline
 

@@ -15,7 +15,7 @@ import html
 import json
 from pathlib import Path
 
-from dem.atomic import write_atomic
+from dem import write_atomic
 from runs.argcheck import check_out_file
 
 

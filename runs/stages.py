@@ -16,7 +16,7 @@ from pathlib import Path
 
 # the suite's JSON writer for the composition layer: the DEM stage's (all or nothing,
 # synced; NaN and ±inf written as null, "not measured / undefined")
-from dem.atomic import replace, write_json_atomic  # noqa: F401  (re-exported)
+from dem import replace, write_json_atomic  # noqa: F401  (re-exported)
 
 
 def stage_file(name):

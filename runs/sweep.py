@@ -172,7 +172,7 @@ def _scene_error(path, where, exc, scene):
 
 def _check_key(path, where, key, scene):
     """``table.key`` of the scene's schema, in a table the base scene's kind uses."""
-    from dem.scene import KINDS, TABLES
+    from dem import KINDS, TABLES
 
     if not isinstance(key, str) or key.count(".") != 1:
         raise SweepError(f"{path}: {where} key {key!r} must be 'table.key', e.g. 'drum.froude'")
@@ -191,7 +191,7 @@ def _check_key(path, where, key, scene):
 
 def _replaced(path, where, scene, changes):
     """``scene`` with ``changes`` ({"table.key": value}); its checks as a SweepError."""
-    from dem.errors import DEMError
+    from dem import DEMError
 
     try:
         return scene.replace(**_changes_to_tables(changes)) if changes else scene
@@ -210,8 +210,8 @@ def _check_seeds(path, seeds, scene):
 
 def check_sweep(sweep: Sweep):
     """Every check of the module doc; sets ``sweep.calibrate_on``. Nothing runs."""
-    from dem.errors import DEMError
-    from dem.scene import load_scene
+    from dem import DEMError
+    from dem import load_scene
 
     path = sweep.path
     try:
@@ -258,8 +258,8 @@ def check_sweep(sweep: Sweep):
 
 
 def _check_calibration_drum(path, where, scene, drum_path):
-    from dem.errors import DEMError
-    from dem.scene import load_scene
+    from dem import DEMError
+    from dem import load_scene
     from runs.pipeline import check_same_materials
 
     try:
@@ -337,7 +337,7 @@ def output_schema(scene, stages="run"):
     from the dictionary the kind's comparison builds (:func:`_written_dict`) and the
     pipeline's ``calibration_scene``.
     """
-    from dem.loop import SimulationResult
+    from dem import SimulationResult
 
     summary = {f.name: ({} if f.name != "phases" else ANY)
                for f in dataclasses.fields(SimulationResult)}
@@ -550,7 +550,7 @@ def _lookup(out, path):
 
 def run_task(task: Task) -> dict:
     """Run one task (in a worker process); returns its row. Exceptions propagate."""
-    from dem.scene import parse_scene
+    from dem import parse_scene
 
     scene = parse_scene(task.scene_text, task.scene_path)
     scene = scene.replace(**_changes_to_tables(task.changes)) if task.changes else scene

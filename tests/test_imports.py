@@ -186,9 +186,8 @@ def test_the_lammps_engine_and_the_neutral_modules_import_no_pymunk():
     assert not bad, "\n".join(bad)
 
 
-#: the stages whose public face runs/ is held to (the names of their ``__all__``); dem's
-#: is not drawn yet (issue: the house)
-FACED = ("continuum", "coarse_grain")
+#: the stages whose public face runs/ is held to (the names of their ``__all__``)
+FACED = ("continuum", "coarse_grain", "dem")
 
 
 def _face(pkg):
@@ -208,6 +207,11 @@ def test_runs_uses_only_the_public_face(pkg):
     for path in sorted((ROOT / "runs").rglob("*.py")):
         tree = ast.parse(path.read_text(), filename=str(path))
         where = path.relative_to(ROOT)
+        # ``pkg.name`` is the stage's only where the file imports it as that name (a local
+        # ``dem`` holding the DEM's measures is not the package)
+        imported = any(isinstance(n, ast.Import) and any(a.name == pkg and a.asname is None
+                                                          for a in n.names)
+                       for n in ast.walk(tree))
         for node in ast.walk(tree):
             if isinstance(node, ast.ImportFrom) and node.module:
                 if node.module.startswith(pkg + "."):
@@ -218,8 +222,9 @@ def test_runs_uses_only_the_public_face(pkg):
             elif isinstance(node, ast.Import):
                 bad += [f"{where}:{node.lineno}: import {a.name}" for a in node.names
                         if a.name.startswith(pkg + ".")]
-            elif isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) \
-                    and node.value.id == pkg and node.attr not in face:
+            elif imported and isinstance(node, ast.Attribute) and \
+                    isinstance(node.value, ast.Name) and node.value.id == pkg and \
+                    node.attr not in face:
                 bad.append(f"{where}:{node.lineno}: {pkg}.{node.attr}")
     assert not bad, "past the public face:\n" + "\n".join(bad)
 

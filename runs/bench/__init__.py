@@ -104,7 +104,7 @@ def provenance(module):
     import os
     import platform
 
-    from dem.loop import versions
+    from dem import versions
 
     try:
         import numba

@@ -85,7 +85,7 @@ def _simulate(scene, tmp):
 
 def _cost(traj, tmp):
     import coarse_grain
-    from dem.h5md import TrajectoryReader
+    from dem import TrajectoryReader
 
     with TrajectoryReader(traj) as tr:
         summary = tr.parameters.get("summary", {})
@@ -209,7 +209,7 @@ def _plot(report, path):
 
 def run(args):
     from coarse_grain import write_json
-    from dem.atomic import write_atomic
+    from dem import write_atomic
 
     from runs import scene_path
 

@@ -99,7 +99,7 @@ def throughput(n_cells=6400, repeat=3):
 def run(args) -> int:
     import continuum
     from continuum import save_figure, write_json
-    from dem.atomic import write_atomic
+    from dem import write_atomic
 
     out = prepare_out(args, NAME, RESULT)
     grids = QUICK_GRIDS if args.quick else GRIDS

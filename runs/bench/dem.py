@@ -63,7 +63,7 @@ def add_arguments(parser):
 
 def _diameter_for(n, base):
     """Drum diameter (d) that holds about ``n`` grains at ``base``'s fill fraction."""
-    from dem.scene import estimate_grain_count
+    from dem import estimate_grain_count
 
     n1 = estimate_grain_count(base.replace(drum={"diameter_d": 40.0}))
     return round(40.0 * math.sqrt(n / n1), 1)
@@ -72,9 +72,9 @@ def _diameter_for(n, base):
 def _measure(scene, tmp):
     """Run ``scene``; return wall time, throughput and per-frame angle/overlap (or the error)."""
     import dem
-    from dem.diagnostics import free_surface_angle
-    from dem.errors import WatchdogError
-    from dem.h5md import TrajectoryReader
+    from dem import free_surface_angle
+    from dem import WatchdogError
+    from dem import TrajectoryReader
 
     out = Path(tempfile.mkdtemp(dir=tmp))
     try:
@@ -99,7 +99,7 @@ def _checkpoint_cost(scene, tmp, pymunk_own=True):
     import pickle
 
     from dem import checkpoint
-    from dem.loop import RunState, versions
+    from dem import RunState, versions
 
     st = RunState(scene)
     st.setup.phases[0].start()
@@ -125,13 +125,13 @@ def _checkpoint_cost(scene, tmp, pymunk_own=True):
 
 def run(args):
     from runs.stages import write_json_atomic
-    from dem.scene import load_scene
+    from dem import load_scene
     from runs import SCENES
 
     parts = set(args.parts.split(","))
     if args.report_only:          # tabulates stored knobs tasks: nothing is simulated
         if "knobs" not in parts:
-            from dem.errors import DEMError
+            from dem import DEMError
 
             raise DEMError(f"--report-only tabulates the knobs part; --parts {args.parts} "
                              "has none (give --parts knobs)")

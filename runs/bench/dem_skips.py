@@ -78,7 +78,7 @@ def add_arguments(parser):
 
 
 def _scene(name, quick, heap_record_time, seed, changes, heap_build_time=None):
-    from dem.scene import load_scene
+    from dem import load_scene
     from runs import SCENES
 
     scene = load_scene(SCENES / f"{name}{'-small' if quick else ''}.toml")
@@ -96,8 +96,8 @@ def _observables(path):
     """Free-surface angle (rad, relative to gravity) and outflow of a finished run."""
     import numpy as np
 
-    from dem.diagnostics import count_rate, pile_surface_angle
-    from dem.h5md import TrajectoryReader
+    from dem import count_rate, pile_surface_angle
+    from dem import TrajectoryReader
 
     with TrajectoryReader(path) as tr:
         geo = tr.geometry
@@ -136,8 +136,8 @@ def _rest_analysis(path, freeze_speed, rest_time, bin_d=2.0):
     """
     import numpy as np
 
-    from dem.h5md import TrajectoryReader
-    from dem.skips import surface_depth
+    from dem import TrajectoryReader
+    from dem import surface_depth
 
     with TrajectoryReader(path) as tr:
         geo = tr.geometry

@@ -211,8 +211,8 @@ def plan(args):
         from :func:`runs.bench.prepare_out` and :func:`runs.argcheck.check_out_dir`.
     """
     from dem import lammps_engine
-    from dem.errors import SceneError
-    from dem.scene import load_scene
+    from dem import SceneError
+    from dem import load_scene
     from runs import scene_path
     from runs.argcheck import check_out_dir
 
@@ -295,7 +295,7 @@ def mpi_simulate(scene, ranks):
     """
     import subprocess
 
-    from dem.scene import parse_scene
+    from dem import parse_scene
 
     def run(directory):
         directory = Path(directory)
@@ -361,8 +361,8 @@ def layer_measures(fields):
 
 def frame_overlaps(trajectory):
     """Mean and largest grain-grain overlap (d) over every touching pair of every recorded frame."""
-    from dem.h5md import TrajectoryReader
-    from dem.lammps_engine import grain_overlaps
+    from dem import TrajectoryReader
+    from dem import grain_overlaps
 
     total, count, largest = 0.0, 0, 0.0
     with TrajectoryReader(trajectory) as tr:
@@ -787,7 +787,7 @@ def plot(rows, reference, path, scene_name):
 
 # --------------------------------------------------------------------------- entry point
 def run(args):
-    from dem.atomic import write_atomic
+    from dem import write_atomic
     from runs.bench import provenance
 
     base, settings, reference, runs, out = plan(args)

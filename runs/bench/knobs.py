@@ -124,8 +124,8 @@ def measure_run(scene, work):
     """Simulate, coarse-grain and calibrate ``scene`` in ``work`` (as ``avalanche run``); its numbers."""
     import coarse_grain
     import dem
-    from dem.diagnostics import block_stats, free_surface_angle
-    from dem.h5md import TrajectoryReader
+    from dem import block_stats, free_surface_angle
+    from dem import TrajectoryReader
 
     work = Path(work)
     res = dem.simulate(scene, work / "dem", progress=False, force=True)
@@ -160,7 +160,7 @@ def run_task(base, setting, seed):
     too (``status`` "stopped" or "failed" with the message).
     """
     from coarse_grain import CoarseGrainError
-    from dem.errors import DEMError
+    from dem import DEMError
 
     scene = task_scene(base, setting, seed)
     rec = dict(setting=setting.name, engine=dict(setting.engine), seed=int(seed),
@@ -524,7 +524,7 @@ def plan(args):
     DEMError
         an unknown setting name, or no seed / a negative one.
     """
-    from dem.errors import DEMError
+    from dem import DEMError
 
     settings = quick_settings() if args.quick else default_settings()
     if getattr(args, "knob_settings", None):

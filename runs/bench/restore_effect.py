@@ -41,7 +41,7 @@ RESULT = "restore_effect.json"
 def _simulate(scene, tmp):
     """Run ``scene`` into a new directory; None if the watchdog stopped it."""
     import dem
-    from dem.errors import WatchdogError
+    from dem import WatchdogError
 
     out = Path(tempfile.mkdtemp(dir=tmp))
     try:
@@ -52,8 +52,8 @@ def _simulate(scene, tmp):
 
 
 def _avalanche(seed, interval, iterations, tmp):
-    from dem.h5md import TrajectoryReader
-    from dem.scene import load_scene
+    from dem import TrajectoryReader
+    from dem import load_scene
     from runs import SCENES
 
     sc = load_scene(SCENES / "avalanche-small.toml").replace(
@@ -69,9 +69,9 @@ def _avalanche(seed, interval, iterations, tmp):
 
 
 def _heap(seed, interval, iterations, tmp):
-    from dem.diagnostics import pile_surface_angle
-    from dem.h5md import TrajectoryReader
-    from dem.scene import load_scene
+    from dem import pile_surface_angle
+    from dem import TrajectoryReader
+    from dem import load_scene
     from runs import SCENES
 
     sc = load_scene(SCENES / "heap-small.toml").replace(
@@ -91,7 +91,7 @@ def _heap(seed, interval, iterations, tmp):
 
 
 def _drum(seed, interval, tmp):
-    from dem.scene import load_scene
+    from dem import load_scene
     from runs import SCENES
     from runs.pipeline import run_pipeline
     from runs.regression import figures_of
@@ -149,7 +149,7 @@ def run(args):
 
     from tqdm import tqdm
 
-    from dem.atomic import write_atomic
+    from dem import write_atomic
     from runs.stages import write_json_atomic
 
     out = prepare_out(args, NAME, RESULT)

@@ -76,7 +76,7 @@ def add_arguments(parser):
 
 def diameter_for(base, n):
     """The drum diameter (d) that holds about ``n`` grains at ``base``'s fill (to 0.1 d)."""
-    from dem.scene import estimate_grain_count
+    from dem import estimate_grain_count
 
     D = base.drum.diameter_d * math.sqrt(n / estimate_grain_count(base))
     for _ in range(4):       # the count is ∝ D² up to the wall's layer: a few corrections
@@ -86,7 +86,7 @@ def diameter_for(base, n):
 
 def _step(scene):
     """The LAMMPS step (τ) of ``scene``, rounded only to its whole record time (< 1e-5)."""
-    from dem.lammps_engine import time_step
+    from dem import time_step
 
     return time_step(scene.replace(run={"record_interval": scene.run.record_time}))
 
@@ -155,7 +155,7 @@ def stored_rate(stiffness):
 
 def projection(rows, base, stored):
     """The projected wall time of a 10⁶-grain pile on P cores, and the assumptions behind it."""
-    from dem.scene import load_scene
+    from dem import load_scene
     from runs import scene_path
 
     big = max(r["n_grains"] for r in rows)
@@ -251,9 +251,9 @@ def table_lines(rows, proj):
 
 def run(args):
     from dem import lammps_engine
-    from dem.atomic import write_atomic
-    from dem.errors import SceneError
-    from dem.scene import load_scene
+    from dem import write_atomic
+    from dem import SceneError
+    from dem import load_scene
     from runs import scene_path
     from runs.argcheck import check_out_dir
     from runs.bench import provenance

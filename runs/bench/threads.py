@@ -46,7 +46,7 @@ def add_arguments(parser):
 
 def _one(scene, engine):
     import dem
-    from dem.h5md import TrajectoryReader
+    from dem import TrajectoryReader
 
     sc = scene.replace(engine=engine, run={"checkpoint_interval": 0.0})
     tmp = tempfile.mkdtemp(prefix="bench-threads-")
@@ -65,7 +65,7 @@ def _one(scene, engine):
 def run(args):
     import numpy as np
 
-    from dem.scene import load_scene
+    from dem import load_scene
     from runs import scene_path
 
     out = prepare_out(args, NAME, RESULT)

@@ -62,7 +62,7 @@ def _trajectory_geometry(cg_dir):
     (``out/cg`` of a run of replicas, :mod:`runs.pipeline`) the first replica's (the
     replicas differ in their seed only).
     """
-    from dem.h5md import TrajectoryReader
+    from dem import TrajectoryReader
 
     cg = Path(cg_dir)
     if cg.name.startswith("replica-"):

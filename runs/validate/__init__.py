@@ -90,7 +90,7 @@ def _executor_map(fn, tasks, workers, scheduler, desc, progress, store):
 
     ``store(task)``: the JSON file of a finished task (a rerun reads it instead).
     """
-    from dem.atomic import write_json_atomic
+    from dem import write_json_atomic
     from runs.executors import failure_line, run_tasks
 
     results, todo = {}, []
@@ -128,7 +128,7 @@ def run_validation(out=None, *, quick=False, seeds=None, workers=2, scheduler=No
     import continuum
     from continuum import ContinuumError
 
-    from dem.atomic import write_json_atomic
+    from dem import write_json_atomic
     from runs import __version__
     from runs.stages import digest
 
@@ -258,7 +258,7 @@ def write_timings(path, timings):
     made the tables again) leaves the file as it is."""
     import json
 
-    from dem.atomic import write_json_atomic
+    from dem import write_json_atomic
 
     old = json.loads(path.read_text()) if path.is_file() else None
     if old is not None and not (timings["grain_tasks_computed"]

@@ -27,7 +27,7 @@ def task_scene(task: GrainTask):
     """The bundled scene of ``task`` at its seed. The file's own seed is not a change: the
     run is then the one ``avalanche run SCENE`` makes (the same stage hashes, so a run
     of either is current for the other)."""
-    from dem.scene import load_scene
+    from dem import load_scene
     from runs import scene_path
 
     scene = load_scene(scene_path(task.scene))

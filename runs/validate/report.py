@@ -636,7 +636,7 @@ def observables_figure(result, path):
 
 def write_all(out, result, by_kind, cells):
     """``validation.md`` and the three figures into ``out``."""
-    from dem.atomic import write_atomic
+    from dem import write_atomic
 
     out = Path(out)
     text = markdown(result, by_kind)

@@ -152,7 +152,7 @@ def power_exponent(xs, ys):
 # ----------------------------------------------------------------------------- models
 def _scene_of(sweep_name, x, xv):
     """The scene of the sweep's grid point x = xv (its [set] and the swept value)."""
-    from dem.scene import load_scene
+    from dem import load_scene
     from runs.sweep import _changes_to_tables, load_sweep
 
     sweep = load_sweep(Path(__file__).resolve().parents[1] / "sweeps" / f"{sweep_name}.toml")

@@ -66,9 +66,9 @@ def _gamma0(trajectory, work):
 
 def _measure_avalanche(scene, work):
     import dem
-    from dem.diagnostics import pile_surface_angle
-    from dem.errors import WatchdogError
-    from dem.h5md import TrajectoryReader
+    from dem import pile_surface_angle
+    from dem import WatchdogError
+    from dem import TrajectoryReader
 
     try:
         res = dem.simulate(scene, work, progress=False, force=True)
@@ -89,7 +89,7 @@ def _measure_avalanche(scene, work):
 def measure(scene, tmp, *, calibrate=True):
     """Run ``scene`` once; a row: ``status`` ("stable" or "stopped"), the watchdog's
     message, or each observable's value and statistical error (``<name>_err``)."""
-    from dem.diagnostics import block_stats
+    from dem import block_stats
     from runs.bench import dem as bench_dem
 
     work = Path(tempfile.mkdtemp(dir=tmp))
@@ -156,7 +156,7 @@ def deviation(value, value_err, conv):
 
 def scan_scene(plan, tmp, log=print):
     """Run one plan; the scene's part of the report (rows, converged values, limits)."""
-    from dem.scene import load_scene
+    from dem import load_scene
     from runs import SCENES
 
     base = load_scene(SCENES / f"{plan.scene}.toml")
@@ -248,7 +248,7 @@ def _schedule(scene):
 
 def full_size_check(name, dts, changes, tmp, log=print):
     """The full-size scene at the time steps ``dts`` (shortened schedule): watchdog only."""
-    from dem.scene import load_scene
+    from dem import load_scene
     from runs import SCENES
 
     base = load_scene(SCENES / f"{name}.toml").replace(**changes)

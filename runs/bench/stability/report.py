@@ -370,7 +370,7 @@ def _nan(v):
 
 
 def _publish(report, out):
-    from dem.atomic import write_atomic
+    from dem import write_atomic
     from runs.stages import write_json_atomic
 
     report = _nan(report)
