@@ -197,12 +197,15 @@ def test_the_simulation_key_has_the_scene_kind_own_table_only(tmp_path, scene):
 def test_a_change_of_what_is_recorded_makes_only_the_contact_runs_stale(tmp_path, scene,
                                                                         monkeypatch):
     """The simulation key of a run that records contacts holds the contacts' revision
-    (dem.engine.CONTACTS_REVISION): a new revision makes it stale; a run without contacts
-    keeps its key."""
+    (dem.engine.CONTACTS_REVISION, which runs/ reads through dem's face): a new revision
+    makes it stale; a run without contacts keeps its key."""
+    import dem
     import dem.engine
     from runs.pipeline import grain_stages
 
     sc = load_scene(SCENES / f"{scene}.toml")
     key = grain_stages(sc, tmp_path)[0].hash
-    monkeypatch.setattr(dem.engine, "CONTACTS_REVISION", dem.engine.CONTACTS_REVISION + 1)
+    new = dem.engine.CONTACTS_REVISION + 1
+    monkeypatch.setattr(dem.engine, "CONTACTS_REVISION", new)
+    monkeypatch.setattr(dem, "CONTACTS_REVISION", new)     # the face's copy, what runs/ reads
     assert (grain_stages(sc, tmp_path)[0].hash != key) == sc.run.stresses
