@@ -11,8 +11,11 @@ def register(subparsers):
     p = subparsers.add_parser(
         "run", help="simulate, coarse-grain, calibrate, solve the continuum model and compare",
         description="Run the whole chain on SCENE (default: the bundled drum): simulate → "
-                    "coarse-grain → calibrate → continuum → compare. Stages whose inputs, "
-                    "settings and the suite's version did not change are skipped.")
+                    "coarse-grain → calibrate → continuum → compare; an incline (no continuum "
+                    "counterpart): simulate → measure its flow (depth profiles, μ = τ/P and I "
+                    "in the bulk, the stresses' exact balance, the stored law beside them). "
+                    "Stages whose inputs, settings and the suite's version did not change are "
+                    "skipped.")
     p.add_argument("scene", nargs="?", default="drum", metavar="SCENE",
                    help="scene file or bundled scene name (default: drum)")
     p.add_argument("-o", "--out", type=Path, help="output directory (default: out/<scene name>)")
@@ -38,15 +41,11 @@ CHAIN_FIELDS = ("position", "velocity")
 def check_chain_scene(scene):
     """Refuse, before any simulation, a scene the whole chain cannot run through.
 
-    An incline has no continuum counterpart (its use is ``avalanche rheology``), and
-    coarse-graining needs the velocities (``run.fields``).
+    Coarse-graining (and an incline's measurement) needs the velocities (``run.fields``).
     """
     from dem import SceneError
 
     where = scene.path or "<scene>"
-    if scene.scene.kind == "incline":
-        raise SceneError(f"{where}: scene.kind = 'incline' has no continuum counterpart; its "
-                         "use is avalanche rheology (or avalanche simulate for its DEM alone)")
     missing = [f for f in CHAIN_FIELDS if f not in scene.run.fields]
     if missing:
         raise SceneError(f"{where}: run.fields = {list(scene.run.fields)}: avalanche run needs "
@@ -66,6 +65,8 @@ def run(args):
     if args.replicas is not None:
         scene = scene.replace(run={"replicas": args.replicas})
     check_chain_scene(scene)
+    if scene.scene.kind == "incline":
+        return run_incline_chain(scene, args)
     if args.scheduler is not None and scene.run.replicas == 1:
         print(f"avalanche run: note: --scheduler {args.scheduler} is not used: a single run "
               "(run.replicas = 1) runs here; pass --replicas N to run N replicas there",
@@ -79,6 +80,30 @@ def run(args):
         done = [n for n, ran in r["ran"].items() if ran]
         print(f"  replica {r['replica']} (seed {r['seed']}): "
               + (f"ran {', '.join(done)}" if done else "skipped (up to date)"))
+    print()
+    print(res.table)
+    print(f"\nresults in {res.out} ({res.wall_time:.1f} s)")
+    return 0
+
+
+def run_incline_chain(scene, args):
+    """``avalanche run`` on an incline: simulate, then measure its flow (no continuum
+    counterpart: the grains' rheology at one (θ, H); ``avalanche rheology`` runs the grid)."""
+    from dem import SceneError
+    from runs.incline import run_incline
+
+    where = scene.path or "<scene>"
+    if args.calibration is not None:
+        raise SceneError(f"{where}: an incline is measured, not predicted: --calibration is "
+                         "not used")
+    if scene.run.replicas > 1:
+        raise SceneError(f"{where}: an incline runs one seed (run.replicas = "
+                         f"{scene.run.replicas}); its seeds over a grid of angles and "
+                         "thicknesses are avalanche rheology --seeds N")
+    res = run_incline(scene, args.out, force=args.force,
+                      progress=False if args.no_progress else None)
+    for name, ran in res.ran.items():
+        print(f"{name:>13}: {'ran' if ran else 'skipped (up to date)'}")
     print()
     print(res.table)
     print(f"\nresults in {res.out} ({res.wall_time:.1f} s)")

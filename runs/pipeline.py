@@ -660,3 +660,4 @@ def run_pipeline(scene, out=None, *, calibration=None, force=False, progress=Non
     return PipelineResult(out=out, comparison=comparison, ran=ran,
                           wall_time=time.perf_counter() - t0, table=table,
                           calibration_run=calibration_run, replicas=replicas)
+

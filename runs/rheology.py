@@ -119,13 +119,13 @@ def measure_task(task):
     geo = flow.results["geometry"]
     rec = dict(key=key, task=task.name, changes=task.changes, summary=flow.summary(),
                d=float(geo["d"]), g=float(geo["g"]),
-               profiles=_profiles(flow.results),
+               profiles=flow_profiles(flow.results),
                seconds=dict(simulate=t1 - t0, measure=time.perf_counter() - t1))
     write_json_atomic(done, rec)
     return dict(rec, cached=False)
 
 
-def _profiles(res):
+def flow_profiles(res):
     """The depth profiles (SI) of a flowing run, as lists (None for NaN)."""
     if res.get("stopped"):
         return None

@@ -334,11 +334,15 @@ def test_M9_run_refuses_a_scene_without_velocities_before_simulating(tmp_path, c
 
 # --- T8: an incline through avalanche run ----------------------------------------------------------
 
-def test_T8_run_of_an_incline_is_one_line(tmp_path, capsys):
-    rc, _, err = _main(["run", "incline-small", "-o", tmp_path / "o"], capsys)
+def test_T8_run_of_an_incline_with_a_calibration_is_one_line(tmp_path, capsys):
+    """An incline now goes through avalanche run (simulate, then its flow's measurement:
+    tests/test_incline.py); what it cannot take is refused in one line before any run."""
+    cal = tmp_path / "calibration.json"
+    cal.write_text("{}")
+    rc, _, err = _main(["run", "incline-small", "-o", tmp_path / "o", "--calibration", cal],
+                       capsys)
     assert rc == 2 and _one_line(err).endswith(
-        "incline-small.toml: scene.kind = 'incline' has no continuum counterpart; its use is "
-        "avalanche rheology (or avalanche simulate for its DEM alone)")
+        "incline-small.toml: an incline is measured, not predicted: --calibration is not used")
     assert not (tmp_path / "o").exists()
 
 

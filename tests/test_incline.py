@@ -227,3 +227,31 @@ def test_base_carries_the_weight_of_a_flowing_layer(tmp_path):
                 assert not bad.any(), (i, np.argwhere(bad), (force / unit)[bad], ref[bad])
                 n_checked += 1
         assert n_checked >= tr.n_frames - 1
+
+
+def test_avalanche_run_on_an_incline_measures_its_flow(tmp_path, capsys):
+    """``avalanche run incline-small``: simulate, then the flow's measurement (no continuum
+    counterpart). Its steady bulk holds the exact balance within three of its own errors
+    (μ = τ/P = tan θ, P = P_exact); a rerun skips both stages; replicas are refused in one
+    line (the seeds of a grid are avalanche rheology's)."""
+    import json as _json
+
+    from runs.cli import main
+
+    out = tmp_path / "inc"
+    assert main(["run", "incline-small", "-o", str(out), "--no-progress"]) == 0
+    text = capsys.readouterr().out
+    assert "simulate: ran" in text and "measure: ran" in text and "μ = τ/P, bulk" in text
+    flow = _json.loads((out / "flow" / "flow.json").read_text())
+    s = flow["summary"]
+    assert not s["stopped"] and s["steady"]
+    mu, tan = s["mu_bulk"], s["tan_theta"]["value"]
+    assert abs(mu["value"] - tan) < 3 * mu["uncertainty"]
+    P = s["P_ratio_bulk"]
+    assert abs(P["value"] - 1.0) < 3 * P["uncertainty"]
+    assert (out / "flow" / "profiles.png").stat().st_size > 0
+    assert main(["run", "incline-small", "-o", str(out), "--no-progress"]) == 0
+    assert capsys.readouterr().out.count("skipped (up to date)") == 2
+    assert main(["run", "incline-small", "-o", str(out), "--replicas", "2"]) != 0
+    err = capsys.readouterr().err
+    assert "avalanche rheology --seeds" in err and "Traceback" not in err
