@@ -13,7 +13,7 @@ and :func:`dem.loop.resume`.
 #: not pay for Pymunk
 _LAZY = {
     **dict.fromkeys(("check_replaceable", "replace", "write_atomic", "write_json_atomic",
-                     "dumps_json"), "atomic"),
+                     "dumps_json", "json_ready"), "atomic"),
     **dict.fromkeys(("block_stats", "count_rate", "free_surface_angle", "pile_surface_angle"),
                     "diagnostics"),
     "CONTACTS_REVISION": "engine",

@@ -72,9 +72,13 @@ def stress_scene(name, seed):
 
 
 def _clean(a):
+    """An array as a flat list under the suite's JSON rule (:func:`dem.json_ready`: NaN and
+    ±inf as None), so that a record reads the same in memory and from locality.json."""
     import numpy as np
 
-    return [None if not np.isfinite(v) else float(v) for v in np.asarray(a, float).ravel()]
+    from dem import json_ready
+
+    return json_ready(np.asarray(a, float).ravel())
 
 
 def measure_task(task: LocalityTask) -> dict:
@@ -353,6 +357,10 @@ def run_locality(out=None, *, quick=False, seeds=None, workers=2, scheduler=None
     extra = incline_points(stops) if stops else []
     thresholds = incline_thresholds(rheology_data, extra)
     fluidity = fluidity_parameters(rheology_data, thresholds)
+    # the records in the order of the tasks, not of their completion (a product that does
+    # not depend on the pool's timing)
+    order = {(t.scene, t.seed): k for k, t in enumerate(tasks)}
+    records.sort(key=lambda r: order[(r["scene"], r["seed"])])
     scenes = {}
     for s in SCENES[level]:
         got = sorted((r for r in records if r["scene"] == s), key=lambda r: r["seed"])
