@@ -29,6 +29,11 @@ def register(subparsers):
     p.add_argument("--rheology", type=Path, default=None, metavar="FILE",
                    help="the grains' law for the models that read it (default the suite's, "
                         "docs/rheology/rheology.json, written by avalanche rheology)")
+    p.add_argument("--engine", choices=("pymunk", "lammps"), default="pymunk",
+                   help="the DEM engine of the grains (default pymunk; lammps runs the same "
+                        "scenes, seeds and piles on LAMMPS, pip install -e '.[lammps]', into "
+                        "its own default directory out/validation-lammps[-quick]; its runs "
+                        "resume from their checkpoints)")
     p.add_argument("--models", metavar="NAME", nargs="+", default=None,
                    help="the models of the matrix, among the registered ones (default every "
                         "one: the built-in models and those of the entry points "
@@ -39,12 +44,12 @@ def register(subparsers):
 
 
 def run(args):
-    from runs.validate import run_validation
+    from runs.validate import default_out, run_validation
     from runs.validate.report import headline
 
     result = run_validation(args.out, rheology=args.rheology, models=args.models,
-                            **pool_run_options(args))
-    out = args.out or Path("out") / ("validation-quick" if args.quick else "validation")
+                            engine=args.engine, **pool_run_options(args))
+    out = args.out or default_out(args.quick, args.engine)
     if len(result["provenance"]["seeds"]) < 2:
         print("one seed: no seed scatter, no yardstick: nothing is judged (--seeds 2 or more)")
     else:

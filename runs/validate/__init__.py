@@ -50,18 +50,18 @@ import json
 import time
 from pathlib import Path
 
-from runs.validate.common import (DRUM_CELLS, HEAP_CELLS, HEAP_STEADY_TOL, MEASURES_VERSION,
+from runs.validate.common import (DRUM_CELLS, ENGINE_NAMES, HEAP_CELLS, HEAP_STEADY_TOL, MEASURES_VERSION,
                                   OBSERVABLES, RHEOLOGY_FIT, SCENES, Z_WITHIN, ValidationError,
                                   all_sources, model_names, reads_rheology, source_options,
                                   sources_of)
-from runs.validate.grains import GrainTask, _measure_file, grain_task
+from runs.validate.grains import GrainTask, _measure_file, grain_task, task_scene
 from runs.validate.models import (ModelTask, build_matrix, calibration_file, dem_statistics,
                                   fit_gamma_per_source, front_statistics, model_task,
                                   source_parameters, verdict)
 
 __all__ = ["OBSERVABLES", "SCENES", "Z_WITHIN", "ValidationError", "all_sources", "model_names",
            "GrainTask", "ModelTask", "build_matrix", "calibration_file", "dem_statistics",
-           "grain_task", "model_task", "run_validation", "source_parameters", "sources_of",
+           "default_out", "grain_task", "model_task", "run_validation", "source_parameters", "sources_of",
            "verdict"]
 
 
@@ -114,13 +114,16 @@ def _executor_map(fn, tasks, workers, scheduler, desc, progress, store):
 
 
 def run_validation(out=None, *, quick=False, seeds=None, workers=2, scheduler=None,
-                   progress=None, rheology=None, models=None) -> dict:
+                   progress=None, rheology=None, models=None, engine="pymunk") -> dict:
     """Run the validation (module doc) into ``out``; returns validation.json's content.
 
     ``rheology``: the ``rheology.json`` of the models that read the grains' law (default
     the suite's measured one, :data:`continuum.DEFAULT_RHEOLOGY`); read and checked
     before any run starts. ``models``: the rows, names of registered models (default every
-    one, :func:`~runs.validate.common.model_names`).
+    one, :func:`~runs.validate.common.model_names`). ``engine``: the DEM engine of the
+    grains (:data:`~runs.validate.common.ENGINE_NAMES`; the scenes' files are Pymunk's,
+    ``"lammps"`` runs the same scenes, seeds and piles on LAMMPS), with its own default
+    directory, ``out/validation-lammps[-quick]``.
     """
     import shutil
     import sys
@@ -137,10 +140,12 @@ def run_validation(out=None, *, quick=False, seeds=None, workers=2, scheduler=No
         raise ValidationError(f"--seeds must be an integer in 1..50, got {n_seeds!r}")
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValidationError(f"--workers must be an integer >= 1, got {workers!r}")
+    if engine not in ENGINE_NAMES:
+        raise ValidationError(f"--engine must be one of {', '.join(ENGINE_NAMES)}, got "
+                              f"{engine!r}")
     scenes = SCENES["quick" if quick else "full"]
     models = model_names(models)
-    out = Path(out) if out is not None else Path("out") / ("validation-quick" if quick
-                                                             else "validation")
+    out = Path(out) if out is not None else default_out(quick, engine)
     if out.exists() and not out.is_dir():
         raise ValidationError(f"{out}: exists and is not a directory")
     rheology = Path(continuum.DEFAULT_RHEOLOGY if rheology is None else rheology)
@@ -154,8 +159,18 @@ def run_validation(out=None, *, quick=False, seeds=None, workers=2, scheduler=No
     # 1. the grains; the heaps first: an avalanche of a heap's seed waits for the heap's
     # pile (dem.loop), so the heaps must be under way before it starts
     order = sorted(scenes, key=lambda s: ("heap" not in s, "avalanche" in s))
-    tasks = [GrainTask(s, k, str(out / "grains" / s / f"seed-{k}")) for s in order
+    tasks = [GrainTask(s, k, str(out / "grains" / s / f"seed-{k}"), engine) for s in order
              for k in range(1, n_seeds + 1)]
+    if engine == "lammps":   # refused before any run: LAMMPS missing, a scene it cannot build
+        from dem import SceneError
+        from dem.lammps_engine import check_scene, require_lammps
+
+        try:
+            require_lammps("--engine lammps")
+            for t in tasks:
+                check_scene(task_scene(t))
+        except SceneError as exc:
+            raise ValidationError(str(exc)) from None
     measures, computed = _executor_map(
         grain_task, tasks, workers, scheduler, "validate: grains", show, _measure_file)
     timings["grain_tasks_computed"] = len(computed)
@@ -219,7 +234,9 @@ def run_validation(out=None, *, quick=False, seeds=None, workers=2, scheduler=No
     matrix = build_matrix(dem, cells)
     result = dict(
         provenance=dict(command="avalanche validate" + (" --quick" if quick else "")
-                        + ("" if seeds is None else f" --seeds {n_seeds}"),
+                        + ("" if seeds is None else f" --seeds {n_seeds}")
+                        + ("" if engine == "pymunk" else f" --engine {engine}"),
+                        engine=engine,
                         suite_version=__version__, scenes=list(scenes),
                         seeds=list(range(1, n_seeds + 1)), models=list(models),
                         sources=list(all_sources(models)), z_within=Z_WITHIN,
@@ -249,6 +266,12 @@ def run_validation(out=None, *, quick=False, seeds=None, workers=2, scheduler=No
     timings.update(grain_tasks=len(tasks), model_cells=len(mtasks))
     write_timings(out / "timings.json", timings)
     return result
+
+
+def default_out(quick=False, engine="pymunk"):
+    """A validation's default directory: ``out/validation[-lammps][-quick]``."""
+    return Path("out") / ("validation" + ("" if engine == "pymunk" else f"-{engine}")
+                          + ("-quick" if quick else ""))
 
 
 def write_timings(path, timings):

@@ -8,6 +8,10 @@ from __future__ import annotations
 #: (:data:`runs.pipeline.DRUM_CELLS`) for an error 200 times below the models'
 DRUM_CELLS = 50
 
+#: the DEM engines a validation's grains can come from, with their names in its pages
+ENGINE_NAMES = {"pymunk": "Pymunk (Chipmunk2D, rigid disks, impulses)",
+                "lammps": "LAMMPS (GRANULAR, soft spheres)"}
+
 SCENES = {"full": ("drum", "heap", "avalanche"),
           "quick": ("drum-small", "heap-small", "avalanche-small")}
 #: the sources of the paper's models: Γ0, θ_dyn, v_d and γ fitted to the drum, the heap or

@@ -12,11 +12,12 @@ from runs.validate.common import MEASURES_VERSION, drum_asymmetry
 
 @dataclasses.dataclass(frozen=True)
 class GrainTask:
-    """One DEM run of the validation: a bundled scene at a seed, into ``out``."""
+    """One DEM run of the validation: a bundled scene at a seed, on an engine, into ``out``."""
 
     scene: str
     seed: int
     out: str
+    engine: str = "pymunk"
 
     @property
     def name(self):
@@ -26,13 +27,17 @@ class GrainTask:
 def task_scene(task: GrainTask):
     """The bundled scene of ``task`` at its seed. The file's own seed is not a change: the
     run is then the one ``avalanche run SCENE`` makes (the same stage hashes, so a run
-    of either is current for the other)."""
+    of either is current for the other). ``engine`` other than the file's: the same scene
+    on that engine (``[engine] name``; the LAMMPS engine reads its own knobs, stiffness,
+    contact_steps and damping, at their defaults, and ignores Pymunk's)."""
     from dem import load_scene
     from runs import scene_path
 
     scene = load_scene(scene_path(task.scene))
     if task.seed != scene.scene.seed:
         scene = scene.replace(scene={"seed": task.seed})
+    if task.engine != scene.engine.name:
+        scene = scene.replace(engine={"name": task.engine})
     return scene
 
 

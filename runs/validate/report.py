@@ -15,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from runs.validate.common import OBSERVABLES, SEED_AGREEMENT, Z_WITHIN, model_names, sources_of
+from runs.validate.common import (ENGINE_NAMES, OBSERVABLES, SEED_AGREEMENT, Z_WITHIN, model_names,
+                                  sources_of)
 
 
 def model_label(model):
@@ -420,7 +421,8 @@ def markdown(result, by_kind):
     sq, v = math.sqrt(d / g), 1 / math.sqrt(g * d)
     out = ["# Validation: the review's models against the grains", "",
            f"Made by `{prov['command']}` (suite {prov['suite_version']}): scenes "
-           f"{', '.join(prov['scenes'])}, seeds {', '.join(map(str, prov['seeds']))}. "
+           f"{', '.join(prov['scenes'])}, seeds {', '.join(map(str, prov['seeds']))}, "
+           f"grains from the {ENGINE_NAMES[prov.get('engine', 'pymunk')]} engine. "
            "Every parameter comes from a fit to these runs; the DEM's seed scatter is the "
            f"yardstick: a value is within it when |z| <= {Z_WITHIN:g} (z = (model − DEM mean)"
            "/DEM seed s.d.), a profile when r <= 1 (r = the model's mean L1 relative "
