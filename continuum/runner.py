@@ -1,7 +1,7 @@
 """The runner: owns time and output (PyClaw's Controller).
 
 :func:`solve` builds a case, steps it through the requested times with a
-:class:`continuum.solver.Solver` and returns a :class:`Result`, or runs it to its
+:func:`continuum.solver.make_solver`'s solver and returns a :class:`Result`, or runs it to its
 measured steady state (:func:`solve_steady`: the drum's profile stops moving, the open
 heap's outflow equals its inflow);
 :func:`run_case` does the same and writes ``solution.h5`` and ``solution.png`` into
@@ -21,7 +21,7 @@ from continuum.cases import Case, build_case
 from continuum.cases import check_memory as cases_check_memory
 from continuum.errors import ContinuumError
 from continuum.params import Parameters
-from continuum.solver import DEFAULT_SCHEME, Solver
+from continuum.solver import DEFAULT_SCHEME, make_solver
 
 SOLUTION = "solution.h5"
 FIGURE = "solution.png"
@@ -106,7 +106,7 @@ def estimate_time(case: Case, *, scheme=DEFAULT_SCHEME, cfl=None, steady=False, 
     first (ContinuumError).
     """
     check_memory(case, steady)
-    solver = Solver(case.model, case.params, case.boundary, scheme=scheme, cfl=cfl,
+    solver = make_solver(case.model, case.params, case.boundary, scheme=scheme, cfl=cfl,
                     small_slope=case.small_slope, source=case.source)
     state = case.initial.copy()
     t_end = windows * case.info["steady_window"] if steady else case.t_end
@@ -132,7 +132,7 @@ def solve_case(case: Case, *, scheme=DEFAULT_SCHEME, cfl=None, progress=False,
     """Run a built :class:`~continuum.cases.Case` through its output times."""
     check_memory(case, steady=False)
     check_can_flow(case)
-    solver = Solver(case.model, case.params, case.boundary, scheme=scheme, cfl=cfl,
+    solver = make_solver(case.model, case.params, case.boundary, scheme=scheme, cfl=cfl,
                     small_slope=case.small_slope, source=case.source)
     state = case.initial.copy()
     n_t, n = len(case.times), case.grid.n
@@ -255,7 +255,7 @@ def solve_steady_profile(case: Case, *, tol=STEADY_TOL, window=None,
         raise ContinuumError(f"max_windows must be an integer >= 1, got {max_windows!r}")
     check_memory(case, steady=True)
     check_can_flow(case)
-    solver = Solver(case.model, case.params, case.boundary, scheme=scheme, cfl=cfl,
+    solver = make_solver(case.model, case.params, case.boundary, scheme=scheme, cfl=cfl,
                     small_slope=case.small_slope, source=case.source)
     state = case.initial.copy()
     n = case.grid.n
@@ -370,7 +370,7 @@ def solve_steady_outflow(case: Case, *, tol=OUTFLOW_TOL, window=None,
         t_max = OUTFLOW_BUDGET_FILLS * float(case.info["fill_time"])
     cases_check_memory(case.grid.n, 2 * STEADY_SNAPSHOTS + 5 * (max_windows + 1))
     check_can_flow(case)
-    solver = Solver(case.model, case.params, case.boundary, scheme=scheme, cfl=cfl,
+    solver = make_solver(case.model, case.params, case.boundary, scheme=scheme, cfl=cfl,
                     small_slope=case.small_slope, source=case.source)
     state = case.initial.copy()
     n = case.grid.n

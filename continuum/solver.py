@@ -1,7 +1,8 @@
 """The solver: one finite-volume solver for every model, schemes in a registry.
 
 ``Solver(model, params, boundary, scheme, cfl, small_slope, source)`` validates its
-inputs once; :meth:`Solver.advance` steps a :class:`continuum.state.State` to a
+inputs once (:func:`make_solver` gives it, or the model's own ``Solver`` when its module
+has one: a model that is not a pair of fluxes and exchanges, say depth-resolved); :meth:`Solver.advance` steps a :class:`continuum.state.State` to a
 given time with the stepper compiled for the model (:func:`continuum.kernels.stepper`,
 ``Model.kernels.advance``) and returns a new State (the input is not modified).
 
@@ -69,6 +70,14 @@ def check_cfl(cfl, scheme: Scheme) -> float:
         raise ContinuumError(f"CFL {cfl:g} is above the stable limit {scheme.cfl_max:.4g} of "
                              f"scheme {scheme.name!r}; use --cfl <= {scheme.cfl_max:.4g}")
     return cfl
+
+
+def make_solver(model, params, boundary: Boundary, **options):
+    """The solver of ``model``: its module's own ``Solver`` class when it has one (the
+    plug-in's, :mod:`continuum.models`), else the finite-volume :class:`Solver`; the same
+    arguments either way."""
+    cls = get_model(model).hook("Solver") or Solver
+    return cls(model, params, boundary, **options)
 
 
 class Solver:

@@ -27,6 +27,7 @@ COMMANDS = [
     "runs.report",
     "runs.cmd_sweep",
     "runs.cmd_validate",
+    "runs.cmd_engines",
     "runs.cmd_signatures",
     "runs.cmd_bench",
     "runs.cmd_rheology",

@@ -158,9 +158,9 @@ def timed_estimate(case, *, scheme=None, cfl=None, steady=False, windows=3):
     """
     import time
 
-    from continuum import DEFAULT_SCHEME, Solver
+    from continuum import DEFAULT_SCHEME, make_solver
 
-    solver = Solver(case.model, case.params, case.boundary, scheme=scheme or DEFAULT_SCHEME,
+    solver = make_solver(case.model, case.params, case.boundary, scheme=scheme or DEFAULT_SCHEME,
                     cfl=cfl, small_slope=case.small_slope, source=case.source)
     t_end = windows * case.info["steady_window"] if steady else case.t_end
     state = case.initial.copy()

@@ -176,3 +176,46 @@ def test_a_module_without_its_kernels_or_with_a_bad_name_is_refused():
     with pytest.raises(ContinuumError, match="theta_n, rate"):
         continuum.MODELS.register(nf)
     assert "broken" not in continuum.MODELS and "noflux" not in continuum.MODELS
+
+
+def test_a_model_with_its_own_solver_needs_no_kernels_and_the_runner_uses_it():
+    """A module with a ``Solver`` class (a model that is not a flux and an exchange) is
+    registered without the five kernels, and every case run goes through its solver:
+    here the finite-volume one of Saint-Venant's laws behind it, counting its calls, so
+    the avalanche it gives is Saint-Venant's to the bit."""
+    from continuum.solver import Solver as FV
+
+    calls = []
+
+    class OwnSolver:
+        def __init__(self, model, params, boundary, **options):
+            self.inner = FV("saint_venant", params, boundary, **options)
+            self.scheme, self.cfl = self.inner.scheme, self.inner.cfl
+
+        def advance(self, state, t_end, max_steps=10**9):
+            calls.append(t_end)
+            return self.inner.advance(state, t_end, max_steps)
+
+        def theta(self, state):
+            return self.inner.theta(state)
+
+        def mass_budget(self, state0, state):
+            return self.inner.mass_budget(state0, state)
+
+    sv = continuum.get_model("saint_venant").module
+    mod = types.ModuleType("own_solver")
+    mod.NAME, mod.LABEL, mod.DESCRIPTION = "own_solver", "own", "its own solver"
+    mod.FLUX, mod.EXCHANGE, mod.vector, mod.Solver = sv.FLUX, sv.EXCHANGE, sv.vector, OwnSolver
+    try:
+        continuum.MODELS.register(mod)
+        a = continuum.solve("avalanche", model="own_solver", n_cells=30)
+        b = continuum.solve("avalanche", model="saint_venant", n_cells=30)
+        assert calls and a.model == "own_solver"
+        np.testing.assert_array_equal(a.R, b.R)
+        np.testing.assert_array_equal(a.h, b.h)
+    finally:
+        continuum.MODELS.unregister("own_solver")
+    # without its Solver it must have the kernels
+    del mod.Solver
+    with pytest.raises(ContinuumError, match="lacks face_flux"):
+        continuum.MODELS.register(mod)

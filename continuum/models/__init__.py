@@ -69,6 +69,14 @@ Optional (default):
     the scene kinds those are fitted on.
 ``FITTED_ON`` (())
     scene kinds a parameter is fitted on whatever the source (BCRE's γ: the avalanche).
+``Solver`` (None: the finite-volume stepper)
+    a solver class of its own, for a model that is not a flux and an exchange (say a
+    depth-resolved or a 2D one, which keeps its own state and gives the (h, R) of the
+    case's grid): called as ``Solver(model, params, boundary, scheme=..., cfl=...,
+    small_slope=..., source=...)`` (:func:`continuum.solver.make_solver`), it has
+    ``advance(state, t_end, max_steps) -> State``, ``theta(state)``,
+    ``mass_budget(state0, state)``, ``scheme`` (with a ``name``) and ``cfl``. A module
+    with it needs none of the five kernels.
 ``uniform_layer(Q, p, small_slope)``, ``homogeneous(x, t, *, R0, slope, p, small_slope)``
     the heap's steady uniform layer (R, tan θ) or None, and the exact solution of the
     homogeneous case, where the model has them.
@@ -186,7 +194,8 @@ class Model:
 
 
 def _check(module, origin):
-    missing = [k for k in _REQUIRED if not hasattr(module, k)]
+    required = _REQUIRED[:4] if hasattr(module, "Solver") else _REQUIRED   # its own stepper
+    missing = [k for k in required if not hasattr(module, k)]
     if getattr(module, "FLUX", None) is None:   # the paper's vector layout gives these
         missing += [k for k in ("theta_n", "rate") if not hasattr(module, k)]
     if missing:

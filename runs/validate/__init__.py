@@ -162,13 +162,12 @@ def run_validation(out=None, *, quick=False, seeds=None, workers=2, scheduler=No
     tasks = [GrainTask(s, k, str(out / "grains" / s / f"seed-{k}"), engine) for s in order
              for k in range(1, n_seeds + 1)]
     if engine == "lammps":   # refused before any run: LAMMPS missing, a scene it cannot build
-        from dem import SceneError
-        from dem.lammps_engine import check_scene, require_lammps
+        from dem import SceneError, lammps_engine
 
         try:
-            require_lammps("--engine lammps")
+            lammps_engine.require_lammps("--engine lammps")
             for t in tasks:
-                check_scene(task_scene(t))
+                lammps_engine.check_scene(task_scene(t))
         except SceneError as exc:
             raise ValidationError(str(exc)) from None
     measures, computed = _executor_map(

@@ -1,0 +1,75 @@
+"""runs.validate.engines: two validations side by side, on hand-made validation.json contents
+whose differences, errors and verdict flips are known."""
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from runs.validate import ValidationError
+from runs.validate.engines import compare, figure
+
+
+def _validation(engine, gamma0, u, bend_mean, bend_sd, within):
+    prov = dict(engine=engine, command=f"avalanche validate --engine {engine}",
+                scenes=["drum", "heap", "avalanche"], seeds=[1, 2, 3])
+    params = {src: dict(gamma0=dict(value=gamma0, uncertainty=u),
+                        theta_dyn=dict(value=21.0, uncertainty=0.3))
+              for src in ("drum", "heap", "joint")}
+    dem = {"drum.bend": dict(kind="value", unit="rad m-1", mean=bend_mean, sd=bend_sd, n=3,
+                             measured=True),
+           "drum.R_perp_l1": dict(kind="profile", seed_distance=0.05, measured=True)}
+    matrix = [dict(scene="drum", model="bcre", source="heap", observable="drum.bend",
+                   prediction=True, status="ok", within=within, score=1.0),
+              dict(scene="drum", model="bcre", source="drum", observable="drum.bend",
+                   prediction=False, status="ok", within=not within, score=9.0),
+              dict(scene="drum", model="mu_i", source="incline", observable="drum.bend",
+                   prediction=True, status="ok" if engine == "pymunk" else "not steady",
+                   within=True if engine == "pymunk" else None, score=0.5)]
+    return dict(provenance=prov, parameters=params, dem=dem, matrix=matrix)
+
+
+def test_differences_errors_and_flips_are_the_arithmetic_of_the_two():
+    a = _validation("pymunk", 10.0, 0.3, 5.0, 0.6, True)
+    b = _validation("lammps", 11.0, 0.4, 6.5, 0.6 * math.sqrt(2), False)
+    cmp = compare(a, b)
+    g = next(r for r in cmp["parameters"] if r["name"] == "drum.gamma0")
+    assert g["difference"] == pytest.approx(1.0)
+    assert g["error"] == pytest.approx(0.5)            # √(0.3² + 0.4²)
+    assert g["z"] == pytest.approx(2.0) and g["resolved"] is False   # |z| > 2 only
+    assert g["relative"] == pytest.approx(0.1)
+    theta = next(r for r in cmp["parameters"] if r["name"] == "heap.theta_dyn")
+    assert theta["difference"] == 0.0 and theta["resolved"] is False
+    # a parameter missing from both (v_d here) is listed without numbers
+    vd = next(r for r in cmp["parameters"] if r["name"] == "joint.v_d")
+    assert vd["difference"] is None and vd["z"] is None
+    # the observable's error from the two seed standard errors sd/√n
+    bend = cmp["observables"][0]
+    assert bend["name"] == "drum.bend"
+    assert bend["error"] == pytest.approx(math.sqrt(0.36 / 3 + 0.72 / 3))
+    assert bend["z"] == pytest.approx(1.5 / 0.6)
+    assert bend["resolved"] is True
+    assert [p["name"] for p in cmp["profiles"]] == ["drum.R_perp_l1"]
+    # the fit (prediction False) is no flip; mu_i scored on one engine only
+    assert [(f["model"], f["source"]) for f in cmp["verdict_flips"]] == [("bcre", "heap")]
+    assert cmp["verdict_flips"][0]["a"]["within"] is True
+    assert cmp["verdict_flips"][0]["b"]["within"] is False
+    assert [(f["model"], f["b"]["status"]) for f in cmp["scored_on_one_only"]] == \
+        [("mu_i", "not steady")]
+    json.dumps(cmp, allow_nan=False)
+
+
+def test_two_validations_of_other_seeds_are_refused():
+    a = _validation("pymunk", 10.0, 0.3, 5.0, 0.6, True)
+    b = _validation("lammps", 11.0, 0.4, 6.2, 0.6, False)
+    b["provenance"]["seeds"] = [1, 2]
+    with pytest.raises(ValidationError, match="differ in their seeds"):
+        compare(a, b)
+
+
+def test_the_figure_is_written(tmp_path):
+    cmp = compare(_validation("pymunk", 10.0, 0.3, 5.0, 0.6, True),
+                  _validation("lammps", 11.0, 0.4, 6.2, 0.6, False))
+    figure(cmp, tmp_path / "engines.png")
+    assert (tmp_path / "engines.png").stat().st_size > 5000
