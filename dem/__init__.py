@@ -27,7 +27,7 @@ _LAZY = {
     "RunState": "loop",
     **dict.fromkeys(("SimulationResult", "versions"), "result"),
     **dict.fromkeys(("KINDS", "Scene", "TABLES", "estimate_grain_count", "load_scene",
-                     "load_scene_from_trajectory", "parse_scene"), "scene"),
+                     "load_scene_from_trajectory", "parse_scene", "unused_table"), "scene"),
     "surface_depth": "skips",
 }
 #: the submodules that are part of the public face: the checkpoint format, the scene

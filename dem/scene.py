@@ -378,7 +378,7 @@ _TABLE_TYPES = {"scene": SceneInfo, "grains": Grains, "walls": Walls, "drum": Dr
                 "engine": Engine, "run": Run, "watchdog": Watchdog}
 
 
-def _unused_table(table, kind):
+def unused_table(table, kind):
     """Why a scene of ``kind`` has no table ``table`` (None when it uses it)."""
     if table in KINDS and table != kind:
         return f"table [{table}] is not used by scene.kind = {kind!r}"
@@ -398,7 +398,7 @@ def _check_replaced_table(table, changes, kind, where):
                          f"known tables: {', '.join(_TABLE_TYPES)}")
     if not isinstance(changes, dict):
         raise SceneError(f"{where}: [{table}] changes must be a table of keys, got {changes!r}")
-    why = _unused_table(table, kind)
+    why = unused_table(table, kind)
     if why:
         raise SceneError(f"{where}: {why}; "
                          + ("a replaced scene keeps its kind" if table in KINDS else "remove it"))
@@ -814,7 +814,7 @@ def parse_scene(text, path="<scene>") -> Scene:
         raise SceneError(f"{path}: missing key scene.kind; allowed: one of {', '.join(KINDS)}")
     kind = tables["scene"].kind
     for table in tables:
-        why = _unused_table(table, kind)
+        why = unused_table(table, kind)
         if why:
             raise SceneError(f"{path}: {why}; remove it"
                              + (f" (or set scene.kind = {table!r})" if table in KINDS else ""))

@@ -361,7 +361,7 @@ def calibration_geometry(path, case):
         return {}  # the calibration's own loader gives the error
     if case != "drum" or geo.get("kind") != "drum":
         return {}
-    from runs.pipeline import drum_chord_half_length
+    from runs.kinds import drum_chord_half_length
 
     try:
         return dict(L=drum_chord_half_length(float(geo["drum_radius"]),

@@ -22,6 +22,13 @@ def register(subparsers):
                    help="the first validation's directory (default out/validation[-quick])")
     p.add_argument("--lammps", type=Path, default=None, metavar="DIR",
                    help="the second's (default out/validation-lammps[-quick])")
+    p.add_argument("--inclines", type=Path, nargs="+", default=(), metavar="DIR",
+                   help="runs of avalanche run on a rough incline (say on LAMMPS) whose steady "
+                        "bulk I and φ are set against --rheology's points at the same θ and H "
+                        "and its law's I at μ = tan θ")
+    p.add_argument("--rheology", type=Path, default=None, metavar="FILE",
+                   help="the rheology.json the inclines are set against (default the suite's, "
+                        "docs/rheology/rheology.json, from Pymunk)")
     p.add_argument("-o", "--out", type=Path, default=None,
                    help="output directory (default out/engines, out/engines-quick)")
     p.add_argument("--publish", type=Path, metavar="DIR", default=None,
@@ -36,7 +43,7 @@ def run(args):
     from runs import copy_products
     from runs.argcheck import check_in_file, check_out_dir
     from runs.validate import ValidationError, default_out
-    from runs.validate.engines import compare, figure
+    from runs.validate.engines import compare, figure, incline_against
 
     dirs = (args.pymunk or default_out(args.quick, "pymunk"),
             args.lammps or default_out(args.quick, "lammps"))
@@ -51,11 +58,19 @@ def run(args):
             raise ValidationError(f"{f}: not a validation.json (no matrix)")
     cmp = compare(*results)
     cmp["a"]["directory"], cmp["b"]["directory"] = str(dirs[0]), str(dirs[1])
+    if args.inclines:
+        import continuum
+
+        rheology = check_in_file(args.rheology or continuum.DEFAULT_RHEOLOGY, "rheology.json")
+        flows = [json.loads(check_in_file(Path(d) / "flow" / "flow.json", "flow.json")
+                            .read_text()) for d in args.inclines]
+        cmp["incline"] = dict(incline_against(flows, json.loads(rheology.read_text())),
+                              rheology=str(rheology), runs=[str(d) for d in args.inclines])
     out = args.out or Path("out") / ("engines-quick" if args.quick else "engines")
     check_out_dir(out)
     write_json_atomic(out / "engines.json", cmp)
     figure(cmp, out / "engines.png")
-    for r in cmp["parameters"] + cmp["observables"]:
+    for r in cmp["parameters"] + cmp["observables"] + cmp.get("incline", {}).get("rows", []):
         if r["z"] is not None:
             print(f"{r['name']:>32}: {r['a']:.4g} against {r['b']:.4g} ({r['unit']}), "
                   f"difference {r['difference']:+.3g} ± {r['error']:.2g}, z = {r['z']:+.1f}")

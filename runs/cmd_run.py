@@ -5,6 +5,7 @@ from pathlib import Path
 
 from runs import scene_path
 from runs.argcheck import check_in_file, check_out_dir, positive_int, scheduler_address
+from runs.kinds import kind_of
 
 
 def register(subparsers):
@@ -65,7 +66,7 @@ def run(args):
     if args.replicas is not None:
         scene = scene.replace(run={"replicas": args.replicas})
     check_chain_scene(scene)
-    if scene.scene.kind == "incline":
+    if not kind_of(scene).continuum:   # the incline: its flow measured
         return run_incline_chain(scene, args)
     if args.scheduler is not None and scene.run.replicas == 1:
         print(f"avalanche run: note: --scheduler {args.scheduler} is not used: a single run "

@@ -1002,6 +1002,25 @@ def engines_page(engines=ENGINES):
               f"![the engines]({rel}/engines.png)", "", "## Calibrated parameters", ""]
     lines += _engines_table(data["parameters"])
     lines += ["", "## DEM observables", ""] + _engines_table(data["observables"])
+    inc = data.get("incline")
+    if inc:
+        law = inc["law"]
+        lines += ["", "## The rough incline", "",
+                  f"Steady runs of `avalanche run` on the incline ({len(inc['runs'])} runs, "
+                  f"{b['engine']}) against the stored rheology (`{Path(inc['rheology']).name}`, "
+                  f"{a['engine']}): a = its own points at the same θ and H (mean over their "
+                  "seeds), b = the runs' mean over seeds; μ = tan θ in both (a steady uniform "
+                  f"flow). The law's I at μ = tan θ ({law['fit']}: μ_s = {_g(law['mu_s'])}, "
+                  f"μ_2 = {_g(law['mu_2'])}, I_0 = {_g(law['I_0'])}) beside them.", "",
+                  "| θ (°) | H (d) | quantity | a | b | b − a | combined error | z | law's I |",
+                  "|---|---|---|---|---|---|---|---|---|"]
+        for r in inc["rows"]:
+            z = ("—" if r["z"] is None else
+                 (f"**{r['z']:+.1f}**" if r["resolved"] else f"{r['z']:+.1f}"))
+            lines.append(f"| {r['theta_deg']:g} | {r['thickness_d']:g} | {r['quantity']} | "
+                         f"{_g(r['a'])} ± {_g(r['a_error'], '.2g')} | {_g(r['b'])} ± "
+                         f"{_g(r['b_error'], '.2g')} | {_g(r['difference'], '+.3g')} | "
+                         f"{_g(r['error'], '.2g')} | {z} | {_g(r.get('law_I'))} |")
     lines += ["", "Profiles, judged in each validation against its own seeds (seed distance; "
               "validation.json keeps no profile, so the engines' profiles are not compared):", ""]
     lines += [f"- {p['name']}: seed distance {_g(p['a_seed_distance'], '.3g')} on "

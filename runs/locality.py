@@ -23,6 +23,7 @@ import math
 import time
 from pathlib import Path
 
+from runs.kinds import kind_of
 from runs.stages import write_json_atomic
 
 #: the scenes measured (full) and with --quick
@@ -63,11 +64,12 @@ class LocalityTask:
 def stress_scene(name, seed):
     """The bundled scene ``name`` at ``seed`` with its contacts recorded (and, where the
     kind has them, freezing and sleeping off: a frozen grain carries no contact impulse)."""
-    from dem import load_scene
+    from dem import load_scene, unused_table
     from runs import scene_path
 
     scene = load_scene(scene_path(name))
-    skips = {} if scene.scene.kind == "drum" else {"skips": {"freeze": False, "sleep": False}}
+    skips = ({} if unused_table("skips", scene.scene.kind)
+             else {"skips": {"freeze": False, "sleep": False}})
     return scene.replace(scene={"seed": seed}, run={"stresses": True}, **skips)
 
 
@@ -97,7 +99,7 @@ def measure_task(task: LocalityTask) -> dict:
     fields = read_fields(out / "cg")
     law = dict(zip(("mu_s", "mu_2", "I_0"), task.law))
     # a transient (the avalanche) is measured over its flowing blocks only
-    blocks = flowing_blocks(fields) if scene.scene.kind == "avalanche" else None
+    blocks = flowing_blocks(fields) if kind_of(scene).transient else None
     loc = Locality(law=law).compute(fields, blocks=blocks)
     r = loc.results
     d, g, rho = r["d"], float(fields.geometry["g"]), r["rho_g"]

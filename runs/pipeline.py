@@ -57,14 +57,13 @@ import math
 import time
 from pathlib import Path
 
+from runs.kinds import continuum_geometry, kind_of
 from runs.stages import Stage
 
 STAGE_NAMES = ("simulate", "coarse-grain", "calibrate", "continuum", "compare")
 #: the stages of one replica, run as one task
 REPLICA_STAGES = STAGE_NAMES[:3]
 
-#: coarse-graining options per scene kind, under the caller's ``cg_options``
-CG_DEFAULTS = {"avalanche": {"max_snapshots": 100000}}
 
 
 def _scene_settings(scene):
@@ -111,9 +110,6 @@ class PipelineResult:
     replicas: list | None = None
 
 
-#: cells of the drum's continuum solution: its steady profile is within 0.3 % (L1) of the
-#: exact one on drum-small's calibration (0.13 % at 200 cells)
-DRUM_CELLS = 100
 
 
 def grain_stages(scene, out, *, cg_options=None, progress=False, external=None, replica=None,
@@ -131,9 +127,9 @@ def grain_stages(scene, out, *, cg_options=None, progress=False, external=None, 
     import dem
 
     out = Path(out)
-    kind = scene.scene.kind
-    # the avalanche is a transient compared frame by frame: keep every frame's fields
-    cg_options = dict(CG_DEFAULTS.get(kind, {}), **(cg_options or {}))
+    kind = kind_of(scene)
+    # a transient is compared frame by frame: the kind keeps every frame's fields
+    cg_options = dict(kind.cg_defaults, **(cg_options or {}))
     sub = f"replica-{replica}" if replica is not None else ""
     piles = Path(piles) if piles is not None else out.parent / "piles"
 
@@ -150,13 +146,13 @@ def grain_stages(scene, out, *, cg_options=None, progress=False, external=None, 
     cg = Stage("coarse-grain", out / "cg" / sub, dict(cg_options), ("fields.h5",), run_cg, (sim,))
 
     def run_cal(d):
-        if kind == "avalanche":  # a transient: no steady layer to calibrate on
+        if kind.transient:  # no steady layer to calibrate on
             return {}
         cal = coarse_grain.calibrate_directory(d, force=True)
         return {k: v for k, v in cal.to_dict().items() if k != "method"}
 
     cal_settings = {"external": str(external) if external else None}
-    cal_outputs = () if kind == "avalanche" else ("calibration.json",)
+    cal_outputs = () if kind.transient else ("calibration.json",)
     cal = Stage("calibrate", out / "cg" / sub, cal_settings, cal_outputs, run_cal, (cg,))
     return sim, cg, cal
 
@@ -172,25 +168,19 @@ def replica_scenes(scene):
             for k in range(scene.run.replicas)]
 
 
-#: the height of a heap's replica grid above its base, in L (a 2D disk heap stands below 30°)
-HEAP_GRID_SLOPE = math.tan(math.radians(35.0))
-
-
 def replica_cg_options(scene, cg_options=None):
     """The coarse-graining options of ``scene``'s replicas.
 
     A heap's grid follows its grains (each seed's pile has its own extent), but its
     replicas are averaged node by node (:func:`coarse_grain.combine.mean_fields`): they
-    are coarse-grained on the scene's box, x from the removal line to the wall and z
-    from the base to L·tan 35°, padded by 1.5 d (the Gaussian kernel's cutoff of
-    3·0.5 d), unless ``cg_options`` gives an ``extent``. The drum's box is its own; an
-    avalanche's replicas are compared one by one.
+    are coarse-grained on the kind's common box (``Kind.replica_extent``,
+    :mod:`runs.kinds`), unless ``cg_options`` gives an ``extent``. The drum's box is its
+    own; an avalanche's replicas are compared one by one.
     """
     cg_options = dict(cg_options or {})
-    if scene.scene.kind == "heap" and cg_options.get("extent") is None:
-        h, d, pad = scene.heap, scene.grains.diameter, 1.5
-        cg_options["extent"] = (-(h.removal_margin_d + pad) * d, (h.length_d + pad) * d,
-                                -pad * d, (h.length_d * HEAP_GRID_SLOPE + pad) * d)
+    extent = kind_of(scene).replica_extent
+    if extent is not None and cg_options.get("extent") is None:
+        cg_options["extent"] = extent(scene)
     return cg_options
 
 
@@ -274,7 +264,7 @@ def combined_stage(scene, out, replicas, external=None):
 def replicas_record(scene):
     """What ``comparison.json`` says of the DEM side of a run of replicas (``dem_replicas``)."""
     seeds = [sc.scene.seed for sc in replica_scenes(scene)]
-    if scene.scene.kind == "avalanche":
+    if kind_of(scene).transient:
         return dict(replicas=len(seeds), seeds=seeds,
                     profile="each replica against the model from its own pile "
                             "(report/replica-K); the figures combined: "
@@ -295,12 +285,12 @@ def build_stages(scene, out, *, calibration=None, cg_options=None, continuum_opt
     import continuum
 
     out = Path(out)
-    kind = scene.scene.kind
+    kind = kind_of(scene)
     continuum_options = dict(continuum_options or {})
-    if kind == "drum":  # run to its measured steady state (continuum.solve_steady)
-        continuum_options.setdefault("n_cells", DRUM_CELLS)
+    if kind.continuum_cells is not None:  # the drum: run to its measured steady state
+        continuum_options.setdefault("n_cells", kind.continuum_cells)
     replicated = scene.run.replicas > 1
-    if replicated and kind == "avalanche":
+    if replicated and kind.transient:
         if calibration is None:
             raise ValueError("an avalanche scene is predicted with a drum's calibration: pass one")
         return avalanche_replica_stages(scene, out, calibration, cg_options, continuum_options,
@@ -312,18 +302,18 @@ def build_stages(scene, out, *, calibration=None, cg_options=None, continuum_opt
     else:
         sim, cg, cal = grain_stages(scene, out, cg_options=cg_options, progress=progress,
                                     external=calibration)
-    if calibration is None and kind != "drum":
-        raise ValueError(f"a {kind} scene is predicted with a drum's calibration: pass one")
+    if calibration is None and not kind.calibrates_itself:
+        raise ValueError(f"a {kind.name} scene is predicted with a drum's calibration: pass one")
     cal_file = Path(calibration) if calibration else cal.directory / "calibration.json"
 
-    geometry = _continuum_geometry(scene)
+    geometry = continuum_geometry(scene)
 
     def run_cont(d):
-        if kind == "avalanche":  # started from the DEM's own pile, at the DEM's times
+        if kind.transient:  # started from the DEM's own pile, at the DEM's times
             from runs.compare import continuum_stage
 
             return continuum_stage(cg.directory, cal_file, d, scene=scene, **continuum_options)
-        res = continuum.run_case(kind, d, calibration=cal_file, force=True,
+        res = continuum.run_case(kind.name, d, calibration=cal_file, force=True,
                                  **geometry, **continuum_options)
         return dict(steps=res.steps, wall_time=res.wall_time, mass_error=res.mass_error,
                     model=res.model, scheme=res.scheme)
@@ -331,16 +321,13 @@ def build_stages(scene, out, *, calibration=None, cg_options=None, continuum_opt
     cont_settings = dict(continuum_options, geometry=geometry,
                          calibration=_file_digest(calibration) if calibration else None)
     cont = Stage("continuum", out / "continuum", cont_settings, ("solution.h5",), run_cont,
-                 (cal, cg) if kind == "avalanche" else (cal,))
+                 (cal, cg) if kind.transient else (cal,))
 
     if calibration is None:   # a drum on its own run
         calibration_scene = calibration_record(scene, out)
 
     def run_compare(d):
-        from runs import compare
-
-        res = compare.COMPARISONS[kind](cg.directory, cont.directory, cal_file, d,
-                                        scene=scene)
+        res = kind.compare(cg.directory, cont.directory, cal_file, d, scene=scene)
         _note_calibration_scene(d, calibration_scene)
         if replicated:
             _note_replicas(d, replicas_record(scene))
@@ -359,13 +346,14 @@ def avalanche_replica_stages(scene, out, calibration, cg_options=None, continuum
     """The stages after the replicas of an avalanche (module doc): per replica K the model
     from its pile (``continuum/replica-K``) and its comparison (``report/replica-K``), then
     the comparisons combined (``report``)."""
-    from runs.compare import COMPARISONS, continuum_stage
+    from runs.compare import continuum_stage
     from runs.compare.avalanche import combine_replicas, dem_measures
 
     out = Path(out)
     continuum_options = dict(continuum_options or {})
     cal_file = Path(calibration)
-    geometry = _continuum_geometry(scene)
+    geometry = continuum_geometry(scene)
+    compare = kind_of(scene).compare
     stages, compared = [], []
     for k, sc, (_, cg, cal) in replica_stages(scene, out, cg_options=cg_options,
                                                 external=calibration):
@@ -375,8 +363,7 @@ def avalanche_replica_stages(scene, out, calibration, cg_options=None, continuum
             return continuum_stage(cg.directory, cal_file, d, scene=sc, **continuum_options)
 
         def run_cmp(d, cg=cg, sc=sc, sub=sub):
-            return COMPARISONS["avalanche"](cg.directory, out / "continuum" / sub, cal_file, d,
-                                            scene=sc)
+            return compare(cg.directory, out / "continuum" / sub, cal_file, d, scene=sc)
 
         cont = Stage("continuum", out / "continuum" / sub,
                      dict(continuum_options, geometry=geometry,
@@ -408,37 +395,6 @@ def _file_digest(path):
     import hashlib
 
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
-
-
-def drum_chord_half_length(radius, fill_fraction):
-    """Half-length of the free-surface chord of a drum of ``radius`` filled to ``fill_fraction``.
-
-    The filled circular segment of area f·πR² lies below a chord at distance c from
-    the centre: (φ − sin φ)/2 = f·π with φ the segment's central angle; L = R·sin(φ/2).
-    """
-    from scipy.optimize import brentq
-
-    phi = brentq(lambda p: 0.5 * (p - math.sin(p)) - fill_fraction * math.pi, 1e-9,
-                 2 * math.pi - 1e-9)
-    return radius * math.sin(phi / 2)
-
-
-def _continuum_geometry(scene):
-    """The continuum case's geometry from the scene, in SI."""
-    d = scene.grains.diameter
-    if scene.scene.kind == "drum":
-        from dem import omega
-
-        R = scene.drum.diameter_d / 2 * d
-        return dict(L=drum_chord_half_length(R, scene.drum.fill_fraction),
-                    omega=omega(scene) / scene.tau)
-    if scene.scene.kind == "heap":
-        # the scene's flux is a bulk flux in d·√(g·d); the continuum's in m²/s
-        return dict(L=scene.heap.length_d * d,
-                    Q=scene.heap.flux * d * math.sqrt(scene.run.g * d))
-    if scene.scene.kind == "avalanche":
-        return dict(L=scene.avalanche.length_d * d)
-    raise NotImplementedError(f"no continuum counterpart for scene kind {scene.scene.kind!r}")
 
 
 #: the bundled drums a heap or an avalanche is calibrated on, one per size class: the
@@ -574,7 +530,7 @@ def check_inputs(scene, out, calibration=None, calibrate_on=None):
 
     if not isinstance(scene, Scene):
         scene = load_scene(scene)
-    _continuum_geometry(scene)     # a kind without a continuum counterpart
+    continuum_geometry(scene)     # a kind without a continuum counterpart
     if scene.run.replicas > 1:
         replica_scenes(scene)      # every replica's seed in range
     out = Path(out) if out is not None else Path("out") / scene.name
@@ -585,13 +541,13 @@ def check_inputs(scene, out, calibration=None, calibrate_on=None):
             raise FileNotFoundError(2, "no such calibration file", str(calibration))
         continuum.load_calibration(calibration)
     check_out_dir(out)
-    if calibration is not None or scene.scene.kind == "drum":
+    if calibration is not None or kind_of(scene).calibrates_itself:
         return scene, out, None, None
     if calibrate_on is None:
         drum = load_scene(calibration_scene(scene))
     else:
         drum = calibrate_on if isinstance(calibrate_on, Scene) else load_scene(calibrate_on)
-        if drum.scene.kind != "drum":
+        if not kind_of(drum).calibrates_itself:
             raise SceneError(f"{drum.path}: a {scene.scene.kind} is calibrated on a drum scene, "
                              f"not a {drum.scene.kind}")
         check_same_materials(scene, drum)

@@ -198,12 +198,13 @@ def figures_of(run_dir, scene):
 def _measure(scene, seed, workdir):
     from dem import load_scene
     from runs import scene_path
+    from runs.kinds import kind_of
     from runs.pipeline import run_pipeline
 
     sc = load_scene(scene_path(scene)).replace(scene={"seed": seed})
     # each task in its own directory: a heap's drum calibration runs beside it
     out = Path(workdir) / f"{scene}-seed{seed}" / scene
-    if sc.scene.kind == "incline":
+    if not kind_of(sc).continuum:   # the incline: its flow measured
         measure_incline(sc.replace(**INCLINE_CHANGES), out)
     else:
         run_pipeline(sc, out, progress=False)

@@ -57,6 +57,7 @@ import tomllib
 from pathlib import Path
 
 from runs.executors import failure_line, run_tasks, write_failure
+from runs.kinds import kind_of
 from runs.stages import digest, publish, write_json_atomic
 
 COLLECT_FILES = {"summary": "dem/summary.json", "calibration": "cg/calibration.json",
@@ -172,7 +173,7 @@ def _scene_error(path, where, exc, scene):
 
 def _check_key(path, where, key, scene):
     """``table.key`` of the scene's schema, in a table the base scene's kind uses."""
-    from dem import KINDS, TABLES
+    from dem import TABLES, unused_table
 
     if not isinstance(key, str) or key.count(".") != 1:
         raise SweepError(f"{path}: {where} key {key!r} must be 'table.key', e.g. 'drum.froude'")
@@ -181,7 +182,7 @@ def _check_key(path, where, key, scene):
     if table not in TABLES or table == "changes":
         raise SweepError(f"{path}: {where} key {key!r}: no table [{table}] in a scene; "
                          f"known: {', '.join(t for t in TABLES if t != 'changes')}")
-    if (table in KINDS and table != kind) or (table == "skips" and kind == "drum"):
+    if unused_table(table, kind):
         raise SweepError(f"{path}: {where} key {key!r}: [{table}] is not used by the base "
                          f"scene's kind {kind!r}")
     if key == "scene.kind":
@@ -218,7 +219,7 @@ def check_sweep(sweep: Sweep):
         base = load_scene(sweep.base)
     except DEMError as exc:
         raise SweepError(f"{path}: sweep.base: {str(exc).splitlines()[0]}") from None
-    if sweep.stages == "run" and base.scene.kind == "incline":   # no continuum counterpart
+    if sweep.stages == "run" and not kind_of(base).continuum:   # the incline
         raise SweepError(f"{path}: sweep.stages = 'run' needs a drum, heap or avalanche base; "
                          "an incline sweeps with stages = 'simulate'")
     if not isinstance(sweep.fixed, dict):
@@ -233,7 +234,7 @@ def check_sweep(sweep: Sweep):
         for v in values:
             _replaced(path, f"grid {key!r} = {v!r}", fixed, {key: v})
     _check_seeds(path, sweep.seeds, fixed)
-    if sweep.stages == "run" and base.scene.kind != "drum":
+    if sweep.stages == "run" and not kind_of(base).calibrates_itself:
         from runs.pipeline import calibration_scene
 
         try:
@@ -345,11 +346,11 @@ def output_schema(scene, stages="run"):
     if stages == "simulate":
         return out
     kind = scene.scene.kind
-    if kind != "avalanche":
+    if not kind_of(kind).transient:   # a steady layer, calibrated
         from continuum import CALIBRATION_KEYS, ENTRY_FIELDS
 
         # v_d and gamma come from the model fits of avalanche validate, not from a run
-        skip = {"v_d", "gamma"} | ({"gamma0_flux"} if kind != "heap" else set())
+        skip = {"v_d", "gamma"} | ({"gamma0_flux"} - set(kind_of(kind).calibration_extra))
         if not scene.run.stresses:
             skip.add("mu_stress")
         cal = {k: {f: {} for f in ENTRY_FIELDS} for k in CALIBRATION_KEYS if k not in skip}
@@ -362,10 +363,9 @@ def comparison_schema(kind):
     """The keys of ``comparison.json`` for a scene ``kind`` (see :func:`output_schema`)."""
     from types import SimpleNamespace
 
-    from runs.compare import COMPARISONS
     from runs.pipeline import calibration_record
 
-    writer = COMPARISONS[kind]
+    writer = kind_of(kind).compare
     schema = _written_dict(writer)
     if schema is ANY:
         return ANY

@@ -73,3 +73,34 @@ def test_the_figure_is_written(tmp_path):
                   _validation("lammps", 11.0, 0.4, 6.2, 0.6, False))
     figure(cmp, tmp_path / "engines.png")
     assert (tmp_path / "engines.png").stat().st_size > 5000
+
+
+def test_incline_runs_are_set_against_the_rheology_points_and_its_law():
+    """Two seeds of a steady incline at 20° against a rheology point at the same θ and H:
+    their mean and error, the difference, and the law's I at μ = tan 20°."""
+    from runs.rheology import law_inertial_number
+    from runs.validate.engines import incline_against
+
+    def flow(I, uI, steady=True):
+        e = lambda v, u: dict(value=v, uncertainty=u)   # noqa: E731
+        return dict(summary=dict(theta_deg=e(20.0, 0.0), thickness_asked_d=e(16.0, 0.0),
+                                 steady=steady, stopped=False, I_bulk=e(I, uI),
+                                 phi_bulk=e(0.78, 0.002), mu_bulk=e(0.364, 0.006)))
+
+    law = dict(mu_s=dict(value=0.2), mu_2=dict(value=0.8), I_0=dict(value=0.3))
+    rheo = dict(fits=dict(mu_I_thick=law),
+                points=[dict(theta_deg=20.0, thickness_d=16.0, steady=2,
+                             I_bulk=dict(value=0.100, uncertainty=0.004),
+                             phi_bulk=dict(value=0.785, uncertainty=0.001))])
+    out = incline_against([flow(0.11, 0.003), flow(0.13, 0.003), flow(9.0, 0.1, steady=False)],
+                          rheo)
+    I = next(r for r in out["rows"] if r["quantity"] == "I")
+    assert I["runs"] == 2 and I["b"] == pytest.approx(0.12)
+    # the seeds' standard error (0.01) is larger than their own errors over √2 (0.0021)
+    assert I["b_error"] == pytest.approx(0.01)
+    assert I["difference"] == pytest.approx(0.02)
+    assert I["error"] == pytest.approx(math.hypot(0.004, 0.01))
+    assert I["law_I"] == pytest.approx(law_inertial_number(math.tan(math.radians(20.0)),
+                                                           0.2, 0.8, 0.3))
+    phi = next(r for r in out["rows"] if r["quantity"] == "phi")
+    assert phi["difference"] == pytest.approx(-0.005)

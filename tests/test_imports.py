@@ -237,3 +237,24 @@ def test_the_face_resolves(pkg):
     mod = importlib.import_module(pkg)
     missing = [n for n in mod.__all__ if not hasattr(mod, n)]
     assert not missing, missing
+
+
+def test_every_scene_kind_has_one_entry_of_what_runs_does_with_it():
+    """runs.kinds holds one entry per kind of dem.KINDS; the functions each names exist;
+    a kind a continuum case predicts has its comparison and its validation's measure and
+    prediction, and one that does not (the incline) has none."""
+    import dem
+    from runs.kinds import KINDS, PREDICTED
+
+    assert tuple(KINDS) == tuple(dem.KINDS)
+    for name, k in KINDS.items():
+        refs = (k.compare_ref, k.measure_ref, k.predict_ref)
+        if k.continuum:
+            assert all(refs), name
+            assert callable(k.compare) and callable(k.measure) and callable(k.predict)
+        else:
+            assert not any(refs) and name not in PREDICTED
+        if k.profile_distance_ref:
+            assert callable(k.profile_distance)
+    assert [k for k in KINDS if KINDS[k].calibrates_itself] == ["drum"]
+    assert [k for k in KINDS if KINDS[k].transient] == ["avalanche"]

@@ -13,7 +13,8 @@ from coarse_grain import read_fields
 from continuum.io import read_solution
 from dem.h5md import TrajectoryReader
 from runs.cli import main
-from runs.pipeline import drum_chord_half_length, run_pipeline
+from runs.kinds import drum_chord_half_length
+from runs.pipeline import run_pipeline
 from runs.regression import K_SIGMA, figures_of
 
 from conftest import SCENES

@@ -24,10 +24,7 @@ from runs.compare.common import NotSteadyError, model_steady_state, text_table
 from runs.compare.drum import DRUM_REGION, compare_drum, drum_table
 from runs.compare.heap import HEAP_REGION, compare_heap, heap_table
 
-#: the comparison of each scene kind: ``f(cg_dir, cont_dir, cal_file, out_dir, *, scene=None)``
-COMPARISONS = {"drum": compare_drum, "heap": compare_heap, "avalanche": compare_avalanche}
-
-__all__ = ["COMPARISONS", "DRUM_REGION", "HEAP_REGION", "NotSteadyError", "avalanche",
+__all__ = ["DRUM_REGION", "HEAP_REGION", "NotSteadyError", "avalanche",
            "avalanche_table", "compare_avalanche", "compare_drum", "compare_heap",
            "continuum_stage", "dem_fields", "dem_pile", "drum_table", "effective_length",
            "front_positions", "front_speed", "heap_table", "initial_angle", "model_steady_state",

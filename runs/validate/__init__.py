@@ -50,8 +50,9 @@ import json
 import time
 from pathlib import Path
 
-from runs.validate.common import (DRUM_CELLS, ENGINE_NAMES, HEAP_CELLS, HEAP_STEADY_TOL, MEASURES_VERSION,
-                                  OBSERVABLES, RHEOLOGY_FIT, SCENES, Z_WITHIN, ValidationError,
+from runs.kinds import PREDICTED
+from runs.validate.common import (DRUM_CELLS, ENGINE_NAMES, HEAP_CELLS, HEAP_STEADY_TOL,
+                                  MEASURES_VERSION, OBSERVABLES, RHEOLOGY_FIT, SCENES, Z_WITHIN, ValidationError,
                                   all_sources, model_names, reads_rheology, source_options,
                                   sources_of)
 from runs.validate.grains import GrainTask, _measure_file, grain_task, task_scene
@@ -210,7 +211,7 @@ def run_validation(out=None, *, quick=False, seeds=None, workers=2, scheduler=No
                         rheology=str(cal_dir / "rheology.json") if reads_rheology(model)
                         else None, options=json.dumps(source_options(model, src),
                                                       sort_keys=True))
-              for kind in ("drum", "heap", "avalanche") for model in models
+              for kind in PREDICTED for model in models
               for src in sources_of(model)]
 
     def store(t):

@@ -5,7 +5,7 @@ from __future__ import annotations
 #: the steady 𝓡(X) at 50 cells is within 0.08 % (Saint-Venant) and 0.10 % (saturated BCRE)
 #: L1 of the 200-cell one, its largest 𝓡 within 0.1 % and its bend within 0.02 %, while
 #: the models stand 18-22 % from the DEM: 50 cells cost a third of the pipeline's 100
-#: (:data:`runs.pipeline.DRUM_CELLS`) for an error 200 times below the models'
+#: (:data:`runs.kinds.DRUM_CELLS`) for an error 200 times below the models'
 DRUM_CELLS = 50
 
 #: the DEM engines a validation's grains can come from, with their names in its pages

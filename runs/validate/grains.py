@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from runs.kinds import kind_of
 from runs.validate.common import MEASURES_VERSION, drum_asymmetry
 
 @dataclasses.dataclass(frozen=True)
@@ -56,7 +57,7 @@ def grain_task(task: GrainTask) -> dict:
     # an avalanche takes the pile of the heap of its seed (dem.loop: the same key)
     stages = grain_stages(scene, out, piles=out.parents[1] / "piles")
     ran = [stage.execute()[0] for stage in stages]
-    measures = MEASURES[scene.scene.kind](out, scene)
+    measures = kind_of(scene).measure(out, scene)
     # whether this task ran the DEM, and the DEM run's own wall time (its summary's, also
     # when it was cached): the validation's timings say what a run from nothing costs
     return dict(measures, dem_ran=bool(ran[0]),
@@ -78,11 +79,11 @@ def measure_drum(out, scene):
     from coarse_grain import read_fields
     from coarse_grain import fit_vd
     from runs.compare.drum import dem_profile
-    from runs.pipeline import _continuum_geometry
+    from runs.kinds import continuum_geometry
 
     cal = json.loads((out / "cg" / "calibration.json").read_text())
     fields = read_fields(out / "cg")
-    geo = _continuum_geometry(scene)
+    geo = continuum_geometry(scene)
     L, omega = geo["L"], geo["omega"]
     theta = math.radians(cal["theta_dyn"]["value"])
     prof = dem_profile(fields, theta, L)
@@ -111,13 +112,13 @@ def measure_heap(out, scene):
     from coarse_grain import fit_directory
     from runs.compare.common import _trajectory_geometry
     from runs.compare.heap import dem_layer
-    from runs.pipeline import _continuum_geometry
+    from runs.kinds import continuum_geometry
 
     cal = json.loads((out / "cg" / "calibration.json").read_text())
     geo, _ = _trajectory_geometry(out / "cg")
     layer = dem_layer(read_fields(out / "cg"), geo)
     fits = fit_directory(out / "cg", "heap")
-    cg = _continuum_geometry(scene)
+    cg = continuum_geometry(scene)
     d = scene.grains.diameter
     return dict(kind="heap", d=d, g=scene.run.g, L=cg["L"], Q=cg["Q"],
                 gamma0=_entry(cal, "gamma0"), theta_dyn=_entry(cal, "theta_dyn"),
@@ -160,7 +161,5 @@ def _measure_file(task):
     cal = grain_stages(task_scene(task), task.out)[2]
     return Path(task.out) / f"validation-measure-v{MEASURES_VERSION}-{cal.hash}.json"
 
-
-MEASURES = {"drum": measure_drum, "heap": measure_heap, "avalanche": measure_avalanche}
 
 

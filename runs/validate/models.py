@@ -9,6 +9,7 @@ import numpy as np
 
 from runs.validate.common import (DRUM_CELLS, HEAP_CELLS, HEAP_STEADY_TOL, OBSERVABLES, Z_WITHIN,
                                   drum_asymmetry, is_prediction, seed_agreement)
+from runs.kinds import kind_of
 from runs.validate.grains import _smooth, avalanche_observables
 
 # --------------------------------------------------------------------------- parameters
@@ -154,7 +155,7 @@ def model_task(task: ModelTask) -> dict:
                     f"fitted from the grains (source {task.source})")
     ms = [json.loads(m) for m in task.measures]
     try:
-        per_seed, convergence = PREDICT[task.kind](task.model, params, ms)
+        per_seed, convergence = kind_of(task.kind).predict(task.model, params, ms)
     except ContinuumError as exc:
         msg = str(exc).splitlines()[0]
         status = ("not steady" if "not steady" in msg else
@@ -242,11 +243,10 @@ def predict_avalanche(model, params, ms):
                      "error (d², worst seed)", figure=worst, tolerance=None, t=None)
 
 
-PREDICT = {"drum": predict_drum, "heap": predict_heap, "avalanche": predict_avalanche}
 
 
 # --------------------------------------------------------------------------- verdicts
-def _pair_distance_drum(ms):
+def _pair_distance_drum(ms, key="R_perp_l1"):
     """Mean L1 relative distance between the seeds' 𝓡(X) (each pair both ways)."""
     out = []
     for j, a in enumerate(ms):
@@ -257,7 +257,9 @@ def _pair_distance_drum(ms):
     return out
 
 
-def _pair_distance_avalanche(ms, field):
+def _pair_distance_avalanche(ms, key):
+    """The seeds' pair distances of the avalanche's R(x, t) or h(x, t) (``key`` R_l1, h_l1)."""
+    field = key.split("_")[0]
     from runs.compare.avalanche import space_time_errors
 
     out = []
@@ -283,8 +285,7 @@ def dem_statistics(measures_by_kind):
             continue
         key = name.split(".", 1)[1]
         if vkind == "profile":
-            dist = (_pair_distance_drum(ms) if kind == "drum" else
-                    _pair_distance_avalanche(ms, key.split("_")[0]))
+            dist = kind_of(kind).profile_distance(ms, key)
             st = _stats(dist)
             out[name] = dict(kind=vkind, unit=unit, description=desc,
                              seed_distance=st["mean"], n_pairs=len(dist), n=len(ms))
@@ -310,7 +311,7 @@ def front_statistics(by_kind, cells):
 
     out = {"DEM": stats(by_kind.get("avalanche") or [])}
     for (kind, model, source), c in sorted(cells.items()):
-        if kind == "avalanche" and c.get("per_seed"):
+        if kind_of(kind).transient and c.get("per_seed"):
             out[f"{model}/{source}"] = stats(c["per_seed"])
     return {k: v for k, v in out.items() if v}
 

@@ -15,8 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from runs.validate.common import (ENGINE_NAMES, OBSERVABLES, SEED_AGREEMENT, Z_WITHIN, model_names,
-                                  sources_of)
+from runs.validate.common import (ENGINE_NAMES, OBSERVABLES, SEED_AGREEMENT, Z_WITHIN, sources_of)
 
 
 def model_label(model):

@@ -238,9 +238,9 @@ PREDICT = {f.__name__: f for f in (front_speed, avalanche_rmax, heap_layer, drum
 
 def _context(sig, xv, rows):
     """What a model needs at the grid point: the scene's geometry, the DEM's θ0 and L_eff."""
-    from runs.pipeline import _continuum_geometry
+    from runs.kinds import continuum_geometry
 
-    ctx = dict(_continuum_geometry(_scene_of(sig.sweep, sig.x, xv)))
+    ctx = dict(continuum_geometry(_scene_of(sig.sweep, sig.x, xv)))
     at = [r for r in rows if float(r[sig.x]) == xv]
     for key in ("theta0_deg", "L_eff"):
         vals = [r[key] for r in at if isinstance(r.get(key), (int, float))]
@@ -348,7 +348,7 @@ def law_at_the_sweeps(sweeps_dir, validation_dir):
     the mean over the grid point's seeds. {} without the law or the sweeps."""
     import continuum
 
-    from runs.pipeline import _continuum_geometry
+    from runs.kinds import continuum_geometry
     from runs.validate.report import law_readings
 
     law_file = Path(validation_dir) / "calibrations" / "rheology.json"
@@ -367,7 +367,7 @@ def law_at_the_sweeps(sweeps_dir, validation_dir):
         pts = []
         for xv in sorted({float(r[x]) for r in rows}):
             scene = _scene_of(name, x, xv)
-            geo = _continuum_geometry(scene)
+            geo = continuum_geometry(scene)
             d, g = scene.grains.diameter, scene.run.g
             per = []
             for r in rows:
