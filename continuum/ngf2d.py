@@ -1,0 +1,582 @@
+"""The non-local granular fluidity in two dimensions (x, z): a steady incompressible flow.
+
+**The model.** The non-local granular fluidity (NGF) of Kamrin & Koval (Phys. Rev. Lett.
+108, 178301, 2012), in the dynamical form of Henann & Kamrin (PNAS 110, 6730, 2013), as
+:mod:`continuum.fluidity` solves it in one column, here in a 2D continuum (x along the
+slope, z normal to it), which a column cannot replace: a surface flow over a creeping bed
+needs a stress ratio that falls with depth, and only a 2D stress field gives one. The
+grains are an incompressible continuum of areal density ρ_g (kg/m², as in fluidity.py),
+under gravity g·(sin θ, −cos θ), with the stress σ = −p·I + σ', σ' = 2η·D,
+D = ½(∇v + ∇vᵀ). The norms: γ̇ = 2|D| and τ = |σ'|, |T| = √(½ T:T) (in 2D, with D
+traceless, |σ'| = √(σ'_xx² + σ'_xz²)); P = p, the mechanical pressure (σ' is traceless).
+The law is the fluidity's: γ̇ = g·μ, μ = τ/P, so that
+
+    η = τ/γ̇ = μP/(g·μ) = P/g,
+
+a viscosity that does not depend on μ at all (the stress ratio enters through g only).
+This is the way Lagrée, Staron & Popinet (J. Fluid Mech. 686, 378, 2011) solve μ(I) as an
+incompressible viscoplastic fluid, η = μ(I)·P/γ̇ there, with NGF's law in its place: where
+g → 0 (a zone at rest) η → ∞, so η is capped, here by g ≥ g_min (η ≤ P/g_min), as they
+cap theirs; g_min = ``g_min_rel``·√(P_base/(ρ_g d²)) (P_base = ρ_g·g·cos θ·H, the inertial
+rate at the base) is the one regularisation knob (default 1e-8). The fluidity solves the
+2D steady form of Henann & Kamrin's equation,
+
+    A²d²·∇²g + (μ − μ_s)·g − b·√(ρ_g d²/P)·μ·g² = 0,
+
+with g = 0 on the rough base and ∂g/∂z = 0 on the free surface (the boundary conditions of
+fluidity.py and of :func:`coarse_grain.rheology.tan_theta_stop_nonlocal`), periodic in x.
+The flow is steady Stokes: ∇·σ + ρ_g·g = 0, ∇·v = 0, inertia ρ_g·(v·∇)v neglected. In a
+layer uniform in x (the only flows of this milestone's tests) v = (u(z), 0) and the
+inertia vanishes identically, so the neglect is exact there; in a flow that varies along
+x it is an approximation that the transient solver (below) must lift.
+
+**Domain and boundaries.** x ∈ [0, Lx) periodic, z ∈ [0, H] fixed: at z = 0 no slip
+(u = w = 0) and g = 0; at z = H a flat surface with a given traction σ·e_z = (t_x, t_z),
+zero for a free surface, and ∂g/∂z = 0. The surface is not moved: w(H) is an unknown of
+the flow, and zero in a steady uniform layer. The pressure has no free constant (no
+pinned cell): the normal traction fixes it.
+
+**Discretisation** (finite volumes on the marker-and-cell grid of Harlow & Welch, Phys.
+Fluids 8, 2182, 1965, as in Gerris/Basilisk's Stokes solvers that Lagrée et al. use, but
+here uniform and without adaptivity). nx × nz cells of dx = Lx/nx, dz = H/nz; p, g, η_c
+at the centres ((i + ½)dx, (k + ½)dz); u on the x-faces (i·dx, (k + ½)dz); w on the
+z-faces ((i + ½)dx, k·dz), k = 1..nz (w = 0 on the base is not an unknown); the shear
+stress and a second viscosity η_n at the corners (i·dx, k·dz). Each momentum equation is
+the balance of its face's control volume, −∇·σ' + ∇p = f:
+
+* x-momentum at u(i, k): −(σ'_xx,i − σ'_xx,i−1)/dx − (τ_{k+1} − τ_k)/dz + (p_i − p_{i−1})/dx
+  = f_x, σ'_xx = 2η_c·(u_{i+1} − u_i)/dx, τ = η_n·((u_k − u_{k−1})/dz + (w_i − w_{i−1})/dx);
+  on the base τ = η_n·2u_0/dz (the no-slip ghost u_{−1} = −u_0), on the surface τ = t_x;
+* z-momentum at w(i, k), k < nz: the same with the roles of x and z exchanged; at the
+  surface (k = nz) a half cell of height dz/2 whose upper stress is the traction:
+  (σ'_zz − p)_{nz−1}·2/dz = f_z + 2t_z/dz + ∂t_x/∂x;
+* continuity at each centre: (u_{i+1} − u_i)/dx + (w_{k+1} − w_k)/dz = 0, exact to the
+  solver's round-off (the discrete divergence is returned).
+
+The saddle-point matrix [[A(η), −B], [Dᵀ, 0]] is assembled from sparse difference
+operators (scipy.sparse) and solved by SuperLU with one step of iterative refinement
+(without it the rows of a bed at rest, |u| ~ g_min, keep a backward error ~1e-8). The
+corner viscosity is η_n = P_n/max(g_n, g_min) with P_n, g_n the means of the four cells
+(on the base g_n = 0, the boundary condition, and P_n extrapolated linearly), so that in
+a uniform layer ∂u/∂z = μ·g_n at the corners exactly. μ is taken from the stresses, not
+from η·γ̇: μ = √(σ'_xx² + τ_c²)/P with τ_c the mean of the four corners' shear stress,
+which keeps a uniform layer's linear τ(z) exact, hence μ = tan θ to round-off. P is
+max(p, ``P_FLOOR_REL``·P_base) in μ and η. The fluidity equation is discretised on the
+centres by the five-point Laplacian with ghost cells (−g_0 below the base, g_{nz−1} above
+the surface): in a uniform layer it is fluidity.py's tridiagonal system exactly.
+
+**Solvers.** :func:`steady_fluidity_2d`: as fluidity.py's column, implicit pseudo-time
+steps from g_loc (each an M-matrix, so g ≥ 0; Δt doubling) into the basin of the flowing
+root, then damped Newton on the sparse discrete equations (J = A²d²∇² + diag(μ − μ_s −
+2c·g); a step halved until it keeps g ≥ 0, does not jump to the trivial root g = 0 and
+lowers ‖F‖) to max|F| < tol·max|μ − μ_s|·g_ref. :func:`steady_ngf2d`: Picard iterations
+between (i) the Stokes flow for η of the previous iterate (a constant at the first) and
+(ii) the fluidity for the new flow's μ and P (Newton warm-started from the previous g).
+The iterate is converged when the flow is a solution of the Stokes system of its own
+fluidity: the componentwise backward error max_i |M(η)·x − b|_i/(|M|·|x| + |b|)_i (Oettli
+& Prager, Numer. Math. 6, 405, 1964) below ``tol`` (1e-9), with the fluidity converged.
+A uniform layer converges in two iterations: its stresses are statically determined, so
+the first flow, whatever η, already carries the exact P and μ. A solve that does not
+converge raises :class:`ContinuumError` (``strict=False`` returns it, marked).
+
+**Cost** (measured on this machine, 2 cores shared with background runs; uniform incline
+nx = nz = n; time.perf_counter, best of 2–3 repeats, after numba's cache is warm): one
+Picard iteration costs 69, 90, 146 µs per cell at n = 32, 64, 96 (whole
+:func:`steady_ngf2d` time over iterations and cells), of which the Stokes LU with its
+refinement is 28, 48, 81 µs per cell (growing with n: a sparse direct solve), the
+Stokes assembly 3.6, 1.6, 1.0 µs, a warm fluidity Newton solve (3 iterations) 10–13 µs,
+and the five numba kernels together (viscosities, stress ratio and strain rate, g_loc,
+fluidity residual, Jacobian diagonal) 40–190 ns per cell. The first Picard iteration's
+pseudo-time adds up to ~40 sparse solves of the fluidity.
+
+**Verified** (tests/test_ngf2d.py): a manufactured variable-viscosity Stokes solution
+(periodic, no slip, a given traction on the surface) converges at second order in u, w
+and p; a manufactured fluidity in x and z at second order; the uniform incline finds P
+and μ = tan θ to round-off, fluidity.py's discrete g to round-off, its speed to a
+difference that falls at second order, and ∇·v = 0 to round-off; layers 10 % either side
+of h_stop stop and flow; a flowing layer does not depend on g_min, a stopped one creeps
+at u ∝ g_min; the numba fluidity residual is the sparse operator plus the local terms.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit
+
+from continuum.errors import ContinuumError
+
+#: the smallest grid (cells along x, along z) the solver accepts: the periodic stencils
+#: need three distinct columns, the base's extrapolation of P two cells, and below four
+#: cells a layer's fluidity mode is not resolved at all
+MIN_CELLS = (4, 4)
+#: the pressure floor, as a fraction of the base's hydrostatic pressure ρ_g·g·cos θ·H: P
+#: = max(p, floor) in μ = τ/P and η = P/g (p ≤ 0 can occur near a free surface in 2D)
+P_FLOOR_REL = 1e-9
+
+
+# ------------------------------------------------------------------ numba kernels
+
+
+@njit(cache=True)
+def _viscosities(p, g, g_min, p_floor):
+    """η = P/max(g, g_min) at the cell centres (nx, nz) and at the corners (x_i, z_k),
+    k = 0..nz−1 (nx, nz): the corners' P and g are the means of their four cells, at the
+    base (k = 0) g = 0 (the boundary condition) and P the linear extrapolation."""
+    nx, nz = p.shape
+    eta_c = np.empty((nx, nz))
+    eta_n = np.empty((nx, nz))
+    for i in range(nx):
+        im = (i - 1) % nx
+        for k in range(nz):
+            P = max(p[i, k], p_floor)
+            eta_c[i, k] = P / max(g[i, k], g_min)
+            if k == 0:
+                Pn = 0.5 * (1.5 * (p[i, 0] + p[im, 0]) - 0.5 * (p[i, 1] + p[im, 1]))
+                gn = 0.0
+            else:
+                Pn = 0.25 * (max(p[i, k], p_floor) + max(p[im, k], p_floor)
+                             + max(p[i, k - 1], p_floor) + max(p[im, k - 1], p_floor))
+                gn = 0.25 * (g[i, k] + g[im, k] + g[i, k - 1] + g[im, k - 1])
+            eta_n[i, k] = max(Pn, p_floor) / max(gn, g_min)
+    return eta_c, eta_n
+
+
+@njit(cache=True)
+def _stress_ratio(u, w, p, eta_c, eta_n, tx, dx, dz, p_floor):
+    """μ = |σ'|/P, P = max(p, floor) and γ̇ = 2|D| at the cell centres (nx, nz).
+
+    u (nx, nz) on the x-faces, w (nx, nz) on the z-faces z_k, k = 1..nz (w = 0 at the
+    base); σ'_xx = 2η·∂u/∂x at the centres, the shear τ = η·(∂u/∂z + ∂w/∂x) at the
+    corners, τ = tx (the top traction) on the surface's corners; a centre's τ and
+    shear rate are the means of its four corners'. |σ'| = √(σ'_xx² + τ²) = √(½σ':σ')."""
+    nx, nz = u.shape
+    S = np.empty((nx, nz + 1))
+    tau = np.empty((nx, nz + 1))
+    for i in range(nx):
+        im = (i - 1) % nx
+        S[i, 0] = 2.0 * u[i, 0] / dz
+        tau[i, 0] = eta_n[i, 0] * S[i, 0]
+        for k in range(1, nz):
+            S[i, k] = (u[i, k] - u[i, k - 1]) / dz + (w[i, k - 1] - w[im, k - 1]) / dx
+            tau[i, k] = eta_n[i, k] * S[i, k]
+        tau[i, nz] = tx[i]
+        S[i, nz] = 2.0 * tx[i] / (eta_c[i, nz - 1] + eta_c[im, nz - 1])
+    mu = np.empty((nx, nz))
+    P = np.empty((nx, nz))
+    gdot = np.empty((nx, nz))
+    for i in range(nx):
+        ip = (i + 1) % nx
+        for k in range(nz):
+            Dxx = (u[ip, k] - u[i, k]) / dx
+            sxx = 2.0 * eta_c[i, k] * Dxx
+            tc = 0.25 * (tau[i, k] + tau[ip, k] + tau[i, k + 1] + tau[ip, k + 1])
+            Sc = 0.25 * (S[i, k] + S[ip, k] + S[i, k + 1] + S[ip, k + 1])
+            P[i, k] = max(p[i, k], p_floor)
+            mu[i, k] = math.sqrt(sxx * sxx + tc * tc) / P[i, k]
+            gdot[i, k] = math.sqrt(4.0 * Dxx * Dxx + Sc * Sc)
+    return mu, P, gdot
+
+
+@njit(cache=True)
+def _local_fluidity(mu, P, mu_s, b, d, rho_g):
+    """g_loc = √(P/(ρ_g d²))·(μ − μ_s)/(b·μ) where μ > μ_s, else 0 (1/s)."""
+    out = np.zeros(mu.shape)
+    for i in range(mu.shape[0]):
+        for k in range(mu.shape[1]):
+            if mu[i, k] > mu_s:
+                rate = math.sqrt(P[i, k] / (rho_g * d * d))
+                out[i, k] = rate * (mu[i, k] - mu_s) / (b * mu[i, k])
+    return out
+
+
+@njit(cache=True)
+def _fluidity_residual(g, mu, P, src, mu_s, b, A, d, rho_g, dx, dz):
+    """F = A²d²·∇²g + (μ − μ_s)·g − b·√(ρ_g d²/P)·μ·g² + src on the centres (nx, nz):
+    periodic in x, g = 0 on the base face (ghost −g_0), ∂g/∂z = 0 on the surface (ghost
+    g_{nz−1}), second-order centred differences."""
+    nx, nz = g.shape
+    ax = (A * d / dx) ** 2
+    az = (A * d / dz) ** 2
+    F = np.empty((nx, nz))
+    for i in range(nx):
+        ip = (i + 1) % nx
+        im = (i - 1) % nx
+        for k in range(nz):
+            gc = g[i, k]
+            below = -gc if k == 0 else g[i, k - 1]
+            above = gc if k == nz - 1 else g[i, k + 1]
+            lap = ax * (g[ip, k] - 2.0 * gc + g[im, k]) + az * (above - 2.0 * gc + below)
+            c = b * math.sqrt(rho_g * d * d / P[i, k]) * mu[i, k]
+            F[i, k] = lap + (mu[i, k] - mu_s) * gc - c * gc * gc + src[i, k]
+    return F
+
+
+@njit(cache=True)
+def _fluidity_reaction(g, mu, P, mu_s, b, d, rho_g):
+    """The local part of the fluidity equation's Jacobian, ∂F/∂g − A²d²∇² =
+    (μ − μ_s) − 2c·g, and c = b·√(ρ_g d²/P)·μ, on the centres (nx, nz)."""
+    nx, nz = g.shape
+    jd = np.empty((nx, nz))
+    c = np.empty((nx, nz))
+    for i in range(nx):
+        for k in range(nz):
+            c[i, k] = b * math.sqrt(rho_g * d * d / P[i, k]) * mu[i, k]
+            jd[i, k] = (mu[i, k] - mu_s) - 2.0 * c[i, k] * g[i, k]
+    return jd, c
+
+
+# ------------------------------------------------------------------ sparse operators
+
+
+def _sp(rows, cols, vals, shape):
+    from scipy.sparse import coo_matrix
+
+    return coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                      shape=shape).tocsr()
+
+
+def _operators(nx, nz, dx, dz):
+    """The MAC grid's difference operators on flattened (nx, nz) arrays (index i·nz + k).
+
+    Dux, Dwz: ∂u/∂x, ∂w/∂z at the centres; Su, Sw: ∂u/∂z, ∂w/∂x at the corners k =
+    0..nz−1 (u = −u_0 mirrored below the base, w = 0 on it); Bx: u-rows ← centres,
+    −(c_i − c_{i−1})/dx; Bz: u-rows ← corners, −(n_{k+1} − n_k)/dz (the surface's corner
+    is the traction, on the right-hand side); Cx: w-rows ← corners, −(n_{i+1} − n_i)/dx
+    (none on the surface row, again the traction); Cz: w-rows ← centres, −(c_k −
+    c_{k−1})/dz, and on the surface row (a half cell) +c_{nz−1}/(dz/2)."""
+    N = nx * nz
+    I, K = np.meshgrid(np.arange(nx), np.arange(nz), indexing="ij")
+    I, K = I.ravel(), K.ravel()
+    idx = I * nz + K
+    ip = ((I + 1) % nx) * nz + K
+    im = ((I - 1) % nx) * nz + K
+    one = np.ones(N)
+    up = K >= 1            # a corner (or a w-face) above the base
+    top = K == nz - 1
+    ops = {}
+    ops["Dux"] = _sp([idx, idx], [ip, idx], [one / dx, -one / dx], (N, N))
+    # w unknowns: face k (1..nz) at index i·nz + k − 1; centre (i, k) uses faces k + 1, k
+    ops["Dwz"] = _sp([idx, idx[up]], [idx, idx[up] - 1], [one / dz, -one[up] / dz], (N, N))
+    ops["Su"] = _sp([idx[up], idx[up], idx[~up]], [idx[up], idx[up] - 1, idx[~up]],
+                    [one[up] / dz, -one[up] / dz, 2.0 * one[~up] / dz], (N, N))
+    ops["Sw"] = _sp([idx[up], idx[up]], [idx[up] - 1, im[up] - 1],
+                    [one[up] / dx, -one[up] / dx], (N, N))
+    ops["Bx"] = _sp([idx, idx], [idx, im], [-one / dx, one / dx], (N, N))
+    ops["Bz"] = _sp([idx, idx[~top]], [idx, idx[~top] + 1], [one / dz, -one[~top] / dz], (N, N))
+    # w-row of face k (index i·nz + k − 1) ← corners (i, k), (i + 1, k), k ≤ nz − 1
+    wr = idx[up] - 1
+    ops["Cx"] = _sp([wr, wr], [ip[up], idx[up]], [-one[up] / dx, one[up] / dx], (N, N))
+    inner = ~top
+    ops["Cz"] = _sp([idx[inner], idx[inner], idx[top]], [idx[inner] + 1, idx[inner], idx[top]],
+                    [-one[inner] / dz, one[inner] / dz, 2.0 * one[top] / dz], (N, N))
+    return ops
+
+
+def _stokes_matrix(ops, eta_c, eta_n):
+    """The saddle-point matrix of −∇·(2ηD) + ∇p = f, ∇·v = 0 in the unknowns (u, w, p)."""
+    from scipy.sparse import bmat, diags
+
+    Ec, En = diags(2.0 * eta_c.ravel()), diags(eta_n.ravel())
+    Auu = ops["Bx"] @ Ec @ ops["Dux"] + ops["Bz"] @ En @ ops["Su"]
+    Auw = ops["Bz"] @ En @ ops["Sw"]
+    Awu = ops["Cx"] @ En @ ops["Su"]
+    Aww = ops["Cz"] @ Ec @ ops["Dwz"] + ops["Cx"] @ En @ ops["Sw"]
+    return bmat([[Auu, Auw, -ops["Bx"]], [Awu, Aww, -ops["Cz"]],
+                 [ops["Dux"], ops["Dwz"], None]], format="csc")
+
+
+def _stokes_rhs(fx, fz, tx, tz, dx, dz):
+    """The right-hand side: f_x on the u-faces (+ t_x/dz in the surface's cells), f_z on
+    the w-faces (+ on the surface's half cells, 2t_z/dz + ∂t_x/∂x), zero divergence."""
+    nx, nz = fx.shape
+    bu = fx.copy()
+    bu[:, -1] += tx / dz
+    bw = fz.copy()
+    bw[:, -1] += 2.0 * tz / dz + (np.roll(tx, -1) - tx) / dx
+    return np.concatenate([bu.ravel(), bw.ravel(), np.zeros(nx * nz)])
+
+
+def _backward_error(M, x, b):
+    """The componentwise backward error max_i |M·x − b|_i/(|M|·|x| + |b|)_i (Oettli &
+    Prager 1964): each equation's residual against the size of its own terms, so that
+    the rows of a zone at rest (η up to P/g_min) weigh as the others, and round-off
+    stays near machine precision on every grid."""
+    r = np.abs(M @ x - b)
+    size = abs(M) @ np.abs(x) + np.abs(b)
+    return float(np.max(r / np.maximum(size, 1e-300)))
+
+
+def _solve(M, b):
+    """x = M⁻¹b by a sparse LU (SuperLU) and one step of iterative refinement: the base's
+    rows at rest (|u| ~ g_min) are otherwise left with a backward error of ~1e-8."""
+    from scipy.sparse.linalg import splu
+
+    lu = splu(M)
+    x = lu.solve(b)
+    return x + lu.solve(b - M @ x)
+
+
+def _check_grid(Lx, H, nx, nz):
+    for name, v in (("Lx", Lx), ("H", H)):
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise ContinuumError(f"{name} must be a finite size > 0 (m), got {v!r}")
+    if int(nx) != nx or int(nz) != nz or nx < MIN_CELLS[0] or nz < MIN_CELLS[1]:
+        raise ContinuumError(f"the grid must have at least {MIN_CELLS[0]} x {MIN_CELLS[1]} "
+                             f"cells (nx x nz), got {nx} x {nz}")
+
+
+def stokes_solve(eta_c, eta_n, fx, fz, tx, tz, Lx, H):
+    """The variable-viscosity Stokes flow −∇·(2η D) + ∇p = f, ∇·v = 0 on the periodic
+    (x ∈ [0, Lx)) layer z ∈ [0, H]: no slip at z = 0, the traction (t_x, t_z) = σ·e_z
+    given at z = H (zero for a free surface). Returns (u, w, p, residual).
+
+    Shapes (nx, nz): η and p at the centres ((i + ½)dx, (k + ½)dz); ``eta_n`` at the
+    corners (i·dx, k·dz), k = 0..nz−1; u and ``fx`` on the x-faces (i·dx, (k + ½)dz); w
+    and ``fz`` on the z-faces ((i + ½)dx, (k + 1)dz) (w = 0 on the base is not stored);
+    ``tx`` (nx) at the surface's corners i·dx, ``tz`` (nx) at (i + ½)dx. The pressure has
+    no free constant: the surface's normal traction fixes it. ``residual`` is the solved
+    system's componentwise backward error (:func:`_backward_error`)."""
+    eta_c = np.asarray(eta_c, float)
+    nx, nz = eta_c.shape
+    _check_grid(Lx, H, nx, nz)
+    if not (np.all(eta_c > 0) and np.all(np.asarray(eta_n) > 0)):
+        raise ContinuumError("the viscosity must be > 0 at every centre and corner")
+    dx, dz = Lx / nx, H / nz
+    ops = _operators(nx, nz, dx, dz)
+    M = _stokes_matrix(ops, eta_c, np.asarray(eta_n, float))
+    rhs = _stokes_rhs(np.asarray(fx, float), np.asarray(fz, float), np.asarray(tx, float),
+                      np.asarray(tz, float), dx, dz)
+    x = _solve(M, rhs)
+    res = _backward_error(M, x, rhs)
+    N = nx * nz
+    return x[:N].reshape(nx, nz), x[N:2 * N].reshape(nx, nz), x[2 * N:].reshape(nx, nz), res
+
+
+def divergence(u, w, Lx, H):
+    """The discrete ∇·v = (u_{i+1} − u_i)/dx + (w_{k+1} − w_k)/dz at the centres (1/s)."""
+    nx, nz = u.shape
+    dx, dz = Lx / nx, H / nz
+    wb = np.concatenate([np.zeros((nx, 1)), w], axis=1)
+    return (np.roll(u, -1, axis=0) - u) / dx + (wb[:, 1:] - wb[:, :-1]) / dz
+
+
+# ------------------------------------------------------------------ the fluidity
+
+
+def _laplacian(nx, nz, dx, dz, A, d):
+    """A²d²·∇² with the fluidity's boundary conditions, as a sparse (N, N) matrix."""
+    N = nx * nz
+    I, K = np.meshgrid(np.arange(nx), np.arange(nz), indexing="ij")
+    I, K = I.ravel(), K.ravel()
+    idx = I * nz + K
+    ax, az = (A * d / dx) ** 2, (A * d / dz) ** 2
+    diag = np.full(N, -2.0 * ax - 2.0 * az)
+    diag[K == 0] -= az          # ghost −g_0 below the base
+    diag[K == nz - 1] += az     # ghost g_{nz−1} above the surface
+    rows = [idx, idx, idx]
+    cols = [idx, ((I + 1) % nx) * nz + K, ((I - 1) % nx) * nz + K]
+    vals = [diag, np.full(N, ax), np.full(N, ax)]
+    dn, upk = K >= 1, K <= nz - 2
+    rows += [idx[dn], idx[upk]]
+    cols += [idx[dn] - 1, idx[upk] + 1]
+    vals += [np.full(dn.sum(), az), np.full(upk.sum(), az)]
+    return _sp(rows, cols, vals, (N, N))
+
+
+def _pseudo_time(g, L, mu, P, src, mu_s, b, d, rho_g, dx, dz, A, gl):
+    """Implicit pseudo-time steps toward the steady fluidity, each an M-matrix (so g ≥ 0),
+    as :func:`continuum.fluidity.steady_fluidity` does in one column: the growth explicit,
+    the decay, the diffusion and the lagged g² term implicit; Δt doubles each step."""
+    from scipy.sparse import diags
+    from scipy.sparse.linalg import spsolve
+
+    grow = (mu - mu_s).ravel()
+    up, down = np.maximum(grow, 0.0), np.minimum(grow, 0.0)
+    _, c = _fluidity_reaction(g, mu, P, mu_s, b, d, rho_g)
+    c = c.ravel()
+    rate = float(np.max(np.abs(grow)) + 4.0 * (A * d) ** 2 * (1 / dx ** 2 + 1 / dz ** 2)) or 1.0
+    dt = 1.0 / rate
+    x = g.ravel().copy()
+    s = src.ravel()
+    for _ in range(200):
+        m = diags(1.0 / dt - down + c * x) - L
+        x_new = spsolve(m.tocsc(), (1.0 / dt + up) * x + s)
+        change = float(np.max(np.abs(x_new - x))) / max(float(np.max(np.abs(x_new))), 1e-300)
+        x = x_new
+        if change < 1e-6 or (not np.any(s) and np.max(x) < 1e-14 * max(float(np.max(gl)), 1e-300)):
+            break
+        dt = min(2.0 * dt, 1e12 / rate)
+    return x.reshape(g.shape)
+
+
+def steady_fluidity_2d(mu, P, Lx, H, *, mu_s, b, A, d, rho_g, source=None, g0=None,
+                       tol=1e-10, max_iter=100, g_ref=None):
+    """The steady fluidity (1/s) on the (nx, nz) cell centres of the periodic layer, for the
+    stress ratio ``mu`` and pressure ``P`` (Pa·m, > 0) given there:
+    A²d²·∇²g + (μ − μ_s)·g − b·√(ρ_g d²/P)·μ·g² (+ source) = 0, g = 0 on the base,
+    ∂g/∂z = 0 on the surface. Returns (g, info): info = {iterations, residual, converged,
+    flowing}.
+
+    From ``g0`` (default: implicit pseudo-time steps from g_loc, or from 1 where g_loc = 0
+    everywhere) damped Newton iterations, each step halved until it keeps g ≥ 0 and lowers
+    ‖F‖, to max|F| < tol·scale, scale = max(max|μ − μ_s|·g_ref, max|source|) with g_ref
+    the largest g_loc (or ``g_ref``, 1/s)."""
+    from scipy.sparse import diags
+    from scipy.sparse.linalg import spsolve
+
+    mu, P = np.asarray(mu, float), np.asarray(P, float)
+    if mu.ndim != 2 or P.shape != mu.shape:
+        raise ContinuumError(f"mu and P must be (nx, nz) arrays of one shape, got {mu.shape}, "
+                             f"{P.shape}")
+    nx, nz = mu.shape
+    _check_grid(Lx, H, nx, nz)
+    if not (np.all(np.isfinite(mu)) and np.all(np.isfinite(P)) and np.all(P > 0)):
+        raise ContinuumError("mu must be finite and P finite and > 0 on every cell")
+    for name, v in (("b", b), ("d", d), ("rho_g", rho_g)):
+        if not (math.isfinite(v) and v > 0):
+            raise ContinuumError(f"{name} must be > 0, got {v}")
+    if not (math.isfinite(A) and A >= 0):
+        raise ContinuumError(f"A must be >= 0, got {A}")
+    dx, dz = Lx / nx, H / nz
+    src = np.zeros_like(mu) if source is None else np.asarray(source, float)
+    L = _laplacian(nx, nz, dx, dz, A, d)
+    gl = _local_fluidity(mu, P, mu_s, b, d, rho_g)
+    gscale = float(g_ref) if g_ref is not None else max(float(np.max(gl)), 1e-300)
+    scale = max(float(np.max(np.abs(mu - mu_s))) * gscale, float(np.max(np.abs(src))), 1e-300)
+    it = 0
+    if g0 is None:
+        g = _pseudo_time(gl.copy() if gl.max() > 0 else np.ones_like(mu), L, mu, P, src, mu_s,
+                         b, d, rho_g, dx, dz, A, gl)
+        it += 1
+    else:
+        g = np.array(g0, float)
+
+    def F_of(x):
+        return _fluidity_residual(x, mu, P, src, mu_s, b, A, d, rho_g, dx, dz)
+
+    F = F_of(g)
+    r = float(np.max(np.abs(F))) / scale
+    converged = r < tol
+    for _ in range(max_iter):
+        if converged:
+            break
+        jd, _c = _fluidity_reaction(g, mu, P, mu_s, b, d, rho_g)
+        step = spsolve((L + diags(jd.ravel())).tocsc(), F.ravel()).reshape(g.shape)
+        alpha, norm = 1.0, float(np.linalg.norm(F))
+        while True:
+            trial = g - alpha * step
+            if source is None:
+                trial = np.maximum(trial, 0.0)
+                if not np.any(trial > 0.0) and np.any(g > 0.0) and alpha > 1e-6:
+                    alpha *= 0.5        # a full step can jump to the trivial root g = 0
+                    continue
+            Ft = F_of(trial)
+            if np.linalg.norm(Ft) < norm or alpha < 1e-6:
+                break
+            alpha *= 0.5
+        g, F = trial, Ft
+        r = float(np.max(np.abs(F))) / scale
+        it += 1
+        converged = r < tol
+    flowing = bool(np.max(g) > 1e-6 * gscale)
+    return g, {"iterations": it, "residual": r, "converged": converged, "flowing": flowing}
+
+
+# ------------------------------------------------------------------ the coupled solver
+
+
+@dataclass(frozen=True)
+class NGF2DResult:
+    """The steady 2D NGF flow. Shapes (nx, nz): ``u`` on the x-faces (m/s), ``w`` on the
+    z-faces above the base (m/s), ``p``, ``g`` (1/s), ``mu``, ``gdot`` (1/s), ``eta``
+    (Pa·m·s) at the centres; ``x``, ``z`` the centres' coordinates (m)."""
+    u: np.ndarray
+    w: np.ndarray
+    p: np.ndarray
+    g: np.ndarray
+    mu: np.ndarray
+    gdot: np.ndarray
+    eta: np.ndarray
+    x: np.ndarray
+    z: np.ndarray
+    dx: float
+    dz: float
+    residuals: tuple          # the coupled Stokes backward error after each Picard iteration
+    iterations: int
+    converged: bool
+    flowing: bool
+    divergence: float         # max|∇·v|·min(dx, dz)/max|v| (relative)
+    knobs: dict = field(default_factory=dict)
+
+
+def _check_law(theta_deg, mu_s, b, A, d, rho_g, gravity):
+    if not (math.isfinite(theta_deg) and 0.0 < theta_deg < 90.0):
+        raise ContinuumError(f"theta_deg must be in (0, 90) degrees, got {theta_deg}")
+    for name, v in (("b", b), ("d", d), ("rho_g", rho_g), ("gravity", gravity)):
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise ContinuumError(f"{name} must be > 0, got {v!r}")
+    if not (math.isfinite(A) and A >= 0):
+        raise ContinuumError(f"A must be >= 0, got {A}")
+    if not (math.isfinite(mu_s) and mu_s >= 0):
+        raise ContinuumError(f"mu_s must be >= 0, got {mu_s}")
+
+
+def steady_ngf2d(theta_deg, H, Lx, nx, nz, *, mu_s, b, A, d, rho_g, gravity=9.81,
+                 g_min_rel=1e-8, tol=1e-9, max_picard=30, strict=True):
+    """The steady NGF flow of a periodic layer H (m) deep, Lx (m) long, on an incline of
+    ``theta_deg`` (gravity (g sin θ, −g cos θ), m/s²), on nx × nz cells. Returns an
+    :class:`NGF2DResult`.
+
+    Picard iterations: the Stokes flow with η = P/max(g, g_min) of the previous iterate
+    (a constant η at the first), then the steady fluidity for its μ = |σ'|/P and P = p,
+    until the Stokes residual of the new pair (the componentwise backward error of the flow
+    in the system M(η) of the new fluidity, :func:`_backward_error`) is below ``tol``.
+    g_min = ``g_min_rel``·√(P_base/(ρ_g d²)), P_base = ρ_g·g·cos θ·H. Raises
+    :class:`ContinuumError` when the iterations do not converge (``strict=False``
+    returns the result with ``converged`` False instead)."""
+    _check_law(theta_deg, mu_s, b, A, d, rho_g, gravity)
+    _check_grid(Lx, H, nx, nz)
+    if not (math.isfinite(g_min_rel) and 0 < g_min_rel < 1):
+        raise ContinuumError(f"g_min_rel must be in (0, 1), got {g_min_rel}")
+    th = math.radians(theta_deg)
+    dx, dz = Lx / nx, H / nz
+    P_base = rho_g * gravity * math.cos(th) * H
+    g_inertial = math.sqrt(P_base / (rho_g * d * d))
+    g_min, p_floor = g_min_rel * g_inertial, P_FLOOR_REL * P_base
+    ops = _operators(nx, nz, dx, dz)
+    fx = np.full((nx, nz), rho_g * gravity * math.sin(th))
+    fz = np.full((nx, nz), -rho_g * gravity * math.cos(th))
+    tx, tz = np.zeros(nx), np.zeros(nx)
+    rhs = _stokes_rhs(fx, fz, tx, tz, dx, dz)
+    N = nx * nz
+    eta0 = P_base / g_inertial      # any constant: the first flow only gives μ and P
+    eta_c, eta_n = np.full((nx, nz), eta0), np.full((nx, nz), eta0)
+    law = dict(mu_s=mu_s, b=b, A=A, d=d, rho_g=rho_g)
+    g, residuals, converged, info = None, [], False, {}
+    for it in range(1, max_picard + 1):
+        M = _stokes_matrix(ops, eta_c, eta_n)
+        x = _solve(M, rhs)
+        u, w, p = (x[j * N:(j + 1) * N].reshape(nx, nz) for j in range(3))
+        mu, P, gdot = _stress_ratio(u, w, p, eta_c, eta_n, tx, dx, dz, p_floor)
+        g, info = steady_fluidity_2d(mu, P, Lx, H, g0=g, g_ref=g_inertial, **law)
+        if not info["converged"]:
+            g, info = steady_fluidity_2d(mu, P, Lx, H, g_ref=g_inertial, **law)
+        eta_c, eta_n = _viscosities(p, g, g_min, p_floor)
+        r = _backward_error(_stokes_matrix(ops, eta_c, eta_n), x, rhs)
+        residuals.append(r)
+        if r < tol and info["converged"]:
+            converged = True
+            break
+    vmax = max(float(np.max(np.abs(u))), float(np.max(np.abs(w))), 1e-300)
+    div = float(np.max(np.abs(divergence(u, w, Lx, H)))) * min(dx, dz) / vmax
+    if not converged and strict:
+        raise ContinuumError(f"the 2D NGF flow did not converge in {max_picard} Picard "
+                             f"iterations (Stokes residual {residuals[-1]:.2e} > tol {tol:.0e}, "
+                             f"fluidity converged: {info.get('converged')})")
+    return NGF2DResult(u=u, w=w, p=p, g=g, mu=mu, gdot=gdot, eta=eta_c,
+                       x=(np.arange(nx) + 0.5) * dx, z=(np.arange(nz) + 0.5) * dz, dx=dx, dz=dz,
+                       residuals=tuple(residuals), iterations=it, converged=converged,
+                       flowing=bool(info["flowing"]), divergence=div,
+                       knobs={"g_min": g_min, "p_floor": p_floor, "tol": tol})

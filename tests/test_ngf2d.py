@@ -1,0 +1,230 @@
+"""continuum.ngf2d: the 2D steady NGF flow. Its Stokes part and its fluidity operator
+against manufactured solutions (their orders), the uniform incline against the column of
+continuum.fluidity, mass conservation, the regularisation's reach, and h_stop."""
+import math
+
+import numpy as np
+import pytest
+
+from continuum import ngf2d
+from continuum.errors import ContinuumError
+
+D = 0.002
+RHO_G = 10.5
+G = 9.81
+LAW = dict(mu_s=0.27, b=0.6, A=1.2, d=D, rho_g=RHO_G)
+
+
+# ------------------------------------------------------------------ Stokes, manufactured
+
+def _mms_stokes(nx, nz, L=1.0, H=0.5):
+    """ψ = s(x)·φ(z), s = 1 + ½ sin kx, φ = z² − z³/(3H): u = sφ', w = −s'φ (u = w = 0 and
+    ∂u/∂x... on the base, divergence-free); η = m(x)·n(z), m = 1 + 0.4 cos kx, n = 1 + z/H;
+    p = (1 + 0.3 sin kx)·(H − z). The body force f = −∇·σ and the surface traction σ·e_z
+    make them exact. Returns the solved and the exact (u, w, p) on the grid."""
+    k = 2 * math.pi / L
+    s = lambda x: 1 + 0.5 * np.sin(k * x)                       # noqa: E731
+    s1 = lambda x: 0.5 * k * np.cos(k * x)                      # noqa: E731
+    s2 = lambda x: -0.5 * k ** 2 * np.sin(k * x)                # noqa: E731
+    s3 = lambda x: -0.5 * k ** 3 * np.cos(k * x)                # noqa: E731
+    ph = lambda z: z ** 2 - z ** 3 / (3 * H)                    # noqa: E731
+    ph1 = lambda z: 2 * z - z ** 2 / H                          # noqa: E731
+    ph2 = lambda z: 2 - 2 * z / H                               # noqa: E731
+    ph3 = lambda z: -2 / H + 0 * z                              # noqa: E731
+    m = lambda x: 1 + 0.4 * np.cos(k * x)                       # noqa: E731
+    m1 = lambda x: -0.4 * k * np.sin(k * x)                     # noqa: E731
+    n = lambda z: 1 + z / H                                     # noqa: E731
+    n1 = lambda z: 1 / H + 0 * z                                # noqa: E731
+    c = lambda x: 1 + 0.3 * np.sin(k * x)                       # noqa: E731
+    c1 = lambda x: 0.3 * k * np.cos(k * x)                      # noqa: E731
+    r = lambda z: H - z                                         # noqa: E731
+    r1 = lambda z: -1 + 0 * z                                   # noqa: E731
+
+    def fx(x, z):
+        dsxx = 2 * n(z) * ph1(z) * (m1(x) * s1(x) + m(x) * s2(x))
+        dtau = m(x) * (s(x) * (n1(z) * ph2(z) + n(z) * ph3(z))
+                       - s2(x) * (n1(z) * ph(z) + n(z) * ph1(z)))
+        return -(dsxx + dtau - c1(x) * r(z))
+
+    def fz(x, z):
+        dtau = n(z) * (ph2(z) * (m1(x) * s(x) + m(x) * s1(x))
+                       - ph(z) * (m1(x) * s2(x) + m(x) * s3(x)))
+        dszz = -2 * m(x) * s1(x) * (n1(z) * ph1(z) + n(z) * ph2(z))
+        return -(dtau + dszz - c(x) * r1(z))
+
+    dx, dz = L / nx, H / nz
+    xc, zc = (np.arange(nx) + 0.5) * dx, (np.arange(nz) + 0.5) * dz
+    xf, zf = np.arange(nx) * dx, np.arange(1, nz + 1) * dz
+    Xu, Zu = np.meshgrid(xf, zc, indexing="ij")
+    Xw, Zw = np.meshgrid(xc, zf, indexing="ij")
+    Xc, Zc = np.meshgrid(xc, zc, indexing="ij")
+    Xn, Zn = np.meshgrid(xf, np.arange(nz) * dz, indexing="ij")
+    tx = m(xf) * n(H) * (s(xf) * ph2(H) - s2(xf) * ph(H))
+    tz = -c(xc) * r(H) - 2 * m(xc) * n(H) * s1(xc) * ph1(H)
+    u, w, p, res = ngf2d.stokes_solve(m(Xc) * n(Zc), m(Xn) * n(Zn), fx(Xu, Zu), fz(Xw, Zw),
+                                      tx, tz, L, H)
+    exact = (s(Xu) * ph1(Zu), -s1(Xw) * ph(Zw), c(Xc) * r(Zc))
+    return (u, w, p), exact, res
+
+
+def test_stokes_manufactured_solution_converges_at_second_order():
+    """Velocity (u and w) and pressure errors in the max norm, relative to their maxima,
+    on 8², 16², 32², 64²: second order over the last two halvings (each divides them by ≈ 4;
+    measured 1.99–2.01 in u and w, 1.94–1.96 in p). The band > 1.8 leaves room for the
+    half cell under the surface and the mirrored no-slip row, whose first-order local
+    errors do not show globally: a first-order boundary would give ≈ 1."""
+    errs = []
+    for n in (8, 16, 32, 64):
+        (u, w, p), (ue, we, pe), res = _mms_stokes(n, n)
+        assert res < 1e-10
+        errs.append([np.max(np.abs(u - ue)) / np.max(np.abs(ue)),
+                     np.max(np.abs(w - we)) / np.max(np.abs(we)),
+                     np.max(np.abs(p - pe)) / np.max(np.abs(pe))])
+    errs = np.array(errs)
+    orders = np.log2(errs[:-1] / errs[1:])
+    print("stokes errs", errs, "orders", orders)
+    assert np.all(orders[-2:] > 1.8), orders
+    assert errs[-1, 0] < 5e-4
+
+
+# ------------------------------------------------------------------ fluidity, manufactured
+
+def test_fluidity_manufactured_solution_converges_at_second_order():
+    """g_m = G0·sin(πz/2H)·(1 + 0.3 cos kx) (g = 0 on the base, flat at the surface) with μ
+    varying in x and z and P with depth, held by the source that makes it steady: the max
+    error falls ≈ 4× per halving of both steps. G0 = 60/s is g_loc's scale here (as in
+    tests/test_fluidity.py, where that root is the one the pseudo-time reaches)."""
+    H, Lx, G0 = 20 * D, 40 * D, 60.0
+    k = 2 * math.pi / Lx
+    errs = []
+    for n in (8, 16, 32, 64):
+        x = (np.arange(n) + 0.5) * Lx / n
+        z = (np.arange(n) + 0.5) * H / n
+        X, Z = np.meshgrid(x, z, indexing="ij")
+        mu = 0.30 + 0.1 * Z / H + 0.03 * np.sin(k * X)
+        P = RHO_G * G * (1.1 * H - Z)
+        shape = 1 + 0.3 * np.cos(k * X)
+        gm = G0 * np.sin(math.pi * Z / (2 * H)) * shape
+        lap = -(math.pi / (2 * H)) ** 2 * gm - G0 * np.sin(math.pi * Z / (2 * H)) * 0.3 * k ** 2 \
+            * np.cos(k * X)
+        c = LAW["b"] * np.sqrt(RHO_G * D * D / P) * mu
+        src = -((LAW["A"] * D) ** 2 * lap + (mu - LAW["mu_s"]) * gm - c * gm * gm)
+        g, info = ngf2d.steady_fluidity_2d(mu, P, Lx, H, source=src, **LAW)
+        assert info["converged"]
+        errs.append(np.max(np.abs(g - gm)) / G0)
+    errs = np.array(errs)
+    orders = np.log2(errs[:-1] / errs[1:])
+    print("fluidity errs", errs, "orders", orders)
+    assert np.all(orders > 1.8), orders
+
+
+# ------------------------------------------------------------------ the uniform incline
+
+def _column(theta_deg, H, n):
+    from continuum.fluidity import layer_profile, steady_fluidity
+
+    z = (np.arange(n) + 0.5) * H / n
+    t = math.tan(math.radians(theta_deg))
+    P = RHO_G * G * math.cos(math.radians(theta_deg)) * (H - z)
+    g, info = steady_fluidity(np.full(n, t), P, H, **LAW)
+    assert info["converged"] and info["flowing"]
+    return z, P, g, layer_profile(g, np.full(n, t), H / n)[1]
+
+
+def test_the_uniform_incline_is_the_column_of_continuum_fluidity():
+    """θ = 21.8° (ξ = 3.3 d), H = 20 d, 4 × n cells: the 2D solver finds P = ρ_g g cos θ (H − z)
+    and μ = tan θ itself (to round-off: the discrete hydrostatics and the shear stress are
+    exact for linear fields), hence the column's discrete fluidity (the same stencil) to
+    round-off; its speed differs from the column's only by the quadrature of γ̇ = μ·g
+    (corners' means vs the column's midpoint rule), a difference that falls at second order.
+    Against a fine column (2048 cells) both converge slowly (measured order ≈ 0.5–0.7:
+    g ∝ √P is singular at the free surface, where the largest error sits), and the 2D speed
+    is no further from it than the column's. The flow is uniform in x, w = 0, and the
+    discrete divergence is zero to round-off."""
+    theta, H = 21.8, 20 * D
+    zf, _, _, vf = _column(theta, H, 2048)
+    diffs, errs, errs_col = [], [], []
+    for n in (16, 32, 64):
+        r = ngf2d.steady_ngf2d(theta, H, 8 * D, 4, n, **LAW)
+        z, P, g, v = _column(theta, H, n)
+        assert r.converged and r.flowing and r.iterations <= 3
+        np.testing.assert_allclose(r.z, z)
+        assert np.max(np.abs(r.p - P)) <= 1e-12 * P.max()
+        assert np.max(np.abs(r.mu - math.tan(math.radians(theta)))) <= 1e-11
+        assert np.max(np.abs(r.g - g)) <= 1e-10 * g.max()
+        assert np.ptp(r.u, axis=0).max() <= 1e-12 * v.max()
+        assert np.max(np.abs(r.w)) <= 1e-12 * v.max()
+        assert r.divergence <= 1e-10
+        div = ngf2d.divergence(r.u, r.w, 8 * D, H)
+        assert np.max(np.abs(div)) * r.dz / np.max(r.u) <= 1e-10
+        diffs.append(np.max(np.abs(r.u - v)) / v.max())
+        errs.append(np.max(np.abs(r.u - np.interp(z, zf, vf))) / vf.max())
+        errs_col.append(np.max(np.abs(v - np.interp(z, zf, vf))) / vf.max())
+    print("u vs column", diffs, "u vs fine", errs, "column vs fine", errs_col)
+    assert np.all(np.log2(np.array(diffs[:-1]) / np.array(diffs[1:])) > 1.8), diffs
+    assert errs[0] > errs[1] > errs[2] and np.all(np.array(errs) <= np.array(errs_col))
+
+
+@pytest.mark.parametrize("theta_deg", [17.0, 20.0])
+def test_a_uniform_layer_stops_below_h_stop_and_flows_above(theta_deg):
+    """The threshold of :func:`coarse_grain.rheology.tan_theta_stop_nonlocal`: a layer 10 %
+    thinner than h_stop(θ) comes to rest (g = 0 to 1e-12 of the flowing layer's, its creep
+    the regularisation's: u ∝ g_min), one 10 % thicker flows, and its flow does not depend
+    on g_min (1e-8 → 1e-10 of the inertial rate changes u by < 1e-6)."""
+    from coarse_grain.rheology import tan_theta_stop_nonlocal
+
+    t = math.tan(math.radians(theta_deg))
+    h_stop = math.pi * LAW["A"] / (2 * math.sqrt(t - LAW["mu_s"]))       # in d
+    assert tan_theta_stop_nonlocal(h_stop, LAW["mu_s"], LAW["A"]) == pytest.approx(t)
+    flow = ngf2d.steady_ngf2d(theta_deg, 1.1 * h_stop * D, 4 * D, 4, 32, **LAW)
+    flow2 = ngf2d.steady_ngf2d(theta_deg, 1.1 * h_stop * D, 4 * D, 4, 32, g_min_rel=1e-10,
+                               **LAW)
+    rest = ngf2d.steady_ngf2d(theta_deg, 0.9 * h_stop * D, 4 * D, 4, 32, **LAW)
+    rest2 = ngf2d.steady_ngf2d(theta_deg, 0.9 * h_stop * D, 4 * D, 4, 32, g_min_rel=1e-10,
+                               **LAW)
+    assert flow.flowing and not rest.flowing
+    assert flow.g.max() > 1.0                                # 1/s: 3.3 and 5.7 measured
+    assert rest.g.max() < 1e-12 * flow.g.max()
+    assert np.max(np.abs(flow2.u - flow.u)) < 1e-6 * flow.u.max()
+    assert rest.u.max() < 1e-5 * flow.u.max()
+    assert rest2.u.max() == pytest.approx(1e-2 * rest.u.max(), rel=1e-3)
+
+
+# ------------------------------------------------------------------ kernels and refusals
+
+def test_fluidity_kernel_is_the_sparse_operator_plus_the_local_terms():
+    """The numba residual against the naive one: the sparse A²d²∇² with its boundary rows
+    (built separately) plus (μ − μ_s)·g − c·g² + source, on a random field."""
+    rng = np.random.default_rng(5)
+    nx, nz, Lx, H = 6, 7, 12 * D, 14 * D
+    g, mu = rng.uniform(0, 50, (nx, nz)), rng.uniform(0.1, 0.6, (nx, nz))
+    P, src = rng.uniform(0.1, 5.0, (nx, nz)), rng.normal(size=(nx, nz))
+    F = ngf2d._fluidity_residual(g, mu, P, src, LAW["mu_s"], LAW["b"], LAW["A"], D, RHO_G,
+                                 Lx / nx, H / nz)
+    L = ngf2d._laplacian(nx, nz, Lx / nx, H / nz, LAW["A"], D)
+    c = LAW["b"] * np.sqrt(RHO_G * D * D / P) * mu
+    naive = (L @ g.ravel()).reshape(nx, nz) + (mu - LAW["mu_s"]) * g - c * g * g + src
+    np.testing.assert_allclose(F, naive, rtol=1e-12, atol=1e-12 * np.abs(naive).max())
+    # the Laplacian itself, on a field that is smooth across the periodic seam: row by row
+    ax, az = (LAW["A"] * D / (Lx / nx)) ** 2, (LAW["A"] * D / (H / nz)) ** 2
+    ext = np.concatenate([-g[:, :1], g, g[:, -1:]], axis=1)      # the ghosts: base, surface
+    lap = ax * (np.roll(g, -1, 0) - 2 * g + np.roll(g, 1, 0)) + az * (ext[:, 2:] - 2 * g
+                                                                      + ext[:, :-2])
+    np.testing.assert_allclose((L @ g.ravel()).reshape(nx, nz), lap, rtol=1e-12)
+
+
+def test_bad_input_and_a_non_converged_solve_are_refused():
+    ok = dict(theta_deg=21.8, H=20 * D, Lx=8 * D, nx=4, nz=16)
+    for bad, match in ((dict(theta_deg=0.0), "theta_deg"), (dict(theta_deg=95.0), "theta_deg"),
+                       (dict(H=-1.0), "H must be"), (dict(Lx=0.0), "Lx must be"),
+                       (dict(nz=3), "at least"), (dict(nx=2), "at least")):
+        with pytest.raises(ContinuumError, match=match):
+            ngf2d.steady_ngf2d(**{**ok, **bad}, **LAW)
+    with pytest.raises(ContinuumError, match="b must be"):
+        ngf2d.steady_ngf2d(**ok, **{**LAW, "b": 0.0})
+    with pytest.raises(ContinuumError, match="did not converge in 1 Picard"):
+        ngf2d.steady_ngf2d(**ok, max_picard=1, **LAW)
+    r = ngf2d.steady_ngf2d(**ok, max_picard=1, strict=False, **LAW)
+    assert not r.converged and r.residuals[-1] > 0.5      # a backward error: at most 1
+    with pytest.raises(ContinuumError, match="P finite and > 0"):
+        ngf2d.steady_fluidity_2d(np.full((4, 4), 0.4), np.zeros((4, 4)), 1.0, 1.0, **LAW)
