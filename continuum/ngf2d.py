@@ -26,7 +26,7 @@ rate at the base) is the one regularisation knob (default 1e-8). The fluidity so
 with g = 0 on the rough base and ∂g/∂z = 0 on the free surface (the boundary conditions of
 fluidity.py and of :func:`coarse_grain.rheology.tan_theta_stop_nonlocal`), periodic in x.
 The flow is steady Stokes: ∇·σ + ρ_g·g = 0, ∇·v = 0, inertia ρ_g·(v·∇)v neglected. In a
-layer uniform in x (the only flows of this milestone's tests) v = (u(z), 0) and the
+layer uniform in x (the flows of this milestone's physics tests) v = (u(z), 0) and the
 inertia vanishes identically, so the neglect is exact there; in a flow that varies along
 x it is an approximation that the transient solver (below) must lift.
 
@@ -71,8 +71,12 @@ root, then damped Newton on the sparse discrete equations (J = A²d²∇² + dia
 2c·g); a step halved until it keeps g ≥ 0, does not jump to the trivial root g = 0 and
 lowers ‖F‖) to max|F| < tol·max|μ − μ_s|·g_ref. :func:`steady_ngf2d`: Picard iterations
 between (i) the Stokes flow for η of the previous iterate (a constant at the first) and
-(ii) the fluidity for the new flow's μ and P (Newton warm-started from the previous g).
-The iterate is converged when the flow is a solution of the Stokes system of its own
+(ii) the fluidity for the new flow's μ and P (Newton warm-started from the previous g),
+η under-relaxed in its logarithm with ω = ½: plain Picard (ω = 1) converges for a
+uniform layer but, measured on a flow modulated along x (the tests' 10 % forcing on
+16 × 16 cells), falls into a growing period-two oscillation (the base pressure between
+≈ 3 and 5 Pa·m), because η = P/g feeds the pressure back into the viscosity; with ω = ½
+the same flow converges linearly (≈ 0.4 per iteration, 23 iterations). The iterate is converged when the flow is a solution of the Stokes system of its own
 fluidity: the componentwise backward error max_i |M(η)·x − b|_i/(|M|·|x| + |b|)_i (Oettli
 & Prager, Numer. Math. 6, 405, 1964) below ``tol`` (1e-9), with the fluidity converged.
 A uniform layer converges in two iterations: its stresses are statically determined, so
@@ -95,7 +99,11 @@ and p; a manufactured fluidity in x and z at second order; the uniform incline f
 and μ = tan θ to round-off, fluidity.py's discrete g to round-off, its speed to a
 difference that falls at second order, and ∇·v = 0 to round-off; layers 10 % either side
 of h_stop stop and flow; a flowing layer does not depend on g_min, a stopped one creeps
-at u ∝ g_min; the numba fluidity residual is the sparse operator plus the local terms.
+at u ∝ g_min; a flow forced to vary along x converges (under-relaxed) to a pair that
+solves both discrete systems, with its x-mean shear stress balancing the mean force to
+1e-8; the numba kernels: the stress ratio and strain rate at second order on the
+manufactured flow, the fluidity residual equal to the sparse operator plus the local
+terms.
 """
 from __future__ import annotations
 
@@ -524,7 +532,8 @@ def _check_law(theta_deg, mu_s, b, A, d, rho_g, gravity):
 
 
 def steady_ngf2d(theta_deg, H, Lx, nx, nz, *, mu_s, b, A, d, rho_g, gravity=9.81,
-                 g_min_rel=1e-8, tol=1e-9, max_picard=30, strict=True):
+                 g_min_rel=1e-8, tol=1e-9, max_picard=30, strict=True, extra_force=None,
+                 relax=0.5):
     """The steady NGF flow of a periodic layer H (m) deep, Lx (m) long, on an incline of
     ``theta_deg`` (gravity (g sin θ, −g cos θ), m/s²), on nx × nz cells. Returns an
     :class:`NGF2DResult`.
@@ -533,9 +542,18 @@ def steady_ngf2d(theta_deg, H, Lx, nx, nz, *, mu_s, b, A, d, rho_g, gravity=9.81
     (a constant η at the first), then the steady fluidity for its μ = |σ'|/P and P = p,
     until the Stokes residual of the new pair (the componentwise backward error of the flow
     in the system M(η) of the new fluidity, :func:`_backward_error`) is below ``tol``.
-    g_min = ``g_min_rel``·√(P_base/(ρ_g d²)), P_base = ρ_g·g·cos θ·H. Raises
+    g_min = ``g_min_rel``·√(P_base/(ρ_g d²)), P_base = ρ_g·g·cos θ·H. From the second
+    iteration on, η is under-relaxed in its logarithm, η ← η_old^(1 − ω)·η_new^ω, ω =
+    ``relax`` (½ by default; 1 is plain Picard, which oscillates in a flow that varies
+    along x: η = P/g feeds the pressure back into the viscosity). Raises
     :class:`ContinuumError` when the iterations do not converge (``strict=False``
-    returns the result with ``converged`` False instead)."""
+    returns the result with ``converged`` False instead).
+
+    ``extra_force`` (optional): (f_x on the u-faces, f_z on the w-faces), two (nx, nz)
+    arrays (N/m², force per area as ρ_g·g) added to gravity, the room for a forcing that
+    makes the flow vary along x (a test's, or a scene's). On the fixed domain the flow
+    then crosses the flat surface (w(H) ≠ 0): the steady flow of a domain whose surface
+    is held flat, not of a free layer."""
     _check_law(theta_deg, mu_s, b, A, d, rho_g, gravity)
     _check_grid(Lx, H, nx, nz)
     if not (math.isfinite(g_min_rel) and 0 < g_min_rel < 1):
@@ -548,6 +566,12 @@ def steady_ngf2d(theta_deg, H, Lx, nx, nz, *, mu_s, b, A, d, rho_g, gravity=9.81
     ops = _operators(nx, nz, dx, dz)
     fx = np.full((nx, nz), rho_g * gravity * math.sin(th))
     fz = np.full((nx, nz), -rho_g * gravity * math.cos(th))
+    if extra_force is not None:
+        ex, ez = (np.asarray(a, float) for a in extra_force)
+        if ex.shape != (nx, nz) or ez.shape != (nx, nz) or not (np.all(np.isfinite(ex))
+                                                               and np.all(np.isfinite(ez))):
+            raise ContinuumError(f"extra_force must be two finite ({nx}, {nz}) arrays")
+        fx, fz = fx + ex, fz + ez
     tx, tz = np.zeros(nx), np.zeros(nx)
     rhs = _stokes_rhs(fx, fz, tx, tz, dx, dz)
     N = nx * nz
@@ -563,9 +587,14 @@ def steady_ngf2d(theta_deg, H, Lx, nx, nz, *, mu_s, b, A, d, rho_g, gravity=9.81
         g, info = steady_fluidity_2d(mu, P, Lx, H, g0=g, g_ref=g_inertial, **law)
         if not info["converged"]:
             g, info = steady_fluidity_2d(mu, P, Lx, H, g_ref=g_inertial, **law)
-        eta_c, eta_n = _viscosities(p, g, g_min, p_floor)
-        r = _backward_error(_stokes_matrix(ops, eta_c, eta_n), x, rhs)
+        new_c, new_n = _viscosities(p, g, g_min, p_floor)
+        r = _backward_error(_stokes_matrix(ops, new_c, new_n), x, rhs)
         residuals.append(r)
+        if it == 1 or relax == 1.0:
+            eta_c, eta_n = new_c, new_n
+        else:               # under-relaxed in log η: η ← η_old^(1 − ω)·η_new^ω
+            eta_c = eta_c ** (1.0 - relax) * new_c ** relax
+            eta_n = eta_n ** (1.0 - relax) * new_n ** relax
         if r < tol and info["converged"]:
             converged = True
             break

@@ -64,25 +64,39 @@ def _mms_stokes(nx, nz, L=1.0, H=0.5):
     u, w, p, res = ngf2d.stokes_solve(m(Xc) * n(Zc), m(Xn) * n(Zn), fx(Xu, Zu), fz(Xw, Zw),
                                       tx, tz, L, H)
     exact = (s(Xu) * ph1(Zu), -s1(Xw) * ph(Zw), c(Xc) * r(Zc))
-    return (u, w, p), exact, res
+    # the stress ratio at the centres, from the solved flow by the kernel, and exact
+    eta_c = m(Xc) * n(Zc)
+    mu, _, gdot = ngf2d._stress_ratio(u, w, p, eta_c, m(Xn) * n(Zn), tx, dx, dz, 1e-300)
+    sxx = 2 * eta_c * s1(Xc) * ph1(Zc)
+    S = s(Xc) * ph2(Zc) - s2(Xc) * ph(Zc)
+    mu_e = np.sqrt(sxx ** 2 + (eta_c * S) ** 2) / exact[2]
+    gdot_e = np.sqrt(4 * (s1(Xc) * ph1(Zc)) ** 2 + S ** 2)
+    return (u, w, p), exact, res, (mu, mu_e, gdot, gdot_e)
 
 
 def test_stokes_manufactured_solution_converges_at_second_order():
-    """Velocity (u and w) and pressure errors in the max norm, relative to their maxima,
-    on 8², 16², 32², 64²: second order over the last two halvings (each divides them by ≈ 4;
-    measured 1.99–2.01 in u and w, 1.94–1.96 in p). The band > 1.8 leaves room for the
+    """Velocity (u and w), pressure, and the kernel's stress ratio μ = |σ'|/p and strain
+    rate γ̇ = 2|D| at the centres: errors in the max norm, relative to their maxima, on
+    8², 16², 32², 64²: second order over the last two halvings (each divides them by ≈ 4;
+    measured 1.99–2.01 in u and w, 1.94–1.96 in p, 1.99–2.05 in μ over the lower half,
+    1.89–1.95 in γ̇). The band > 1.8 leaves room for the
     half cell under the surface and the mirrored no-slip row, whose first-order local
     errors do not show globally: a first-order boundary would give ≈ 1."""
     errs = []
     for n in (8, 16, 32, 64):
-        (u, w, p), (ue, we, pe), res = _mms_stokes(n, n)
-        assert res < 1e-10
+        (u, w, p), (ue, we, pe), res, (mu, mu_e, gd, gd_e) = _mms_stokes(n, n)
+        assert res < 1e-12
+        # μ = τ/p: over the lower half, a region fixed in space (near the surface p → 0
+        # and p's O(dz²) error is divided by it)
+        inner = np.broadcast_to((np.arange(n) + 0.5) / n < 0.5, pe.shape)
         errs.append([np.max(np.abs(u - ue)) / np.max(np.abs(ue)),
                      np.max(np.abs(w - we)) / np.max(np.abs(we)),
-                     np.max(np.abs(p - pe)) / np.max(np.abs(pe))])
+                     np.max(np.abs(p - pe)) / np.max(np.abs(pe)),
+                     np.max(np.abs(mu - mu_e)[inner]) / np.max(mu_e[inner]),
+                     np.max(np.abs(gd - gd_e)) / np.max(gd_e)])
     errs = np.array(errs)
     orders = np.log2(errs[:-1] / errs[1:])
-    print("stokes errs", errs, "orders", orders)
+    print("stokes errs (u, w, p, mu, gdot)", errs, "orders", orders)
     assert np.all(orders[-2:] > 1.8), orders
     assert errs[-1, 0] < 5e-4
 
@@ -188,6 +202,43 @@ def test_a_uniform_layer_stops_below_h_stop_and_flows_above(theta_deg):
     assert np.max(np.abs(flow2.u - flow.u)) < 1e-6 * flow.u.max()
     assert rest.u.max() < 1e-5 * flow.u.max()
     assert rest2.u.max() == pytest.approx(1e-2 * rest.u.max(), rel=1e-3)
+
+
+
+def test_a_flow_that_varies_along_x_converges_and_balances_its_forces():
+    """A genuinely 2D flow: gravity plus 10 % of its downslope part modulated as cos(2πx/Lx),
+    16 × 16 cells. The plain Picard iteration (relax = 1) oscillates (period two, the
+    pressure at the base between ≈ 3 and 5 Pa·m, growing) and is reported as not
+    converged; under-relaxed in log η (ω = ½, the default) it converges (23 iterations
+    measured). The converged pair solves both discrete systems: the fluidity equation for
+    its own μ and P, and the x-mean of the x-momentum, whose x-differences telescope over
+    the period, holds exactly: ⟨τ_xz⟩(z_k) = ⟨f_x⟩·(H − z_k). The flow does vary along x,
+    and its divergence is zero to round-off."""
+    theta, H, Lx, n = 21.8, 20 * D, 40 * D, 16
+    th = math.radians(theta)
+    fx0 = RHO_G * G * math.sin(th)
+    x = np.arange(n) * Lx / n
+    extra = (np.tile((0.1 * fx0 * np.cos(2 * math.pi * x / Lx))[:, None], (1, n)),
+             np.zeros((n, n)))
+    with pytest.raises(ContinuumError, match="did not converge in 6 Picard"):
+        ngf2d.steady_ngf2d(theta, H, Lx, n, n, extra_force=extra, relax=1.0, max_picard=6, **LAW)
+    r = ngf2d.steady_ngf2d(theta, H, Lx, n, n, extra_force=extra, max_picard=60, **LAW)
+    assert r.converged and r.residuals[-1] < 1e-9 and r.iterations < 40
+    dx, dz = Lx / n, H / n
+    P = np.maximum(r.p, r.knobs["p_floor"])
+    F = ngf2d._fluidity_residual(r.g, r.mu, P, np.zeros_like(P), LAW["mu_s"], LAW["b"],
+                                 LAW["A"], D, RHO_G, dx, dz)
+    assert np.max(np.abs(F)) < 1e-9 * np.max(np.abs(r.mu - LAW["mu_s"]) * r.g)
+    _, eta_n = ngf2d._viscosities(r.p, r.g, r.knobs["g_min"], r.knobs["p_floor"])
+    shear = np.empty((n, n))
+    shear[:, 0] = 2 * r.u[:, 0] / dz
+    shear[:, 1:] = (r.u[:, 1:] - r.u[:, :-1]) / dz + (r.w[:, :-1]
+                                                       - np.roll(r.w, 1, axis=0)[:, :-1]) / dx
+    z_k = np.arange(n) * dz
+    balance = np.max(np.abs((eta_n * shear).mean(axis=0) - fx0 * (H - z_k))) / (fx0 * H)
+    assert balance < 1e-8, balance
+    assert np.ptp(r.u, axis=0).max() > 0.02 * r.u.max()          # 0.033 measured
+    assert r.divergence <= 1e-10
 
 
 # ------------------------------------------------------------------ kernels and refusals
