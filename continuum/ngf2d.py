@@ -1,4 +1,5 @@
-"""The non-local granular fluidity in two dimensions (x, z): a steady incompressible flow.
+"""The non-local granular fluidity in two dimensions (x, z): an incompressible flow, steady
+(and, for the periodic layer, in time).
 
 **The model.** The non-local granular fluidity (NGF) of Kamrin & Koval (Phys. Rev. Lett.
 108, 178301, 2012), in the dynamical form of Henann & Kamrin (PNAS 110, 6730, 2013), as
@@ -73,15 +74,17 @@ lowers ‖F‖) to max|F| < tol·max|μ − μ_s|·g_ref. :func:`steady_ngf2d`: 
 between (i) the Stokes flow for η of the previous iterate (a constant at the first) and
 (ii) the fluidity for the new flow's μ and P (Newton warm-started from the previous g),
 η under-relaxed in its logarithm with ω = ½: plain Picard (ω = 1) converges for a
-uniform layer but, measured on a flow modulated along x (the tests' 10 % forcing on
-16 × 16 cells), falls into a growing period-two oscillation (the base pressure between
-≈ 3 and 5 Pa·m), because η = P/g feeds the pressure back into the viscosity; with ω = ½
-the same flow converges linearly (≈ 0.4 per iteration, 23 iterations). The iterate is converged when the flow is a solution of the Stokes system of its own
-fluidity: the componentwise backward error max_i |M(η)·x − b|_i/(|M|·|x| + |b|)_i (Oettli
-& Prager, Numer. Math. 6, 405, 1964) below ``tol`` (1e-9), with the fluidity converged.
-A uniform layer converges in two iterations: its stresses are statically determined, so
-the first flow, whatever η, already carries the exact P and μ. A solve that does not
-converge raises :class:`ContinuumError` (``strict=False`` returns it, marked).
+uniform layer but, measured on a flow modulated along x (the tests' 10 % forcing on 16 ×
+16 cells), falls into a growing period-two oscillation (the base pressure swinging
+between ≈ 2–3 and 5–6 Pa·m about its hydrostatic 3.7 Pa·m), because η = P/g feeds the
+pressure back into the viscosity; with ω = ½ the same flow converges linearly (≈ 0.4 per
+iteration, 23 iterations). The iterate is converged when the flow is a solution of the
+Stokes system of its own fluidity: the componentwise backward error max_i |M(η)·x −
+b|_i/(|M|·|x| + |b|)_i (Oettli & Prager, Numer. Math. 6, 405, 1964) below ``tol``
+(1e-9), with the fluidity converged. A uniform layer converges in two iterations: its
+stresses are statically determined, so the first flow, whatever η, already carries the
+exact P and μ. A solve that does not converge raises :class:`ContinuumError`
+(``strict=False`` returns it, marked).
 
 **Cost** (measured on this machine, 2 cores shared with background runs; uniform incline
 nx = nz = n; time.perf_counter, best of 2–3 repeats, after numba's cache is warm): one
@@ -93,6 +96,21 @@ and the five numba kernels together (viscosities, stress ratio and strain rate, 
 fluidity residual, Jacobian diagonal) 40–190 ns per cell. The first Picard iteration's
 pseudo-time adds up to ~40 sparse solves of the fluidity.
 
+**The transient layer** (:func:`transient_ngf2d`, the periodic layer only). Backward
+Euler with the viscosity implicit and lagged one step: ρ_g(vⁿ⁺¹ − vⁿ)/Δt = ∇·σ(ηⁿ,
+vⁿ⁺¹) + ρ_g·g, ∇·vⁿ⁺¹ = 0, the saddle system of the steady solver plus ρ_g/Δt on the
+velocity rows; then the fluidity t_0·∂g/∂t = (the steady operator) with its growth
+explicit and the rest implicit (an M-matrix: g ≥ 0 for any Δt); then η = P/g. Its fixed
+point is the steady discrete system. The advection ρ_g(v·∇)v is left out: zero in a
+layer uniform in x, the only flow it may run. A height function h(x, t) is advanced by
+the flux form of the kinematic condition, which keeps Σh·dx to round-off, but the grid
+does not follow it: a surface that moves off z = H is refused. t_0 is an input (the
+equation's time scale; the steady state does not depend on it). Measured: from rest
+(g seeded at 1e-6 of the inertial rate, since g = 0 is itself steady) a layer above
+h_stop accelerates monotonically to the steady flow (u, g to 1e-8, p to 1e-12), one
+below decays to rest; Δt from 0.001 to 100 s (t_0 = √(d/g) = 0.014 s, viscous time
+ρ_g H²/η ≈ 0.1 s) all converge, so no stability limit shows in this layer.
+
 **Verified** (tests/test_ngf2d.py): a manufactured variable-viscosity Stokes solution
 (periodic, no slip, a given traction on the surface) converges at second order in u, w
 and p; a manufactured fluidity in x and z at second order; the uniform incline finds P
@@ -103,7 +121,39 @@ at u ∝ g_min; a flow forced to vary along x converges (under-relaxed) to a pai
 solves both discrete systems, with its x-mean shear stress balancing the mean force to
 1e-8; the numba kernels: the stress ratio and strain rate at second order on the
 manufactured flow, the fluidity residual equal to the sparse operator plus the local
-terms.
+terms; the transient layer from rest reaches the steady flow (also with Δt = 100 s),
+keeps Σh·dx to 1e-15, and a layer below h_stop stays at rest.
+
+**Not done, and the plan** (free surface, scenes).
+
+* *Free surface.* Two ways. (a) Lagrée et al.'s: two phases on the fixed grid, the
+  grains and a light passive fluid above them (density and viscosity ~1e-2–1e-3 of the
+  grains'), the interface a volume-of-fluid tracer c advected geometrically, ρ and η
+  the mixture's; the traction-free surface becomes an interior interface, which takes
+  the drum's curved, moving surface and a heap's growing one alike. Its costs: the light
+  phase's cells are solved for too; P → 0 at the interface makes μ = τ/P singular (the
+  floor here) and the fluidity's ∂g/∂n = 0 on the interface must be imposed on a
+  masked (c > ½) domain. (b) A height function with a terrain-following mapping z =
+  h(x, t)·ζ, ζ ∈ [0, 1]: it keeps this module's sharp surface conditions and the
+  transient's Σh·dx conservation, but only while the surface is a graph over x (the
+  periodic layer, the avalanche, the heap; not the drum's wall). Plan: (b) first, for the
+  layer and the avalanche, as the bridge from this module's verified steady state;
+  (a) for the drum and the heap, checked against (b) where both apply.
+* *Time stepping.* As here: the viscosity implicit (essential: an explicit one is
+  limited to Δt < ρ_g·dz²/(2η_max) = ρ_g·dz²·g_min/(2P), vanishingly small in a bed at
+  rest), lagged one step; the advection explicit and upwinded (the CFL limit Δt <
+  dx/|v|_max); the fluidity's growth explicit, the rest implicit (Δt ≲ t_0/(μ − μ_s)
+  for accuracy, not stability). The steady Picard's oscillation along x warns that the
+  lag of η = P/g may set a limit in non-uniform flows: to be measured before trusting a
+  step size, and under-relaxed or iterated within the step if so.
+* *Scenes.* The drum: a no-slip circle rotating at Ω (velocity Ω × r, g = 0 on it) by
+  volume penalisation or cut cells on the Cartesian grid, the grains' fill by the VOF
+  tracer, run to the steady state in the lab frame. The heap: fed at a flux Q (an inflow
+  of a given profile at the top against a wall, free outflow or a growing toe at the
+  foot). The avalanche: the layer tilted, θ stepped above θ_stop(h), from rest with the
+  seeded g, as the transient here. Each scene's measured stress ratio against depth
+  (falling in the bed) is the check that this 2D model can do what the column could
+  not.
 """
 from __future__ import annotations
 
@@ -531,6 +581,33 @@ def _check_law(theta_deg, mu_s, b, A, d, rho_g, gravity):
         raise ContinuumError(f"mu_s must be >= 0, got {mu_s}")
 
 
+def _layer(theta_deg, H, Lx, nx, nz, mu_s, b, A, d, rho_g, gravity, g_min_rel,
+           extra_force):
+    """The checked inputs of a periodic layer and what its solvers share: the grid, the
+    operators, the forces and the Stokes right-hand side, the scales and the knobs."""
+    _check_law(theta_deg, mu_s, b, A, d, rho_g, gravity)
+    _check_grid(Lx, H, nx, nz)
+    if not (math.isfinite(g_min_rel) and 0 < g_min_rel < 1):
+        raise ContinuumError(f"g_min_rel must be in (0, 1), got {g_min_rel}")
+    th = math.radians(theta_deg)
+    dx, dz = Lx / nx, H / nz
+    P_base = rho_g * gravity * math.cos(th) * H
+    g_inertial = math.sqrt(P_base / (rho_g * d * d))
+    fx = np.full((nx, nz), rho_g * gravity * math.sin(th))
+    fz = np.full((nx, nz), -rho_g * gravity * math.cos(th))
+    if extra_force is not None:
+        ex, ez = (np.asarray(a, float) for a in extra_force)
+        if ex.shape != (nx, nz) or ez.shape != (nx, nz) or not (np.all(np.isfinite(ex))
+                                                               and np.all(np.isfinite(ez))):
+            raise ContinuumError(f"extra_force must be two finite ({nx}, {nz}) arrays")
+        fx, fz = fx + ex, fz + ez
+    tx, tz = np.zeros(nx), np.zeros(nx)
+    return {"dx": dx, "dz": dz, "P_base": P_base, "g_inertial": g_inertial,
+            "g_min": g_min_rel * g_inertial, "p_floor": P_FLOOR_REL * P_base,
+            "ops": _operators(nx, nz, dx, dz), "tx": tx,
+            "rhs": _stokes_rhs(fx, fz, tx, tz, dx, dz)}
+
+
 def steady_ngf2d(theta_deg, H, Lx, nx, nz, *, mu_s, b, A, d, rho_g, gravity=9.81,
                  g_min_rel=1e-8, tol=1e-9, max_picard=30, strict=True, extra_force=None,
                  relax=0.5):
@@ -554,28 +631,14 @@ def steady_ngf2d(theta_deg, H, Lx, nx, nz, *, mu_s, b, A, d, rho_g, gravity=9.81
     makes the flow vary along x (a test's, or a scene's). On the fixed domain the flow
     then crosses the flat surface (w(H) ≠ 0): the steady flow of a domain whose surface
     is held flat, not of a free layer."""
-    _check_law(theta_deg, mu_s, b, A, d, rho_g, gravity)
-    _check_grid(Lx, H, nx, nz)
-    if not (math.isfinite(g_min_rel) and 0 < g_min_rel < 1):
-        raise ContinuumError(f"g_min_rel must be in (0, 1), got {g_min_rel}")
-    th = math.radians(theta_deg)
-    dx, dz = Lx / nx, H / nz
-    P_base = rho_g * gravity * math.cos(th) * H
-    g_inertial = math.sqrt(P_base / (rho_g * d * d))
-    g_min, p_floor = g_min_rel * g_inertial, P_FLOOR_REL * P_base
-    ops = _operators(nx, nz, dx, dz)
-    fx = np.full((nx, nz), rho_g * gravity * math.sin(th))
-    fz = np.full((nx, nz), -rho_g * gravity * math.cos(th))
-    if extra_force is not None:
-        ex, ez = (np.asarray(a, float) for a in extra_force)
-        if ex.shape != (nx, nz) or ez.shape != (nx, nz) or not (np.all(np.isfinite(ex))
-                                                               and np.all(np.isfinite(ez))):
-            raise ContinuumError(f"extra_force must be two finite ({nx}, {nz}) arrays")
-        fx, fz = fx + ex, fz + ez
-    tx, tz = np.zeros(nx), np.zeros(nx)
-    rhs = _stokes_rhs(fx, fz, tx, tz, dx, dz)
+    lay = _layer(theta_deg, H, Lx, nx, nz, mu_s, b, A, d, rho_g, gravity, g_min_rel,
+                 extra_force)
+    if not (math.isfinite(relax) and 0 < relax <= 1):
+        raise ContinuumError(f"relax must be in (0, 1], got {relax}")
+    ops, rhs, tx, dx, dz = lay["ops"], lay["rhs"], lay["tx"], lay["dx"], lay["dz"]
+    g_inertial, g_min, p_floor = lay["g_inertial"], lay["g_min"], lay["p_floor"]
     N = nx * nz
-    eta0 = P_base / g_inertial      # any constant: the first flow only gives μ and P
+    eta0 = lay["P_base"] / g_inertial      # any constant: the first flow only gives μ and P
     eta_c, eta_n = np.full((nx, nz), eta0), np.full((nx, nz), eta0)
     law = dict(mu_s=mu_s, b=b, A=A, d=d, rho_g=rho_g)
     g, residuals, converged, info = None, [], False, {}
@@ -609,3 +672,93 @@ def steady_ngf2d(theta_deg, H, Lx, nx, nz, *, mu_s, b, A, d, rho_g, gravity=9.81
                        residuals=tuple(residuals), iterations=it, converged=converged,
                        flowing=bool(info["flowing"]), divergence=div,
                        knobs={"g_min": g_min, "p_floor": p_floor, "tol": tol})
+
+
+# ------------------------------------------------------------------ the transient layer
+
+
+@dataclass(frozen=True)
+class NGF2DState:
+    """A state of the transient layer at time ``t`` (s): ``u``, ``w``, ``p``, ``g`` as in
+    :class:`NGF2DResult`, and ``h`` (nx) the surface's height function (m) at the
+    centres' x."""
+    t: float
+    u: np.ndarray
+    w: np.ndarray
+    p: np.ndarray
+    g: np.ndarray
+    h: np.ndarray
+
+
+def _fluidity_step(g, mu, P, L, t0, dt, mu_s, b, d, rho_g):
+    """One step of t_0·∂g/∂t = A²d²∇²g + (μ − μ_s)·g − c·g²: the growth (μ > μ_s) explicit,
+    the decay, the diffusion and the g² term (c·gⁿ·g^{n+1}) implicit,
+    (t_0/Δt − L − min(μ − μ_s, 0) + c·gⁿ)·g^{n+1} = (t_0/Δt + max(μ − μ_s, 0))·gⁿ, an
+    M-matrix: g stays ≥ 0 for any Δt. Its fixed point is the steady equation."""
+    from scipy.sparse import diags
+    from scipy.sparse.linalg import spsolve
+
+    grow = (mu - mu_s).ravel()
+    _, c = _fluidity_reaction(g, mu, P, mu_s, b, d, rho_g)
+    x = g.ravel()
+    m = diags(t0 / dt - np.minimum(grow, 0.0) + c.ravel() * x) - L
+    return spsolve(m.tocsc(), (t0 / dt + np.maximum(grow, 0.0)) * x).reshape(g.shape)
+
+
+def transient_ngf2d(theta_deg, H, Lx, nx, nz, *, mu_s, b, A, d, rho_g, t0, dt, t_end,
+                    gravity=9.81, g_min_rel=1e-8, g_seed_rel=1e-6, state=None,
+                    steady_tol=None):
+    """The periodic layer's flow in time, from rest (or from ``state``), to ``t_end`` (s) in
+    steps of ``dt`` (s), or until the steady state (the largest change of u or g in a step,
+    relative to their maxima, below ``steady_tol``). Returns (state, history): history =
+    {"t", "mass" (Σh·dx, m²), "u_max" (m/s), "g_max" (1/s), "change"} per step.
+
+    Each step (backward Euler, the viscosity implicit and lagged one step, as Lagrée et
+    al. treat theirs): ρ_g(vⁿ⁺¹ − vⁿ)/Δt = ∇·σ(ηⁿ, vⁿ⁺¹) + ρ_g·g, ∇·vⁿ⁺¹ = 0 (the
+    advection ρ_g(v·∇)v left out: zero in a layer uniform in x); μ, P of the new flow;
+    :func:`_fluidity_step` with t_0 = ``t0`` (s), the fluidity equation's time scale;
+    ηⁿ⁺¹ = Pⁿ⁺¹/max(gⁿ⁺¹, g_min); the height function by the flux form of the kinematic
+    condition, hⁿ⁺¹_i = hⁿ_i − Δt·(q_{i+1} − q_i)/dx, q_i = Σ_k u_{i,k}·dz, which keeps
+    Σh·dx to round-off. The grid does not follow h yet: a surface that leaves z = H by
+    more than 1e-9·H is refused. At rest g = 0 is a steady state, so a start from rest
+    seeds g = ``g_seed_rel``·√(P_base/(ρ_g d²)) (the fluctuations that start a flow)."""
+    from scipy.sparse import diags
+
+    lay = _layer(theta_deg, H, Lx, nx, nz, mu_s, b, A, d, rho_g, gravity, g_min_rel, None)
+    for name, v in (("t0", t0), ("dt", dt), ("t_end", t_end)):
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise ContinuumError(f"{name} must be > 0 (s), got {v!r}")
+    ops, rhs, tx, dx, dz = lay["ops"], lay["rhs"], lay["tx"], lay["dx"], lay["dz"]
+    g_min, p_floor, N = lay["g_min"], lay["p_floor"], nx * nz
+    if state is None:
+        z = (np.arange(nz) + 0.5) * dz
+        p0 = np.tile(rho_g * gravity * math.cos(math.radians(theta_deg)) * (H - z), (nx, 1))
+        state = NGF2DState(t=0.0, u=np.zeros((nx, nz)), w=np.zeros((nx, nz)), p=p0,
+                           g=np.full((nx, nz), g_seed_rel * lay["g_inertial"]),
+                           h=np.full(nx, float(H)))
+    L = _laplacian(nx, nz, dx, dz, A, d)
+    mass = diags(np.concatenate([np.full(2 * N, rho_g / dt), np.zeros(N)]))
+    eta_c, eta_n = _viscosities(state.p, state.g, g_min, p_floor)
+    u, w, p, g, h, t = state.u, state.w, state.p, state.g, state.h.copy(), state.t
+    hist = {"t": [], "mass": [], "u_max": [], "g_max": [], "change": []}
+    while t < t_end * (1 - 1e-12):
+        b_t = rhs + np.concatenate([rho_g / dt * u.ravel(), rho_g / dt * w.ravel(), np.zeros(N)])
+        x = _solve((_stokes_matrix(ops, eta_c, eta_n) + mass).tocsc(), b_t)
+        u_new, w, p = (x[j * N:(j + 1) * N].reshape(nx, nz) for j in range(3))
+        mu, P, _ = _stress_ratio(u_new, w, p, eta_c, eta_n, tx, dx, dz, p_floor)
+        g_new = _fluidity_step(g, mu, P, L, t0, dt, mu_s, b, d, rho_g)
+        eta_c, eta_n = _viscosities(p, g_new, g_min, p_floor)
+        q = u_new.sum(axis=1) * dz
+        h = h - dt * (np.roll(q, -1) - q) / dx
+        if np.max(np.abs(h - H)) > 1e-9 * H:
+            raise ContinuumError(f"the surface left z = H by {np.max(np.abs(h - H)):.2e} m at "
+                                 f"t = {t + dt:.4g} s: this solver's grid does not follow it")
+        change = max(float(np.max(np.abs(u_new - u))) / max(float(np.max(np.abs(u_new))), 1e-300),
+                     float(np.max(np.abs(g_new - g))) / max(float(np.max(g_new)), 1e-300))
+        u, g, t = u_new, g_new, t + dt
+        for key, v in (("t", t), ("mass", float(h.sum() * dx)), ("u_max", float(u.max())),
+                       ("g_max", float(g.max())), ("change", change)):
+            hist[key].append(v)
+        if steady_tol is not None and change < steady_tol:
+            break
+    return NGF2DState(t=t, u=u, w=w, p=p, g=g, h=h), {k: np.array(v) for k, v in hist.items()}

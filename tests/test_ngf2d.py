@@ -279,3 +279,64 @@ def test_bad_input_and_a_non_converged_solve_are_refused():
     assert not r.converged and r.residuals[-1] > 0.5      # a backward error: at most 1
     with pytest.raises(ContinuumError, match="P finite and > 0"):
         ngf2d.steady_fluidity_2d(np.full((4, 4), 0.4), np.zeros((4, 4)), 1.0, 1.0, **LAW)
+
+
+# ------------------------------------------------------------------ the transient layer
+
+T0 = math.sqrt(D / G)          # the fluidity's time scale, a grain's fall time (a choice)
+
+
+def test_a_layer_started_from_rest_reaches_the_steady_flow_and_keeps_its_mass():
+    """θ = 21.8°, H = 20 d, 4 × 32 cells, from rest (u = 0, g seeded at 1e-6 of the inertial
+    rate), Δt = 0.25 s: the speed grows monotonically and the layer reaches the steady
+    flow of :func:`steady_ngf2d` (u and g to 1e-8, p to 1e-12: the step's fixed point is
+    the steady discrete system), Σh·dx is kept to 1e-15 (the flux differences telescope
+    over the period) and h stays at H to 1e-12 (each column's is the round-off of its
+    fluxes' difference, accumulated over the ≈ 160 steps), ∇·v = 0.
+    Δt = 100 s (7000 t_0, ≈ 1000 viscous times ρ_g H²/η) converges as well: with the
+    viscosity implicit and the fluidity's growth explicit but its decay implicit, no
+    stability limit shows in this layer."""
+    theta, H, Lx = 21.8, 20 * D, 8 * D
+    ref = ngf2d.steady_ngf2d(theta, H, Lx, 4, 32, **LAW)
+    st, hist = ngf2d.transient_ngf2d(theta, H, Lx, 4, 32, t0=T0, dt=0.25, t_end=500.0,
+                                     steady_tol=1e-12, **LAW)
+    assert st.t < 500.0 and hist["change"][-1] < 1e-12
+    assert hist["u_max"][0] < 1e-4 * ref.u.max()
+    assert np.all(np.diff(hist["u_max"]) >= 0)
+    assert np.max(np.abs(st.u - ref.u)) < 1e-8 * ref.u.max()
+    assert np.max(np.abs(st.g - ref.g)) < 1e-8 * ref.g.max()
+    assert np.max(np.abs(st.p - ref.p)) < 1e-12 * ref.p.max()
+    assert np.max(np.abs(hist["mass"] - Lx * H)) <= 1e-15 * Lx * H
+    assert np.max(np.abs(st.h - H)) <= 1e-12 * H      # 1e-13 measured: round-off of the fluxes
+    assert np.max(np.abs(ngf2d.divergence(st.u, st.w, Lx, H))) * H / 32 <= 1e-10 * st.u.max()
+    big, _ = ngf2d.transient_ngf2d(theta, H, Lx, 4, 32, t0=T0, dt=100.0, t_end=1e5,
+                                   steady_tol=1e-12, **LAW)
+    assert np.max(np.abs(big.u - ref.u)) < 1e-8 * ref.u.max()
+
+
+def test_a_layer_thinner_than_h_stop_started_from_rest_stays_at_rest():
+    """0.9·h_stop at θ = 20°: the seeded fluidity decays monotonically (to 2e-11 of the seed
+    in 150 steps of 0.5 s: with the growth explicit a long step decays by (t_0/Δt +
+    growth)/(t_0/Δt + decay) ≈ 0.85, slower than the continuous rate) and the layer only
+    creeps at the regularisation's speed, the steady solver's."""
+    t = math.tan(math.radians(20.0))
+    H = 0.9 * math.pi * LAW["A"] / (2 * math.sqrt(t - LAW["mu_s"])) * D
+    ref = ngf2d.steady_ngf2d(20.0, H, 4 * D, 4, 32, **LAW)
+    st, hist = ngf2d.transient_ngf2d(20.0, H, 4 * D, 4, 32, t0=T0, dt=0.5, t_end=75.0, **LAW)
+    assert np.all(np.diff(hist["g_max"]) < 0)
+    assert hist["g_max"][-1] < 1e-10 * hist["g_max"][0]
+    assert st.u.max() == pytest.approx(ref.u.max(), rel=1e-6)
+
+
+def test_the_transient_refuses_a_surface_its_grid_cannot_follow():
+    """A start whose speed varies along x moves the height function (the flux differs from
+    column to column): refused in one line, not silently run on a flat grid."""
+    H, Lx = 20 * D, 8 * D
+    ref = ngf2d.steady_ngf2d(21.8, H, Lx, 4, 16, **LAW)
+    u = ref.u * (1 + 0.5 * np.cos(2 * math.pi * np.arange(4) / 4))[:, None]
+    start = ngf2d.NGF2DState(t=0.0, u=u, w=ref.w, p=ref.p, g=ref.g, h=np.full(4, H))
+    with pytest.raises(ContinuumError, match="grid does not follow"):
+        ngf2d.transient_ngf2d(21.8, H, Lx, 4, 16, t0=T0, dt=0.01, t_end=1.0, state=start,
+                              **LAW)
+    with pytest.raises(ContinuumError, match="dt must be"):
+        ngf2d.transient_ngf2d(21.8, H, Lx, 4, 16, t0=T0, dt=0.0, t_end=1.0, **LAW)
