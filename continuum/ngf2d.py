@@ -124,6 +124,22 @@ manufactured flow, the fluidity residual equal to the sparse operator plus the l
 terms; the transient layer from rest reaches the steady flow (also with Δt = 100 s),
 keeps Σh·dx to 1e-15, and a layer below h_stop stays at rest.
 
+**Doubtful.** Near the free surface P → 0 and the g² term's coefficient
+b·√(ρ_g d²/P)·μ is singular; in the max norm the uniform layer's speed converges slowly
+to a fine column's (relative errors 0.0105, 0.0087, 0.0061 at nz = 16, 32, 64; the
+column's own 0.0164, 0.0101, 0.0064), the largest error of g in the top cell, and the
+flow modulated along x converges as slowly between grids (u changes by 3.1e-3 and 3.2e-3
+of its maximum from 16² to 32² to 64²; the part that varies along x by 4.2e-4 and
+3.5e-4). The manufactured solutions, whose P stays positive, converge at second order;
+the slow convergence is the surface's: the singular coefficient is taken at the cells'
+centres. Measured in fluidity.py's column (θ = 21.8°, H = 20 d, max error of g against
+8192 cells): with c at the centres, 0.059, 0.044, 0.032, 0.022, 0.016 at n = 16 … 256
+(order 0.5); with c from each cell's exact mean of P^(−1/2) (P linear), 0.0076, 0.0025,
+7.9e-4, 2.5e-4, 8.1e-5 (order 1.6). This module keeps the centres' value, so that a
+uniform layer is fluidity.py's discrete column to round-off; the cell mean (for a 2D P,
+of a reconstruction in each cell) is the fix to make in both. That flow (23–25 Picard iterations)
+costs 68 and 93 µs per cell per iteration at 32² and 64², as the uniform layer.
+
 **Not done, and the plan** (free surface, scenes).
 
 * *Free surface.* Two ways. (a) Lagrée et al.'s: two phases on the fixed grid, the

@@ -1,6 +1,7 @@
-"""continuum.ngf2d: the 2D steady NGF flow. Its Stokes part and its fluidity operator
-against manufactured solutions (their orders), the uniform incline against the column of
-continuum.fluidity, mass conservation, the regularisation's reach, and h_stop."""
+"""continuum.ngf2d: the 2D NGF flow. Its Stokes part and its fluidity operator against
+manufactured solutions (their orders), the uniform incline against the column of
+continuum.fluidity, mass conservation, the regularisation's reach, h_stop, a flow that
+varies along x, and the transient layer from rest to the steady flow."""
 import math
 
 import numpy as np
@@ -151,9 +152,10 @@ def test_the_uniform_incline_is_the_column_of_continuum_fluidity():
     exact for linear fields), hence the column's discrete fluidity (the same stencil) to
     round-off; its speed differs from the column's only by the quadrature of γ̇ = μ·g
     (corners' means vs the column's midpoint rule), a difference that falls at second order.
-    Against a fine column (2048 cells) both converge slowly (measured order ≈ 0.5–0.7:
-    g ∝ √P is singular at the free surface, where the largest error sits), and the 2D speed
-    is no further from it than the column's. The flow is uniform in x, w = 0, and the
+    Against a fine column (2048 cells) both converge slowly in the max norm (measured
+    orders 0.3–0.7; the largest error of g sits in the top cell, where the g² term's
+    coefficient b·√(ρ_g d²/P)·μ is singular, P → 0, and taken at the centres: see the
+    module's "Doubtful"), and the 2D speed is no further from it than the column's. The flow is uniform in x, w = 0, and the
     discrete divergence is zero to round-off."""
     theta, H = 21.8, 20 * D
     zf, _, _, vf = _column(theta, H, 2048)
