@@ -29,7 +29,7 @@ fluidity.py and of :func:`coarse_grain.rheology.tan_theta_stop_nonlocal`), perio
 The flow is steady Stokes: ∇·σ + ρ_g·g = 0, ∇·v = 0, inertia ρ_g·(v·∇)v neglected. In a
 layer uniform in x (the flows of this milestone's physics tests) v = (u(z), 0) and the
 inertia vanishes identically, so the neglect is exact there; in a flow that varies along
-x it is an approximation that the transient solver (below) must lift.
+x it is an approximation, which the transient solver below does not lift yet either.
 
 **Domain and boundaries.** x ∈ [0, Lx) periodic, z ∈ [0, H] fixed: at z = 0 no slip
 (u = w = 0) and g = 0; at z = H a flat surface with a given traction σ·e_z = (t_x, t_z),

@@ -266,6 +266,28 @@ def test_fluidity_kernel_is_the_sparse_operator_plus_the_local_terms():
     np.testing.assert_allclose((L @ g.ravel()).reshape(nx, nz), lap, rtol=1e-12)
 
 
+def test_the_kernels_compiled_are_the_kernels_in_python():
+    """Each numba kernel against its own Python source (``py_func``, what
+    NUMBA_DISABLE_JIT=1 runs), on random fields of a 5 × 6 grid."""
+    rng = np.random.default_rng(11)
+    nx, nz, dx, dz = 5, 6, 2 * D, 1.5 * D
+    u, w, p, g = (rng.normal(size=(nx, nz)) for _ in range(4))
+    p, g = np.abs(p) + 0.1, np.abs(g)
+    mu, P, src, tx = rng.uniform(0.1, 0.6, (nx, nz)), p, rng.normal(size=(nx, nz)), \
+        rng.normal(size=nx)
+    calls = [(ngf2d._viscosities, (p, g, 1e-3, 1e-9)),
+             (ngf2d._stress_ratio, (u, w, p, p / (g + 1e-3), p / (g + 1e-3), tx, dx, dz, 1e-9)),
+             (ngf2d._local_fluidity, (mu, P, LAW["mu_s"], LAW["b"], D, RHO_G)),
+             (ngf2d._fluidity_residual, (g, mu, P, src, LAW["mu_s"], LAW["b"], LAW["A"], D,
+                                         RHO_G, dx, dz)),
+             (ngf2d._fluidity_reaction, (g, mu, P, LAW["mu_s"], LAW["b"], D, RHO_G))]
+    for kernel, args in calls:
+        out, ref = kernel(*args), kernel.py_func(*args)
+        for a, b in zip(out if isinstance(out, tuple) else (out,),
+                        ref if isinstance(ref, tuple) else (ref,)):
+            np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-300, err_msg=kernel.__name__)
+
+
 def test_bad_input_and_a_non_converged_solve_are_refused():
     ok = dict(theta_deg=21.8, H=20 * D, Lx=8 * D, nx=4, nz=16)
     for bad, match in ((dict(theta_deg=0.0), "theta_deg"), (dict(theta_deg=95.0), "theta_deg"),
