@@ -121,24 +121,28 @@ at u ∝ g_min; a flow forced to vary along x converges (under-relaxed) to a pai
 solves both discrete systems, with its x-mean shear stress balancing the mean force to
 1e-8; the numba kernels: the stress ratio and strain rate at second order on the
 manufactured flow, the fluidity residual equal to the sparse operator plus the local
-terms; the transient layer from rest reaches the steady flow (also with Δt = 100 s),
+terms, each compiled kernel equal to its Python source; the cell-mean coefficient's
+orders (above); the transient layer from rest reaches the steady flow (also with Δt = 100 s),
 keeps Σh·dx to 1e-15, and a layer below h_stop stays at rest.
 
-**Doubtful.** Near the free surface P → 0 and the g² term's coefficient
-b·√(ρ_g d²/P)·μ is singular; in the max norm the uniform layer's speed converges slowly
-to a fine column's (relative errors 0.0105, 0.0087, 0.0061 at nz = 16, 32, 64; the
-column's own 0.0164, 0.0101, 0.0064), the largest error of g in the top cell, and the
-flow modulated along x converges as slowly between grids (u changes by 3.1e-3 and 3.2e-3
-of its maximum from 16² to 32² to 64²; the part that varies along x by 4.2e-4 and
-3.5e-4). The manufactured solutions, whose P stays positive, converge at second order;
-the slow convergence is the surface's: the singular coefficient is taken at the cells'
-centres. Measured in fluidity.py's column (θ = 21.8°, H = 20 d, max error of g against
-8192 cells): with c at the centres, 0.059, 0.044, 0.032, 0.022, 0.016 at n = 16 … 256
-(order 0.5); with c from each cell's exact mean of P^(−1/2) (P linear), 0.0076, 0.0025,
-7.9e-4, 2.5e-4, 8.1e-5 (order 1.6). This module keeps the centres' value, so that a
-uniform layer is fluidity.py's discrete column to round-off; the cell mean (for a 2D P,
-of a reconstruction in each cell) is the fix to make in both. That flow (23–25 Picard iterations)
-costs 68 and 93 µs per cell per iteration at 32² and 64², as the uniform layer.
+**Accuracy under the free surface.** There P → 0 and the g² term's coefficient
+b·√(ρ_g d²/P)·μ is singular. Taken at the cells' centres (``coefficient="centre"``, the
+default, as fluidity.py takes it), the max-norm error converges slowly: in the uniform
+layer (θ = 21.8°, H = 20 d, against 8192 cells of the cell-mean column) g's error is
+0.059, 0.044, 0.032 at nz = 16, 32, 64 (order 0.45), u's 0.0115, 0.0098, 0.0073, the
+largest in the top cell; fluidity.py's column has the same g (it is the same discrete
+system) and a flow modulated along x barely converges between grids (u changes by
+3.1e-3 and 3.2e-3 of its maximum from 16² to 32² to 64²). With ``coefficient=
+"cell_mean"`` the coefficient takes each cell's mean of P^(−1/2) for P linear between its
+faces, 2/(√P_a + √P_b), with P = 0 on the free surface (:func:`_coefficient_pressure`):
+the uniform layer's errors become 7.6e-3, 2.5e-3, 7.9e-4 in g (order 1.6) and 5.9e-3,
+1.5e-3, 3.9e-4 in u (order 2), and the modulated flow's changes between grids 4.6e-3,
+1.2e-3 in u and 8.3e-3, 2.9e-3 in g. The default stays "centre" so that a uniform layer
+is fluidity.py's discrete column to round-off; the cell mean is the fix to make in both
+(for the column, P_c = 1/mean(P^(−1/2))² given as its P, as the tests do). The manufactured
+solutions, whose P stays positive, converge at second order with either. The modulated
+flow (23–25 Picard iterations) costs 68 and 93 µs per cell per iteration at 32² and 64²,
+as the uniform layer.
 
 **Not done, and the plan** (free surface, scenes).
 
@@ -301,6 +305,33 @@ def _fluidity_reaction(g, mu, P, mu_s, b, d, rho_g):
     return jd, c
 
 
+@njit(cache=True)
+def _coefficient_pressure(P):
+    """The pressure P_c that the g² term's coefficient b·√(ρ_g d²/P_c)·μ uses when it is the
+    cell's mean of P^(−1/2) rather than its centre's value: for P linear across a cell from
+    P_a (lower face) to P_b (upper face) that mean is 2/(√P_a + √P_b), so P_c =
+    ((√P_a + √P_b)/2)². The faces' P: the means of the cells beside them, on the base
+    linearly extrapolated, on the free surface 0 (its normal traction is zero; in 2D p =
+    σ'_zz there, neglected). Not extrapolated to the surface: √P is not Lipschitz at 0,
+    and an extrapolated P_b ≈ 0 turned the pressure's round-off into a 4e-4 noise of g
+    along a uniform layer (measured). On the centres (nx, nz); nz ≥ 2."""
+    nx, nz = P.shape
+    out = np.empty((nx, nz))
+    for i in range(nx):
+        for k in range(nz):
+            if k == 0:
+                Pa = max(1.5 * P[i, 0] - 0.5 * P[i, 1], 0.0)
+            else:
+                Pa = 0.5 * (P[i, k - 1] + P[i, k])
+            if k == nz - 1:
+                Pb = 0.0
+            else:
+                Pb = 0.5 * (P[i, k] + P[i, k + 1])
+            m = 0.5 * (math.sqrt(Pa) + math.sqrt(Pb))
+            out[i, k] = max(m * m, 1e-12 * P[i, k])
+    return out
+
+
 # ------------------------------------------------------------------ sparse operators
 
 
@@ -439,6 +470,16 @@ def divergence(u, w, Lx, H):
 # ------------------------------------------------------------------ the fluidity
 
 
+def _coefficient(P, rule):
+    """The pressure of the g² term's coefficient: P itself ("centre") or the cells' mean
+    of P^(−1/2) ("cell_mean", :func:`_coefficient_pressure`)."""
+    if rule == "centre":
+        return P
+    if rule == "cell_mean":
+        return _coefficient_pressure(P)
+    raise ContinuumError(f"coefficient must be 'centre' or 'cell_mean', got {rule!r}")
+
+
 def _laplacian(nx, nz, dx, dz, A, d):
     """A²d²·∇² with the fluidity's boundary conditions, as a sparse (N, N) matrix."""
     N = nx * nz
@@ -486,7 +527,7 @@ def _pseudo_time(g, L, mu, P, src, mu_s, b, d, rho_g, dx, dz, A, gl):
 
 
 def steady_fluidity_2d(mu, P, Lx, H, *, mu_s, b, A, d, rho_g, source=None, g0=None,
-                       tol=1e-10, max_iter=100, g_ref=None):
+                       tol=1e-10, max_iter=100, g_ref=None, coefficient="centre"):
     """The steady fluidity (1/s) on the (nx, nz) cell centres of the periodic layer, for the
     stress ratio ``mu`` and pressure ``P`` (Pa·m, > 0) given there:
     A²d²·∇²g + (μ − μ_s)·g − b·√(ρ_g d²/P)·μ·g² (+ source) = 0, g = 0 on the base,
@@ -496,7 +537,12 @@ def steady_fluidity_2d(mu, P, Lx, H, *, mu_s, b, A, d, rho_g, source=None, g0=No
     From ``g0`` (default: implicit pseudo-time steps from g_loc, or from 1 where g_loc = 0
     everywhere) damped Newton iterations, each step halved until it keeps g ≥ 0 and lowers
     ‖F‖, to max|F| < tol·scale, scale = max(max|μ − μ_s|·g_ref, max|source|) with g_ref
-    the largest g_loc (or ``g_ref``, 1/s)."""
+    the largest g_loc (or ``g_ref``, 1/s).
+
+    ``coefficient``: "centre" takes the g² term's P^(−1/2) at the centres (as fluidity.py
+    does), "cell_mean" as each cell's mean (:func:`_coefficient_pressure`), which the
+    singular P^(−1/2) under a free surface needs for a faster convergence (see the
+    module's "Accuracy under the free surface")."""
     from scipy.sparse import diags
     from scipy.sparse.linalg import spsolve
 
@@ -517,18 +563,19 @@ def steady_fluidity_2d(mu, P, Lx, H, *, mu_s, b, A, d, rho_g, source=None, g0=No
     src = np.zeros_like(mu) if source is None else np.asarray(source, float)
     L = _laplacian(nx, nz, dx, dz, A, d)
     gl = _local_fluidity(mu, P, mu_s, b, d, rho_g)
+    Pc = _coefficient(P, coefficient)
     gscale = float(g_ref) if g_ref is not None else max(float(np.max(gl)), 1e-300)
     scale = max(float(np.max(np.abs(mu - mu_s))) * gscale, float(np.max(np.abs(src))), 1e-300)
     it = 0
     if g0 is None:
-        g = _pseudo_time(gl.copy() if gl.max() > 0 else np.ones_like(mu), L, mu, P, src, mu_s,
-                         b, d, rho_g, dx, dz, A, gl)
+        g = _pseudo_time(gl.copy() if gl.max() > 0 else np.ones_like(mu), L, mu, Pc, src,
+                         mu_s, b, d, rho_g, dx, dz, A, gl)
         it += 1
     else:
         g = np.array(g0, float)
 
     def F_of(x):
-        return _fluidity_residual(x, mu, P, src, mu_s, b, A, d, rho_g, dx, dz)
+        return _fluidity_residual(x, mu, Pc, src, mu_s, b, A, d, rho_g, dx, dz)
 
     F = F_of(g)
     r = float(np.max(np.abs(F))) / scale
@@ -536,7 +583,7 @@ def steady_fluidity_2d(mu, P, Lx, H, *, mu_s, b, A, d, rho_g, source=None, g0=No
     for _ in range(max_iter):
         if converged:
             break
-        jd, _c = _fluidity_reaction(g, mu, P, mu_s, b, d, rho_g)
+        jd, _c = _fluidity_reaction(g, mu, Pc, mu_s, b, d, rho_g)
         step = spsolve((L + diags(jd.ravel())).tocsc(), F.ravel()).reshape(g.shape)
         alpha, norm = 1.0, float(np.linalg.norm(F))
         while True:
@@ -626,7 +673,7 @@ def _layer(theta_deg, H, Lx, nx, nz, mu_s, b, A, d, rho_g, gravity, g_min_rel,
 
 def steady_ngf2d(theta_deg, H, Lx, nx, nz, *, mu_s, b, A, d, rho_g, gravity=9.81,
                  g_min_rel=1e-8, tol=1e-9, max_picard=30, strict=True, extra_force=None,
-                 relax=0.5):
+                 relax=0.5, coefficient="centre"):
     """The steady NGF flow of a periodic layer H (m) deep, Lx (m) long, on an incline of
     ``theta_deg`` (gravity (g sin θ, −g cos θ), m/s²), on nx × nz cells. Returns an
     :class:`NGF2DResult`.
@@ -646,17 +693,18 @@ def steady_ngf2d(theta_deg, H, Lx, nx, nz, *, mu_s, b, A, d, rho_g, gravity=9.81
     arrays (N/m², force per area as ρ_g·g) added to gravity, the room for a forcing that
     makes the flow vary along x (a test's, or a scene's). On the fixed domain the flow
     then crosses the flat surface (w(H) ≠ 0): the steady flow of a domain whose surface
-    is held flat, not of a free layer."""
+    is held flat, not of a free layer. ``coefficient``: as in :func:`steady_fluidity_2d`."""
     lay = _layer(theta_deg, H, Lx, nx, nz, mu_s, b, A, d, rho_g, gravity, g_min_rel,
                  extra_force)
     if not (math.isfinite(relax) and 0 < relax <= 1):
         raise ContinuumError(f"relax must be in (0, 1], got {relax}")
+    _coefficient(np.ones((1, 2)), coefficient)          # refuses an unknown rule now
     ops, rhs, tx, dx, dz = lay["ops"], lay["rhs"], lay["tx"], lay["dx"], lay["dz"]
     g_inertial, g_min, p_floor = lay["g_inertial"], lay["g_min"], lay["p_floor"]
     N = nx * nz
     eta0 = lay["P_base"] / g_inertial      # any constant: the first flow only gives μ and P
     eta_c, eta_n = np.full((nx, nz), eta0), np.full((nx, nz), eta0)
-    law = dict(mu_s=mu_s, b=b, A=A, d=d, rho_g=rho_g)
+    law = dict(mu_s=mu_s, b=b, A=A, d=d, rho_g=rho_g, coefficient=coefficient)
     g, residuals, converged, info = None, [], False, {}
     for it in range(1, max_picard + 1):
         M = _stokes_matrix(ops, eta_c, eta_n)
@@ -723,7 +771,7 @@ def _fluidity_step(g, mu, P, L, t0, dt, mu_s, b, d, rho_g):
 
 def transient_ngf2d(theta_deg, H, Lx, nx, nz, *, mu_s, b, A, d, rho_g, t0, dt, t_end,
                     gravity=9.81, g_min_rel=1e-8, g_seed_rel=1e-6, state=None,
-                    steady_tol=None):
+                    steady_tol=None, coefficient="centre"):
     """The periodic layer's flow in time, from rest (or from ``state``), to ``t_end`` (s) in
     steps of ``dt`` (s), or until the steady state (the largest change of u or g in a step,
     relative to their maxima, below ``steady_tol``). Returns (state, history): history =
@@ -737,10 +785,12 @@ def transient_ngf2d(theta_deg, H, Lx, nx, nz, *, mu_s, b, A, d, rho_g, t0, dt, t
     condition, hⁿ⁺¹_i = hⁿ_i − Δt·(q_{i+1} − q_i)/dx, q_i = Σ_k u_{i,k}·dz, which keeps
     Σh·dx to round-off. The grid does not follow h yet: a surface that leaves z = H by
     more than 1e-9·H is refused. At rest g = 0 is a steady state, so a start from rest
-    seeds g = ``g_seed_rel``·√(P_base/(ρ_g d²)) (the fluctuations that start a flow)."""
+    seeds g = ``g_seed_rel``·√(P_base/(ρ_g d²)) (the fluctuations that start a flow).
+    ``coefficient``: as in :func:`steady_fluidity_2d`."""
     from scipy.sparse import diags
 
     lay = _layer(theta_deg, H, Lx, nx, nz, mu_s, b, A, d, rho_g, gravity, g_min_rel, None)
+    _coefficient(np.ones((1, 2)), coefficient)          # refuses an unknown rule now
     for name, v in (("t0", t0), ("dt", dt), ("t_end", t_end)):
         if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
             raise ContinuumError(f"{name} must be > 0 (s), got {v!r}")
@@ -762,7 +812,8 @@ def transient_ngf2d(theta_deg, H, Lx, nx, nz, *, mu_s, b, A, d, rho_g, t0, dt, t
         x = _solve((_stokes_matrix(ops, eta_c, eta_n) + mass).tocsc(), b_t)
         u_new, w, p = (x[j * N:(j + 1) * N].reshape(nx, nz) for j in range(3))
         mu, P, _ = _stress_ratio(u_new, w, p, eta_c, eta_n, tx, dx, dz, p_floor)
-        g_new = _fluidity_step(g, mu, P, L, t0, dt, mu_s, b, d, rho_g)
+        g_new = _fluidity_step(g, mu, _coefficient(P, coefficient), L, t0, dt, mu_s, b, d,
+                               rho_g)
         eta_c, eta_n = _viscosities(p, g_new, g_min, p_floor)
         q = u_new.sum(axis=1) * dz
         h = h - dt * (np.roll(q, -1) - q) / dx

@@ -155,8 +155,9 @@ def test_the_uniform_incline_is_the_column_of_continuum_fluidity():
     Against a fine column (2048 cells) both converge slowly in the max norm (measured
     orders 0.3–0.7; the largest error of g sits in the top cell, where the g² term's
     coefficient b·√(ρ_g d²/P)·μ is singular, P → 0, and taken at the centres: see the
-    module's "Doubtful"), and the 2D speed is no further from it than the column's. The flow is uniform in x, w = 0, and the
-    discrete divergence is zero to round-off."""
+    module's "Accuracy under the free surface" and the cell-mean test below), and the 2D
+    speed is no further from it than the column's. The flow is uniform in x, w = 0, and
+    the discrete divergence is zero to round-off."""
     theta, H = 21.8, 20 * D
     zf, _, _, vf = _column(theta, H, 2048)
     diffs, errs, errs_col = [], [], []
@@ -179,6 +180,45 @@ def test_the_uniform_incline_is_the_column_of_continuum_fluidity():
     print("u vs column", diffs, "u vs fine", errs, "column vs fine", errs_col)
     assert np.all(np.log2(np.array(diffs[:-1]) / np.array(diffs[1:])) > 1.8), diffs
     assert errs[0] > errs[1] > errs[2] and np.all(np.array(errs) <= np.array(errs_col))
+
+
+
+def test_the_cell_mean_coefficient_restores_the_convergence_under_the_surface():
+    """coefficient="cell_mean": the g² term's P^(−1/2) as each cell's mean, from the faces'
+    P (0 on the free surface). In the uniform layer (θ = 21.8°, H = 20 d) the 2D solver is
+    then fluidity.py's column given that mean exactly (P_c = 1/mean(P^(−1/2))², P linear)
+    to round-off, and against 8192 such cells its max errors fall at order ≈ 1.6 in g
+    (7.6e-3, 2.5e-3, 7.9e-4 at nz = 16, 32, 64) and ≈ 2 in u (5.9e-3, 1.5e-3, 3.9e-4),
+    where the centres' value gives orders < 0.6 (g 5.9e-2, 4.4e-2, 3.2e-2)."""
+    from continuum.fluidity import layer_profile, steady_fluidity
+
+    theta, H = 21.8, 20 * D
+    t, cz = math.tan(math.radians(theta)), RHO_G * G * math.cos(math.radians(theta))
+
+    def column(n):
+        depth = H - np.arange(n + 1) * H / n          # of the faces, exactly 0 at the top
+        depth[-1] = 0.0
+        mean = 2 * (np.sqrt(cz * depth[:-1]) - np.sqrt(cz * depth[1:])) / cz / (H / n)
+        g, _ = steady_fluidity(np.full(n, t), 1 / mean ** 2, H, **LAW)
+        return g, layer_profile(g, np.full(n, t), H / n)[1]
+
+    gf, vf = column(8192)
+    zf = (np.arange(8192) + 0.5) * H / 8192
+    errs = {"centre": [], "cell_mean": []}
+    for n in (16, 32, 64):
+        for rule in errs:
+            r = ngf2d.steady_ngf2d(theta, H, 8 * D, 4, n, coefficient=rule, **LAW)
+            if rule == "cell_mean":
+                g, _ = column(n)
+                assert np.max(np.abs(r.g - g)) <= 1e-10 * g.max()
+            errs[rule].append([np.max(np.abs(r.g - np.interp(r.z, zf, gf))) / gf.max(),
+                               np.max(np.abs(r.u - np.interp(r.z, zf, vf))) / vf.max()])
+    orders = {k: np.log2(np.array(v[:-1]) / np.array(v[1:])) for k, v in errs.items()}
+    print("errors (g, u)", errs, "orders", orders)
+    assert np.all(orders["cell_mean"][:, 0] > 1.4) and np.all(orders["cell_mean"][:, 1] > 1.8)
+    assert np.all(orders["centre"] < 0.6)
+    with pytest.raises(ContinuumError, match="coefficient must be"):
+        ngf2d.steady_ngf2d(theta, H, 8 * D, 4, 16, coefficient="face", **LAW)
 
 
 @pytest.mark.parametrize("theta_deg", [17.0, 20.0])
