@@ -15,12 +15,14 @@ The law is the fluidity's: γ̇ = g·μ, μ = τ/P, so that
     η = τ/γ̇ = μP/(g·μ) = P/g,
 
 a viscosity that does not depend on μ at all (the stress ratio enters through g only).
-This is the way Lagrée, Staron & Popinet (J. Fluid Mech. 686, 378, 2011) solve μ(I) as an
-incompressible viscoplastic fluid, η = μ(I)·P/γ̇ there, with NGF's law in its place: where
-g → 0 (a zone at rest) η → ∞, so η is capped, here by g ≥ g_min (η ≤ P/g_min), as they
-cap theirs; g_min = ``g_min_rel``·√(P_base/(ρ_g d²)) (P_base = ρ_g·g·cos θ·H, the inertial
-rate at the base) is the one regularisation knob (default 1e-8). The fluidity solves the
-2D steady form of Henann & Kamrin's equation,
+This is the way Lagrée, Staron & Popinet (J. Fluid Mech. 686, 378, 2011) solve μ(I) as
+an incompressible viscoplastic fluid, η = μ(I)·P/γ̇ there, with NGF's law in its place:
+where g → 0 (a zone at rest) η → ∞, so η is capped, here by g ≥ g_min (η ≤ P/g_min), the
+usual regularisation of such viscoplastic solvers (Lagrée et al. bound theirs by a
+maximum viscosity: cited from memory, to be checked against the paper); g_min =
+``g_min_rel``·√(P_base/(ρ_g d²)) (P_base = ρ_g·g·cos θ·H, the inertial rate at the base)
+is the one regularisation knob (default 1e-8). The fluidity solves the 2D steady form of
+Henann & Kamrin's equation,
 
     A²d²·∇²g + (μ − μ_s)·g − b·√(ρ_g d²/P)·μ·g² = 0,
 
@@ -37,13 +39,13 @@ zero for a free surface, and ∂g/∂z = 0. The surface is not moved: w(H) is an
 the flow, and zero in a steady uniform layer. The pressure has no free constant (no
 pinned cell): the normal traction fixes it.
 
-**Discretisation** (finite volumes on the marker-and-cell grid of Harlow & Welch, Phys.
-Fluids 8, 2182, 1965, as in Gerris/Basilisk's Stokes solvers that Lagrée et al. use, but
-here uniform and without adaptivity). nx × nz cells of dx = Lx/nx, dz = H/nz; p, g, η_c
-at the centres ((i + ½)dx, (k + ½)dz); u on the x-faces (i·dx, (k + ½)dz); w on the
-z-faces ((i + ½)dx, k·dz), k = 1..nz (w = 0 on the base is not an unknown); the shear
-stress and a second viscosity η_n at the corners (i·dx, k·dz). Each momentum equation is
-the balance of its face's control volume, −∇·σ' + ∇p = f:
+**Discretisation** (finite volumes on the uniform marker-and-cell grid of Harlow &
+Welch, Phys. Fluids 8, 2182, 1965; Lagrée et al. use Gerris's adaptive quadtree
+instead). nx × nz cells of dx = Lx/nx, dz = H/nz; p, g, η_c at the centres ((i + ½)dx,
+(k + ½)dz); u on the x-faces (i·dx, (k + ½)dz); w on the z-faces ((i + ½)dx, k·dz), k =
+1..nz (w = 0 on the base is not an unknown); the shear stress and a second viscosity η_n
+at the corners (i·dx, k·dz). Each momentum equation is the balance of its face's control
+volume, −∇·σ' + ∇p = f:
 
 * x-momentum at u(i, k): −(σ'_xx,i − σ'_xx,i−1)/dx − (τ_{k+1} − τ_k)/dz + (p_i − p_{i−1})/dx
   = f_x, σ'_xx = 2η_c·(u_{i+1} − u_i)/dx, τ = η_n·((u_k − u_{k−1})/dz + (w_i − w_{i−1})/dx);
@@ -777,8 +779,8 @@ def transient_ngf2d(theta_deg, H, Lx, nx, nz, *, mu_s, b, A, d, rho_g, t0, dt, t
     relative to their maxima, below ``steady_tol``). Returns (state, history): history =
     {"t", "mass" (Σh·dx, m²), "u_max" (m/s), "g_max" (1/s), "change"} per step.
 
-    Each step (backward Euler, the viscosity implicit and lagged one step, as Lagrée et
-    al. treat theirs): ρ_g(vⁿ⁺¹ − vⁿ)/Δt = ∇·σ(ηⁿ, vⁿ⁺¹) + ρ_g·g, ∇·vⁿ⁺¹ = 0 (the
+    Each step (backward Euler, the viscous term implicit with the viscosity lagged one
+    step): ρ_g(vⁿ⁺¹ − vⁿ)/Δt = ∇·σ(ηⁿ, vⁿ⁺¹) + ρ_g·g, ∇·vⁿ⁺¹ = 0 (the
     advection ρ_g(v·∇)v left out: zero in a layer uniform in x); μ, P of the new flow;
     :func:`_fluidity_step` with t_0 = ``t0`` (s), the fluidity equation's time scale;
     ηⁿ⁺¹ = Pⁿ⁺¹/max(gⁿ⁺¹, g_min); the height function by the flux form of the kinematic

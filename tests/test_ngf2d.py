@@ -19,10 +19,12 @@ LAW = dict(mu_s=0.27, b=0.6, A=1.2, d=D, rho_g=RHO_G)
 # ------------------------------------------------------------------ Stokes, manufactured
 
 def _mms_stokes(nx, nz, L=1.0, H=0.5):
-    """ψ = s(x)·φ(z), s = 1 + ½ sin kx, φ = z² − z³/(3H): u = sφ', w = −s'φ (u = w = 0 and
-    ∂u/∂x... on the base, divergence-free); η = m(x)·n(z), m = 1 + 0.4 cos kx, n = 1 + z/H;
-    p = (1 + 0.3 sin kx)·(H − z). The body force f = −∇·σ and the surface traction σ·e_z
-    make them exact. Returns the solved and the exact (u, w, p) on the grid."""
+    """ψ = s(x)·φ(z), s = 1 + ½ sin kx, φ = z² − z³/(3H): u = sφ', w = −s'φ (divergence-free,
+    u = w = 0 on the base since φ(0) = φ'(0) = 0); η = m(x)·n(z), m = 1 + 0.4 cos kx,
+    n = 1 + z/H; p = (1 + 0.3 sin kx)·(H − z). The body force f = −∇·σ and the surface
+    traction σ·e_z (nonzero: the test covers the traction terms) make them exact. Returns
+    the solved and the exact (u, w, p), the system's backward error, and the kernel's and
+    the exact μ and γ̇ at the centres."""
     k = 2 * math.pi / L
     s = lambda x: 1 + 0.5 * np.sin(k * x)                       # noqa: E731
     s1 = lambda x: 0.5 * k * np.cos(k * x)                      # noqa: E731
