@@ -294,16 +294,7 @@ def _num(v):
 
 
 def _clean(obj):
-    if isinstance(obj, dict):
-        return {str(k): _clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
-    if isinstance(obj, (np.floating, float)):
-        return _num(obj)
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    if isinstance(obj, np.ndarray):
-        return _clean(obj.tolist())
-    return obj
+    """``obj`` under the suite's JSON rule (:func:`dem.atomic.json_ready`)."""
+    from dem.atomic import json_ready
+
+    return json_ready(obj)

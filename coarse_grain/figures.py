@@ -25,16 +25,11 @@ def _plt():
 
 
 def _save(fig, path):
-    from coarse_grain.io import _atomic_path, replace
+    from dem.atomic import atomic_file
 
     path = Path(path)
-    tmp = _atomic_path(path)
-    try:
+    with atomic_file(path, ".png") as tmp:
         fig.savefig(tmp, format="png", dpi=120, bbox_inches="tight")
-        replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
     _plt().close(fig)
     return path
 

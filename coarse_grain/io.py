@@ -24,16 +24,14 @@ The (t or block, z, x) fields are stored one frame (block) per chunk, the
 """
 from __future__ import annotations
 
-import contextlib
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from coarse_grain.errors import CoarseGrainError
-from dem.atomic import replace  # the suite's one rename: never over a device or a FIFO
+# the suite's file policy (its one home): all or nothing, never over a device or a FIFO
+from dem.atomic import atomic_file, dumps_json, write_json_atomic
 from coarse_grain.fields import FieldSet, trajectory_id  # noqa: F401  (trajectory_id re-exported)
 
 _MEANS = {
@@ -59,47 +57,6 @@ _LAYER = {"z_s": ("m", "free surface height (half bulk packing fraction)"),
           "theta": ("rad", "local interface slope angle")}
 
 
-def _atomic_path(path):
-    """A temporary file beside ``path``, with the permissions of a newly created file."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)
-    return Path(tmp)
-
-
-def _fsync(path):
-    """Push a file (or a folder's entries) to the disk."""
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-@contextlib.contextmanager
-def _atomic(path):
-    """Yield a temporary file beside ``path``; once written, fsync it and rename it to ``path``.
-
-    The folder is made if missing. On an error the temporary file is removed
-    and an existing ``path`` is left as it was.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _atomic_path(path)
-    try:
-        yield tmp
-        _fsync(tmp)
-        replace(tmp, path)
-        with contextlib.suppress(OSError):
-            _fsync(path.parent)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-
-
 #: HDF5 filter of every variable with a time or block axis and of the 2-D means:
 #: deflate (gzip) with byte shuffling, which every netCDF-4 reader has (lzf is
 #: h5py's own). On drum-small (151 frames of 109 x 109 nodes, medians of 3) level 4
@@ -119,7 +76,7 @@ def _storage(dims, shape):
 
 
 def write_fields(fields: FieldSet, path):
-    """Write ``fields`` to ``path``: all or nothing (``_atomic``), compressed; the path.
+    """Write ``fields`` to ``path``: all or nothing (:func:`dem.atomic.atomic_file`), compressed; the path.
 
     Per-frame and per-block fields are stored one frame per chunk, deflated
     (``COMPRESSION``), so a reader of one frame inflates one frame. JSON
@@ -128,11 +85,11 @@ def write_fields(fields: FieldSet, path):
     import h5netcdf
 
     path = Path(path)
-    with _atomic(path) as tmp, h5netcdf.File(tmp, "w") as f:
+    with atomic_file(path) as tmp, h5netcdf.File(tmp, "w") as f:
         f.attrs["title"] = "coarse-grained granular fields (granular-surface-flows)"
         f.attrs["Conventions"] = "CF-1.8"
-        f.attrs["geometry"] = _dumps(fields.geometry)
-        f.attrs["method"] = _dumps(fields.method)
+        f.attrs["geometry"] = dumps_json(fields.geometry)
+        f.attrs["method"] = dumps_json(fields.method)
         if fields.method.get("trajectory_id"):
             f.attrs["trajectory_id"] = fields.method["trajectory_id"]
         nb = fields.n_blocks
@@ -218,26 +175,7 @@ def read_fields(path) -> FieldSet:
 def write_json(obj, path):
     """Write ``obj`` as JSON to ``path``: all or nothing, synced to the disk; the path.
 
-    A temporary file beside ``path``, fsync, rename (``_atomic``). NaN and
-    ±inf are written as ``null``, meaning "not measured / undefined" (the JSON
-    standard has no NaN); numpy values as plain numbers and lists. The same
-    policy as ``dem.atomic.write_json_atomic`` and ``continuum.io.write_json``.
+    The suite's policy (:func:`dem.atomic.write_json_atomic`): NaN and ±inf as ``null``,
+    meaning "not measured / undefined"; numpy values as plain numbers and lists.
     """
-    path = Path(path)
-    ready = _jsonable(obj)
-    with _atomic(path) as tmp, open(tmp, "w") as fh:
-        json.dump(ready, fh, indent=2, allow_nan=False)
-        fh.write("\n")
-    return path
-
-
-def _dumps(obj):
-    """JSON text under :func:`write_json`'s policy (NaN and ±inf as ``null``)."""
-    return json.dumps(_jsonable(obj), allow_nan=False)
-
-
-def _jsonable(obj):
-    """``obj`` with NaN and ±inf as ``None`` and numpy values as Python ones."""
-    from coarse_grain.calibrate import _clean
-
-    return _clean(obj)
+    return write_json_atomic(path, obj)

@@ -19,14 +19,12 @@ The file is written to a temporary name in the same folder, then renamed.
 """
 from __future__ import annotations
 
-import contextlib
-import json
-import math
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
+
+# the suite's file policy (its one home, the only module of dem a continuum module imports)
+from dem.atomic import atomic_file, dumps_json, json_ready, write_json_atomic  # noqa: F401
 
 VARIABLES = {
     "h": ("m", "static height"),
@@ -37,80 +35,9 @@ VARIABLES = {
 }
 
 
-def _check_replaceable(path):
-    """Refuse to rename over ``path`` when it is a device, a FIFO or a socket: the same
-    rule as ``dem.atomic.check_replaceable`` (a stage does not import another; one test,
-    tests/test_defects_25.py::test_S5_continuum_writer_never_replaces_a_fifo, covers this
-    copy). OSError with ``filename`` set, as the rename's own errors."""
-    import errno
-    import stat
-
-    try:
-        mode = os.stat(path).st_mode
-    except (FileNotFoundError, NotADirectoryError):
-        return
-    if not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
-        raise OSError(errno.EINVAL, "not a regular file (never replaced)", os.fspath(path))
-
-
-@contextlib.contextmanager
-def _atomic(path, suffix=".tmp"):
-    """Yield a temporary file name beside ``path``; once written, fsync it and rename it to ``path``.
-
-    The folder is made if missing; the file gets the usual permissions
-    (``tempfile.mkstemp`` makes it readable by its owner only); after the
-    rename the folder is synced too. On an error the temporary file is removed
-    and an existing ``path`` is left as it was.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    _check_replaceable(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
-    os.close(fd)
-    try:
-        yield tmp
-        _fsync(tmp)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    with contextlib.suppress(OSError):
-        _fsync(path.parent)
-
-
-def _fsync(path):
-    """Push a file (or a folder's entries) to the disk."""
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def json_ready(obj):
-    """``obj`` with NaN and ±inf as ``None`` and numpy values as Python ones.
-
-    ``None`` stands for "not measured / undefined" (the JSON standard has no
-    NaN); dict keys become strings, tuples and arrays lists.
-    """
-    if isinstance(obj, dict):
-        return {str(k): json_ready(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [json_ready(v) for v in obj]
-    if hasattr(obj, "tolist") and callable(obj.tolist):  # numpy arrays and scalars
-        return json_ready(obj.tolist())
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    return obj
-
-
 def _dumps(obj):
     """JSON text under :func:`write_json`'s policy (for the solution's attributes)."""
-    return json.dumps(json_ready(obj), allow_nan=False)
+    return dumps_json(obj)
 
 
 def _version():
@@ -132,7 +59,7 @@ def write_solution(path, result) -> Path:
     import h5netcdf
 
     path = Path(path)
-    with _atomic(path) as tmp:
+    with atomic_file(path) as tmp:
         with h5netcdf.File(tmp, "w") as f:
             f.dimensions = {"t": len(result.t), "x": len(result.x)}
             for name, data, unit, long in (("t", result.t, "s", "time"),
@@ -172,22 +99,15 @@ def read_solution(path) -> dict:
 def write_json(path, obj) -> Path:
     """Write ``obj`` as JSON to ``path``: all or nothing, synced to the disk; the path.
 
-    A temporary file beside ``path``, fsync, rename (``_atomic``). NaN and
-    ±inf are written as ``null``, meaning "not measured / undefined" (the JSON
-    standard has no NaN); numpy values as plain numbers and lists. The same
-    policy as ``dem.atomic.write_json_atomic`` and ``coarse_grain.io.write_json``.
+    The suite's policy (:func:`dem.atomic.write_json_atomic`): NaN and ±inf as ``null``,
+    meaning "not measured / undefined"; numpy values as plain numbers and lists.
     """
-    path = Path(path)
-    ready = json_ready(obj)
-    with _atomic(path) as tmp, open(tmp, "w") as fh:
-        json.dump(ready, fh, indent=2, allow_nan=False)
-        fh.write("\n")
-    return path
+    return write_json_atomic(path, obj)
 
 
 def save_figure(fig, path) -> Path:
     """Save a matplotlib figure atomically as PNG."""
     path = Path(path)
-    with _atomic(path, ".png") as tmp:
+    with atomic_file(path, ".png") as tmp:
         fig.savefig(tmp, dpi=120, format="png")
     return path

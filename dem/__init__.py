@@ -12,8 +12,8 @@ and :func:`dem.loop.resume`.
 #: dem`` loads no engine, so the command line's start-up and the readers of trajectories do
 #: not pay for Pymunk
 _LAZY = {
-    **dict.fromkeys(("check_replaceable", "replace", "write_atomic", "write_json_atomic",
-                     "dumps_json", "json_ready"), "atomic"),
+    **dict.fromkeys(("atomic_file", "check_replaceable", "replace", "write_atomic",
+                     "write_json_atomic", "dumps_json", "json_ready"), "atomic"),
     **dict.fromkeys(("block_stats", "count_rate", "free_surface_angle", "pile_surface_angle"),
                     "diagnostics"),
     "CONTACTS_REVISION": "engine",

@@ -1,8 +1,12 @@
-"""Files of the DEM stage written whole or not at all: a temporary file, then a rename.
+"""The suite's files written whole or not at all: a temporary file, then a rename.
 
-JSON policy (the same in every stage's writer: ``dem.atomic.write_json_atomic``,
-``coarse_grain.io.write_json``, ``continuum.io.write_json``, and
-``runs.stages.write_json_atomic``, which uses this one): the JSON standard has no
+The one home of the file policy of every stage: dem writes with it, and coarse_grain
+and continuum import this module and nothing else of dem for it (``coarse_grain.io``,
+``continuum.io``: their ``write_json`` and HDF5 writers are :func:`write_json_atomic`
+and :func:`atomic_file`; ``runs.stages.write_json_atomic`` is this one). It imports
+only the standard library.
+
+JSON policy: the JSON standard has no
 NaN or Infinity, so a non-finite number is written as ``null``, meaning *not
 measured / undefined* (a fit that could not be made, an empty window, a ratio
 with nothing below it). Readers take ``null`` as "no value", never as zero.
@@ -83,6 +87,44 @@ def write_atomic(path, write, *, binary=False, sync=False):
                 os.fsync(dfd)
             finally:
                 os.close(dfd)
+
+
+@contextlib.contextmanager
+def atomic_file(path, suffix=".tmp"):
+    """Yield a temporary file name beside ``path``; once the block has written it, fsync
+    it and rename it to ``path`` (:func:`replace`), then fsync the folder.
+
+    For writers that open the file themselves (HDF5, a figure). The folder is made if
+    missing; the file gets the usual permissions (``0o666`` less the umask). On an error
+    the temporary file is removed and an existing ``path`` is left as it was.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    check_replaceable(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
+    os.close(fd)
+    try:
+        yield tmp
+        _fsync(tmp)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    with contextlib.suppress(OSError):
+        _fsync(path.parent)
+
+
+def _fsync(path):
+    """Push a file (or a folder's entries) to the disk."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def json_ready(obj):

@@ -1,8 +1,9 @@
 """Every JSON writer of the suite: the same policy, the same file, written all or nothing.
 
-The stages do not import each other, so each has its own writer
-(``dem.atomic``, ``coarse_grain.io``, ``continuum.io``; ``runs.stages`` uses the
-DEM's). Policy: NaN and ±inf are written as ``null`` ("not measured /
+The policy has one home, ``dem.atomic`` (standard library only), which every stage
+writes with: ``coarse_grain.io.write_json``, ``continuum.io.write_json`` and
+``runs.stages.write_json_atomic`` are it behind each stage's own name and argument
+order; each is tested here as a user calls it. Policy: NaN and ±inf are written as ``null`` ("not measured /
 undefined"), numpy values as plain numbers; a temporary file beside the target,
 fsync, rename; on an error the temporary file is removed and an existing file
 is left as it was.
@@ -34,7 +35,7 @@ WRITERS = {
     "runs.stages": stages.write_json_atomic,
 }
 #: the JSON text of HDF5 attributes (trajectory, fields, solution)
-DUMPS = {"dem.atomic": atomic.dumps_json, "coarse_grain.io": cg_io._dumps,
+DUMPS = {"dem.atomic": atomic.dumps_json, "coarse_grain.io": cg_io.dumps_json,
          "continuum.io": cont_io._dumps}
 
 DATA = {

@@ -808,13 +808,14 @@ def test_H1_the_steady_progress_bar_moves_within_a_window(monkeypatch):
 
 
 def test_S5_continuum_writer_never_replaces_a_fifo(tmp_path):
-    """continuum.io's own atomic writer (a stage imports no other) keeps dem.atomic's rule."""
+    """continuum.io's solution writer (dem.atomic's atomic_file, the suite's one file
+    policy) never renames over a FIFO."""
     from continuum import io
 
     fifo = tmp_path / "solution.h5"
     os.mkfifo(fifo)
     with pytest.raises(OSError, match="not a regular file"):
-        with io._atomic(fifo) as tmp:
+        with io.atomic_file(fifo) as tmp:
             open(tmp, "w").close()
     import stat
 

@@ -27,6 +27,9 @@ FORBIDDEN = {
     "coarse_grain": {"runs", "continuum", "pymunk"},
     "continuum": {"runs", "dem", "coarse_grain", "pymunk", "h5py"},
 }
+#: the one exception: the suite's file policy has its home in dem.atomic (standard library
+#: only), which every stage writes with
+FILE_POLICY = "dem.atomic"
 
 
 def repo_modules(root=ROOT):
@@ -144,7 +147,7 @@ def test_stage_imports_nothing_it_must_not_know(stage):
            + (" (inside a function)" if lazy else "")
            for name, path in mods.items() if name.split(".")[0] == stage
            for target, line, lazy in import_statements(name, path, mods)
-           if target.split(".")[0] in FORBIDDEN[stage]]
+           if target.split(".")[0] in FORBIDDEN[stage] and target != FILE_POLICY]
     assert not bad, "\n".join(bad)
 
 
@@ -258,3 +261,16 @@ def test_every_scene_kind_has_one_entry_of_what_runs_does_with_it():
             assert callable(k.profile_distance)
     assert [k for k in KINDS if KINDS[k].calibrates_itself] == ["drum"]
     assert [k for k in KINDS if KINDS[k].transient] == ["avalanche"]
+
+
+def test_the_file_policy_is_a_leaf_of_the_standard_library():
+    """dem.atomic, which every stage imports for its files, imports nothing of the
+    repository and no third-party package (loading it loads no numpy, no engine)."""
+    import subprocess
+    import sys
+
+    code = ("import sys, dem.atomic; print(sorted(m for m in sys.modules if m.split('.')[0] in "
+            "('dem', 'numpy', 'pymunk', 'h5py', 'coarse_grain', 'continuum')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         cwd=ROOT, check=True).stdout
+    assert out.strip() == "['dem', 'dem.atomic']"
