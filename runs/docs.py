@@ -337,7 +337,8 @@ def findings_page(validation=VALIDATION, locality=None):
         resolved = [r for r in data["parameters"] + data["observables"] if r["resolved"]]
         lines += ["## The verdicts and the engine", "",
                   f"The validation on {data['b']['engine']} beside {data['a']['engine']}'s "
-                  f"(`{data['b']['command']}`; the tables in [engines.md](engines.md)): "
+                  f"(`{data['b']['command']}`: scenes {', '.join(data['scenes'])}, "
+                  f"{len(data['seeds'])} seeds; the tables in [engines.md](engines.md)): "
                   f"{len(resolved)} of {sum(r['z'] is not None for r in data['parameters'] + data['observables'])} "
                   "compared quantities differ beyond their combined errors "
                   f"(|z| > {data['z_within']:g}). The prediction cells whose verdict flips "
@@ -973,11 +974,17 @@ def _engine_flips(data):
     def verdict(c):
         return "within" if c["within"] else "outside"
 
+    def judged(c):
+        if c.get("dem_mean") is not None:
+            return (f"model {_g(c.get('model'))} against {_g(c['dem_mean'])} ± "
+                    f"{_g(c.get('dem_sd'), '.2g')} (seed s.d.), z {c['score']:+.2g}")
+        return f"r = {c['score']:.3g} (seed distance {_g(c.get('dem_seed_distance'), '.2g')})"
+
     lines = []
     for f in data["verdict_flips"]:
         lines.append(f"- {f['scene']}, {f['model']} ({f['source']}), {f['observable']}: "
-                     f"{verdict(f['a'])} on {data['a']['engine']} (score {f['a']['score']:.3g}), "
-                     f"{verdict(f['b'])} on {data['b']['engine']} (score {f['b']['score']:.3g})")
+                     f"{verdict(f['a'])} on {data['a']['engine']} ({judged(f['a'])}), "
+                     f"{verdict(f['b'])} on {data['b']['engine']} ({judged(f['b'])})")
     return lines or ["- none"]
 
 

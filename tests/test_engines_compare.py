@@ -83,7 +83,8 @@ def test_incline_runs_are_set_against_the_rheology_points_and_its_law():
 
     def flow(I, uI, steady=True):
         e = lambda v, u: dict(value=v, uncertainty=u)   # noqa: E731
-        return dict(summary=dict(theta_deg=e(20.0, 0.0), thickness_asked_d=e(16.0, 0.0),
+        # the angle as a run reads it back from its radians
+        return dict(summary=dict(theta_deg=e(20.000000000000004, 0.0), thickness_asked_d=e(16.0, 0.0),
                                  steady=steady, stopped=False, I_bulk=e(I, uI),
                                  phi_bulk=e(0.78, 0.002), mu_bulk=e(0.364, 0.006)))
 

@@ -14,8 +14,11 @@ validate --engine lammps``, or any two) and sets side by side:
   in each validation against its own seeds' distance; validation.json keeps no profile,
   so the two engines' profiles are not compared here (each one's seed distance is);
 - **the verdicts**: each prediction cell scored in both (its model converged, its
-  observable measured in both) whose within/outside flips between the engines, and the
-  cells scored on one engine only.
+  observable measured in both) whose within/outside flips between the engines, with
+  what it was judged on each side (the model's value, the DEM's mean and seed s.d.; a
+  flip can come from the grains' value, their scatter, or the model's value, whose
+  parameters are calibrated on each engine's own grains), and the cells scored on one
+  engine only.
 
 A difference is *resolved* when |z| > :data:`~runs.validate.common.Z_WITHIN` (2): the
 engines then disagree beyond their errors. Writes ``engines.json`` and ``engines.png``
@@ -98,11 +101,16 @@ def compare(a, b) -> dict:
         x, y = ca.get(key), cb.get(key)
         sa = x is not None and x.get("within") is not None
         sb = y is not None and y.get("within") is not None
+        def side(c, result):   # the cell, with the DEM's own numbers it was judged on
+            if c is None:
+                return None
+            o = result["dem"].get(key[3], {})
+            return dict(within=c.get("within"), score=c.get("score"), status=c.get("status"),
+                        model=c.get("value"), dem_mean=o.get("mean"), dem_sd=o.get("sd"),
+                        dem_seed_distance=o.get("seed_distance"))
+
         entry = dict(scene=key[0], model=key[1], source=key[2], observable=key[3],
-                     a=None if x is None else dict(within=x.get("within"), score=x.get("score"),
-                                                   status=x.get("status")),
-                     b=None if y is None else dict(within=y.get("within"), score=y.get("score"),
-                                                   status=y.get("status")))
+                     a=side(x, a), b=side(y, b))
         if sa and sb and x["within"] != y["within"]:
             flips.append(entry)
         elif sa != sb:
@@ -177,9 +185,11 @@ def incline_against(flows, rheology):
         s = f["summary"]
         if not s.get("steady") or s.get("stopped"):
             continue
-        key = (s["theta_deg"]["value"], s["thickness_asked_d"]["value"])
+        # to 1e-6: an angle read back from its radians (24.000000000000004) is the grid's
+        key = (round(s["theta_deg"]["value"], 6), round(s["thickness_asked_d"]["value"], 6))
         groups.setdefault(key, []).append(s)
-    points = {(p["theta_deg"], p["thickness_d"]): p for p in rheology.get("points", [])}
+    points = {(round(p["theta_deg"], 6), round(p["thickness_d"], 6)): p
+              for p in rheology.get("points", [])}
     rows = []
     for (theta, H), runs in sorted(groups.items()):
         p = points.get((theta, H)) or {}
