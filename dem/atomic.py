@@ -63,15 +63,32 @@ def write_atomic(path, write, *, binary=False, sync=False):
     file and of its directory), so a power cut leaves the old file or the new one.
     On an error the temporary file is removed and ``path`` is left as it was.
     """
+    with atomic_file(path, sync=sync, parents=False) as tmp, \
+            open(tmp, "wb" if binary else "w") as fh:
+        write(fh)
+
+
+@contextlib.contextmanager
+def atomic_file(path, suffix=".tmp", *, sync=True, parents=True):
+    """Yield a temporary file name beside ``path``; once the block has written (and
+    closed) it, fsync it and rename it to ``path`` (:func:`replace`), then fsync the
+    folder (without ``sync``: no fsync).
+
+    For writers that open the file themselves (HDF5, a figure); :func:`write_atomic`
+    and :func:`write_json_atomic` are built on it. With ``parents`` the folder is made
+    if missing. The file gets the usual permissions (``0o666`` less the umask). On an
+    error the temporary file is removed and an existing ``path`` is left as it was.
+    """
     path = Path(path)
+    if parents:
+        path.parent.mkdir(parents=True, exist_ok=True)
     check_replaceable(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
+    os.close(fd)
     try:
-        with os.fdopen(fd, "wb" if binary else "w") as fh:
-            write(fh)
-            if sync:
-                fh.flush()
-                os.fsync(fh.fileno())
+        yield tmp
+        if sync:
+            _fsync(tmp)
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)
@@ -82,40 +99,7 @@ def write_atomic(path, write, *, binary=False, sync=False):
         raise
     if sync:
         with contextlib.suppress(OSError):
-            dfd = os.open(path.parent, os.O_RDONLY)
-            try:
-                os.fsync(dfd)
-            finally:
-                os.close(dfd)
-
-
-@contextlib.contextmanager
-def atomic_file(path, suffix=".tmp"):
-    """Yield a temporary file name beside ``path``; once the block has written it, fsync
-    it and rename it to ``path`` (:func:`replace`), then fsync the folder.
-
-    For writers that open the file themselves (HDF5, a figure). The folder is made if
-    missing; the file gets the usual permissions (``0o666`` less the umask). On an error
-    the temporary file is removed and an existing ``path`` is left as it was.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    check_replaceable(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
-    os.close(fd)
-    try:
-        yield tmp
-        _fsync(tmp)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    with contextlib.suppress(OSError):
-        _fsync(path.parent)
+            _fsync(path.parent)
 
 
 def _fsync(path):
