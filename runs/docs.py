@@ -600,6 +600,16 @@ _RHEOLOGY_FITS = (("mu_I", "μ(I) = μ_s + (μ_2 − μ_s)/(1 + I_0/I), every la
                    "A = (tan θ_2 − tan θ_1)·ℓ", ("theta_1_deg", "A")))
 
 
+def _stored(directory, name, title, missing):
+    """A page's opening: (its first lines, the stored JSON ``directory/name`` or None);
+    without the file the lines end with ``missing``, what to run to store it."""
+    lines = [HEADER, "", f"# {title}", ""]
+    path = Path(directory) / name
+    if not path.is_file():
+        return lines + [missing, ""], None
+    return lines, json.loads(path.read_text())
+
+
 def _entry(e):
     return _pm(e.get("value"), e.get("uncertainty")) if isinstance(e, dict) else "—"
 
@@ -607,12 +617,10 @@ def _entry(e):
 def rheology_page(stored=RHEOLOGY, sweeps=SWEEPS):
     """The grains' rheology (``docs/rheology/rheology.json``): the laws fitted with their
     uncertainties, θ_stop(H), the checks of the stress coarse-graining, the grid."""
-    lines = [HEADER, "", "# The grains' rheology", ""]
-    path = Path(stored) / "rheology.json"
-    if not path.is_file():
-        return "\n".join(lines + ["No rheology is stored yet (`avalanche rheology --publish "
-                                   "docs/rheology`).", ""])
-    r = json.loads(path.read_text())
+    lines, r = _stored(stored, "rheology.json", "The grains' rheology",
+                       "No rheology is stored yet (`avalanche rheology --publish docs/rheology`).")
+    if r is None:
+        return "\n".join(lines)
     m = r["method"]
     lines += [f"`avalanche rheology --publish docs/rheology`: the `{m.get('base_scene')}` scene "
               f"at θ = {', '.join(_fmt_value(a) for a in m.get('angles_deg', []))}° and H = "
@@ -852,12 +860,11 @@ def locality_page(locality=LOCALITY):
     fluidity's parameters from the incline's stop/flow outcomes."""
     import numpy as np
 
-    lines = [HEADER, "", "# Where the grains leave the local law", ""]
-    path = Path(locality) / "locality.json"
-    if not path.is_file():
-        return "\n".join(lines + ["No measurement is stored yet: `avalanche locality --publish "
-                                   "docs/locality`, then `python -m runs.docs`.", ""])
-    data = json.loads(path.read_text())
+    lines, data = _stored(locality, "locality.json", "Where the grains leave the local law",
+                          "No measurement is stored yet: `avalanche locality --publish "
+                          "docs/locality`, then `python -m runs.docs`.")
+    if data is None:
+        return "\n".join(lines)
     m = data["method"]
     law = {k: m["law"][k] for k in ("mu_s", "mu_2", "I_0")}
     rel = Path(locality).relative_to(DOCS).as_posix()
@@ -992,12 +999,11 @@ def engines_page(engines=ENGINES):
     """The two engines' validations side by side (``docs/engines/engines.json``): every
     calibrated parameter and DEM observable with its difference and combined error, and
     the verdicts that flip."""
-    lines = [HEADER, "", "# The engines side by side", ""]
-    path = Path(engines) / "engines.json"
-    if not path.is_file():
-        return "\n".join(lines + ["No comparison is stored yet: `avalanche compare-engines "
-                                   "--publish docs/engines`, then `python -m runs.docs`.", ""])
-    data = json.loads(path.read_text())
+    lines, data = _stored(engines, "engines.json", "The engines side by side",
+                          "No comparison is stored yet: `avalanche compare-engines --publish "
+                          "docs/engines`, then `python -m runs.docs`.")
+    if data is None:
+        return "\n".join(lines)
     rel = Path(engines).relative_to(DOCS).as_posix()
     a, b = data["a"], data["b"]
     lines += [f"a = {a['engine']} (`{a['command']}`), b = {b['engine']} (`{b['command']}`): "
