@@ -1,0 +1,495 @@
+"""The 2D NGF layer under a free surface that moves: z = h(x, t), periodic in x.
+
+A terrain-following Taylor-Hood (P2-P1) finite-element mesh of the layer, rebuilt on
+h(x, t) each step; h advanced by the flux form of the kinematic condition. (The full
+derivation, the measured limit and costs: to follow in this docstring.)
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from continuum.errors import ContinuumError
+from continuum.ngf2d import MIN_CELLS, P_FLOOR_REL, _check_law
+
+#: the safety factor on the explicit kinematic step's limit (refused above it)
+DT_SAFETY = 1.0
+
+# the 6-point degree-4 rule on the reference triangle (Dunavant 1985), barycentrics, weights
+_A, _B = 0.445948490915965, 0.091576213509771
+_WA, _WB = 0.223381589678011, 0.109951743655322
+_QL = np.array([[_A, _A, 1 - 2 * _A], [_A, 1 - 2 * _A, _A], [1 - 2 * _A, _A, _A],
+                [_B, _B, 1 - 2 * _B], [_B, 1 - 2 * _B, _B], [1 - 2 * _B, _B, _B]])
+_QW = np.array([_WA, _WA, _WA, _WB, _WB, _WB])
+
+
+def _p2_values(lam):
+    """The six P2 basis functions (vertices 0, 1, 2, edges 01, 12, 20) at barycentrics
+    lam (..., 3)."""
+    l0, l1, l2 = lam[..., 0], lam[..., 1], lam[..., 2]
+    return np.stack([l0 * (2 * l0 - 1), l1 * (2 * l1 - 1), l2 * (2 * l2 - 1),
+                     4 * l0 * l1, 4 * l1 * l2, 4 * l2 * l0], axis=-1)
+
+
+_PHI = _p2_values(_QL)                    # (nq, 6)
+
+
+@dataclass(frozen=True)
+class SurfaceMesh:
+    """The terrain-following P2 mesh of the layer 0 ≤ z ≤ h(x): nx columns of vertices at
+    x_i = i·dx (h_i there), nz + 1 levels ζ_k = k/nz, vertex (i, k) at (x_i, h_i·ζ_k); each
+    quad split along its (i, k)–(i + 1, k + 1) diagonal. P2 nodes on the logical
+    (2nx, 2nz + 1) grid (index a·(2nz + 1) + c), vertices (P1 pressure) on (nx, nz + 1).
+    ``tri`` (ne, 6) P2 nodes, ``tri_v`` (ne, 3) vertices, ``area`` (ne), ``grad_l``
+    (ne, 3, 2) the barycentrics' gradients, ``xq``/``zq`` (ne, nq) the quadrature points,
+    ``wq`` (ne, nq) their weights (area included)."""
+    nx: int
+    nz: int
+    dx: float
+    h: np.ndarray
+    xn: np.ndarray
+    zn: np.ndarray
+    tri: np.ndarray
+    tri_v: np.ndarray
+    area: np.ndarray
+    grad_l: np.ndarray
+    wq: np.ndarray
+    zq: np.ndarray
+    base: np.ndarray          # the P2 nodes on z = 0
+
+
+def build_mesh(h, Lx, nz):
+    """The :class:`SurfaceMesh` of the height function ``h`` (nx,) (m) on x_i = i·Lx/nx."""
+    h = np.asarray(h, float)
+    nx = h.size
+    if nx < MIN_CELLS[0] or nz < 2 or int(nz) != nz:
+        raise ContinuumError(f"the mesh needs at least {MIN_CELLS[0]} columns and 2 levels, "
+                             f"got {nx} x {nz}")
+    if not (np.all(np.isfinite(h)) and np.all(h > 0)):
+        raise ContinuumError("the layer's thickness h must be finite and > 0 everywhere")
+    dx, na, nc = Lx / nx, 2 * nx, 2 * nz + 1
+    zeta = np.arange(nz + 1) / nz
+    hp = np.roll(h, -1)
+    zn = np.empty((na, nc))
+    zn[0::2, 0::2] = h[:, None] * zeta                                  # vertices
+    zn[1::2, 0::2] = 0.5 * (h + hp)[:, None] * zeta                     # horizontal edges
+    zn[0::2, 1::2] = h[:, None] * 0.5 * (zeta[:-1] + zeta[1:])          # vertical edges
+    zn[1::2, 1::2] = 0.5 * (h[:, None] * zeta[:-1] + hp[:, None] * zeta[1:])   # diagonals
+    xn = np.repeat(np.arange(na) * 0.5 * dx, nc).reshape(na, nc)
+    node = lambda a, c: (a % na) * nc + c                               # noqa: E731
+    vert = lambda i, k: (i % nx) * (nz + 1) + k                         # noqa: E731
+    I, K = np.meshgrid(np.arange(nx), np.arange(nz), indexing="ij")
+    I, K = I.ravel(), K.ravel()
+    a, c = 2 * I, 2 * K
+    t1 = np.stack([node(a, c), node(a + 2, c), node(a + 2, c + 2), node(a + 1, c),
+                   node(a + 2, c + 1), node(a + 1, c + 1)], axis=1)
+    t2 = np.stack([node(a, c), node(a + 2, c + 2), node(a, c + 2), node(a + 1, c + 1),
+                   node(a + 1, c + 2), node(a, c + 1)], axis=1)
+    v1 = np.stack([vert(I, K), vert(I + 1, K), vert(I + 1, K + 1)], axis=1)
+    v2 = np.stack([vert(I, K), vert(I + 1, K + 1), vert(I, K + 1)], axis=1)
+    tri, tri_v = np.concatenate([t1, t2]), np.concatenate([v1, v2])
+    # the vertices' coordinates, unwrapped across the periodic seam
+    X = np.stack([I * dx, (I + 1) * dx, (I + 1) * dx], axis=1)
+    X = np.concatenate([X, np.stack([I * dx, (I + 1) * dx, I * dx], axis=1)])
+    Z = zn.ravel()[tri[:, :3]]
+    det = (X[:, 1] - X[:, 0]) * (Z[:, 2] - Z[:, 0]) - (X[:, 2] - X[:, 0]) * (Z[:, 1] - Z[:, 0])
+    if np.any(det <= 0):
+        raise ContinuumError("the mesh of this height function has inverted cells")
+    area = 0.5 * det
+    # ∇λ_j = (z_{j+1} − z_{j+2}, x_{j+2} − x_{j+1})/(2·area)
+    gl = np.empty((tri.shape[0], 3, 2))
+    for j in range(3):
+        j1, j2 = (j + 1) % 3, (j + 2) % 3
+        gl[:, j, 0] = (Z[:, j1] - Z[:, j2]) / det
+        gl[:, j, 1] = (X[:, j2] - X[:, j1]) / det
+    wq = area[:, None] * _QW[None, :]
+    zq = Z @ _QL.T
+    base = np.array([node(aa, 0) for aa in range(na)])
+    return SurfaceMesh(nx=nx, nz=nz, dx=dx, h=h.copy(), xn=xn.ravel(), zn=zn.ravel(), tri=tri,
+                       tri_v=tri_v, area=area, grad_l=gl, wq=wq, zq=zq, base=base)
+
+
+def _p2_grads(m):
+    """∇φ of the six P2 functions at the quadrature points: (ne, nq, 6, 2)."""
+    gl = m.grad_l[:, None, :, :]                        # (ne, 1, 3, 2)
+    lam = _QL[None, :, :, None]                         # (1, nq, 3, 1)
+    g = np.empty((m.tri.shape[0], _QL.shape[0], 6, 2))
+    for j in range(3):
+        g[:, :, j] = (4 * lam[:, :, j] - 1) * gl[:, :, j]
+    for e, (i, j) in enumerate(((0, 1), (1, 2), (2, 0))):
+        g[:, :, 3 + e] = 4 * (lam[:, :, i] * gl[:, :, j] + lam[:, :, j] * gl[:, :, i])
+    return g
+
+
+def _sparse(m, rows_idx, cols_idx, local, shape):
+    """Assemble the element matrices local (ne, r, s) at (rows_idx (ne, r), cols_idx (ne, s))."""
+    from scipy.sparse import coo_matrix
+
+    r = np.broadcast_to(rows_idx[:, :, None], local.shape).ravel()
+    c = np.broadcast_to(cols_idx[:, None, :], local.shape).ravel()
+    return coo_matrix((local.ravel(), (r, c)), shape=shape).tocsr()
+
+
+class _Fields:
+    """The quadrature-point operators of one mesh: P2 gradients and values, P1 values."""
+
+    def __init__(self, m):
+        self.m = m
+        self.G = _p2_grads(m)                           # (ne, nq, 6, 2)
+        self.nn = m.xn.size
+        self.nv = m.nx * (m.nz + 1)
+
+    def at_q(self, f):
+        """A P2 nodal field at the quadrature points (ne, nq)."""
+        return f[self.m.tri] @ _PHI.T
+
+    def grad_q(self, f):
+        """∇ of a P2 nodal field at the quadrature points (ne, nq, 2)."""
+        return np.einsum("eqjd,ej->eqd", self.G, f[self.m.tri])
+
+    def p_q(self, p):
+        """A P1 (vertex) field at the quadrature points (ne, nq)."""
+        return p[self.m.tri_v] @ _QL.T
+
+
+def _stokes(F, eta_q, fx, fz):
+    """The Taylor–Hood (P2 velocity, P1 pressure) system of −∇·(2ηD) + ∇p = f, ∇·v = 0,
+    no slip on the base, traction-free on the surface (the weak form's natural condition).
+    Unknowns (u on the P2 nodes, w on the P2 nodes, p on the vertices), the base's nodes
+    removed. Returns (matrix, rhs, free)."""
+    from scipy.sparse import bmat
+
+    m, G, W = F.m, F.G, F.m.wq
+    ew = (eta_q * W)[:, :, None, None]
+    gx, gz = G[..., 0], G[..., 1]
+    Axx = np.einsum("eqab->eab", ew * (2 * gx[..., :, None] * gx[..., None, :]
+                                       + gz[..., :, None] * gz[..., None, :]))
+    Azz = np.einsum("eqab->eab", ew * (2 * gz[..., :, None] * gz[..., None, :]
+                                       + gx[..., :, None] * gx[..., None, :]))
+    Axz = np.einsum("eqab->eab", ew * (gz[..., :, None] * gx[..., None, :]))
+    lam = _QL[None, :, :, None] * W[:, :, None, None]            # (ne, nq, 3, 1)
+    Bx = -np.einsum("eqvk,eqa->eva", lam, gx)                    # (ne, 3, 6)
+    Bz = -np.einsum("eqvk,eqa->eva", lam, gz)
+    nn, nv = F.nn, F.nv
+    shp = (nn, nn)
+    Kxx, Kzz = _sparse(m, m.tri, m.tri, Axx, shp), _sparse(m, m.tri, m.tri, Azz, shp)
+    Kxz = _sparse(m, m.tri, m.tri, Axz, shp)
+    Dx, Dz = _sparse(m, m.tri_v, m.tri, Bx, (nv, nn)), _sparse(m, m.tri_v, m.tri, Bz, (nv, nn))
+    M = bmat([[Kxx, Kxz, Dx.T], [Kxz.T, Kzz, Dz.T], [Dx, Dz, None]], format="csr")
+    load = (W[:, :, None] * _PHI[None]).sum(axis=1)              # ∫φ_a per element (ne, 6)
+    bx = np.bincount(m.tri.ravel(), (fx * load).ravel(), nn)
+    bz = np.bincount(m.tri.ravel(), (fz * load).ravel(), nn)
+    rhs = np.concatenate([bx, bz, np.zeros(nv)])
+    keep = np.ones(2 * nn + nv, bool)
+    keep[m.base] = False
+    keep[nn + m.base] = False
+    free = np.flatnonzero(keep)
+    return M[free][:, free].tocsc(), rhs[free], free
+
+
+def _solve_stokes(F, eta_q, fx, fz):
+    from scipy.sparse.linalg import splu
+
+    M, rhs, free = _stokes(F, eta_q, fx, fz)
+    lu = splu(M)
+    y = lu.solve(rhs)
+    y = y + lu.solve(rhs - M @ y)
+    x = np.zeros(2 * F.nn + F.nv)
+    x[free] = y
+    return x[:F.nn], x[F.nn:2 * F.nn], x[2 * F.nn:]
+
+
+def _stress_ratio_q(F, u, w, p, eta_q, p_floor):
+    """μ = |σ'|/P, P = max(p, floor), γ̇ = 2|D| at the quadrature points; |T| = √(½T:T)
+    of the deviatoric part (the weak divergence is not zero pointwise)."""
+    gu, gw = F.grad_q(u), F.grad_q(w)
+    dxx, dzz, dxz = gu[..., 0], gw[..., 1], 0.5 * (gu[..., 1] + gw[..., 0])
+    gdot = 2.0 * np.sqrt((0.5 * (dxx - dzz)) ** 2 + dxz ** 2)
+    P = np.maximum(F.p_q(p), p_floor)
+    return eta_q * gdot / P, P, gdot
+
+
+def _fluidity(F, g, mu, P, law, tol=1e-10, max_iter=60):
+    """The steady fluidity on the P2 nodes: the Galerkin form of A²d²∇²g + (μ − μ_s)·g −
+    b·√(ρ_g d²/P)·μ·g² = 0 (g = 0 on the base, ∂g/∂n = 0 on the surface: natural), μ and P
+    given at the quadrature points; damped Newton from ``g`` (refusing a step onto the
+    trivial root g = 0 while g > 0). Returns (g, converged)."""
+    from scipy.sparse.linalg import spsolve
+
+    m, G, W = F.m, F.G, F.m.wq
+    A2 = (law["A"] * law["d"]) ** 2
+    c = law["b"] * np.sqrt(law["rho_g"] * law["d"] ** 2 / P) * mu
+    grow = mu - law["mu_s"]
+    Kloc = A2 * np.einsum("eq,eqad,eqbd->eab", W, G, G)
+    K = _sparse(m, m.tri, m.tri, Kloc, (F.nn, F.nn))
+    free = np.setdiff1d(np.arange(F.nn), m.base)
+    phiw = W[:, :, None] * _PHI[None]                              # (ne, nq, 6)
+
+    def resid(gg):
+        gq = F.at_q(gg)
+        r = K @ gg - np.bincount(m.tri.ravel(), np.einsum("eqa,eq->ea", phiw,
+                                 grow * gq - c * gq * gq).ravel(), F.nn)
+        return r
+
+    scale = float(np.max(np.abs(grow))) * max(float(np.max(g)), 1.0) * float(np.mean(m.area))
+    g = g.copy()
+    g[m.base] = 0.0
+    r = resid(g)
+    for _ in range(max_iter):
+        if np.max(np.abs(r[free])) < tol * scale:
+            return g, True
+        gq = F.at_q(g)
+        Jloc = np.einsum("eqa,eqb,eq->eab", phiw, np.broadcast_to(_PHI, phiw.shape),
+                         -(grow - 2 * c * gq))
+        J = (K + _sparse(m, m.tri, m.tri, Jloc, (F.nn, F.nn))).tocsr()[free][:, free]
+        step = spsolve(J.tocsc(), r[free])
+        alpha, norm = 1.0, np.linalg.norm(r[free])
+        while True:
+            trial = g.copy()
+            trial[free] -= alpha * step
+            if np.max(g) > 0 and np.max(trial) <= 1e-12 * np.max(g) and alpha > 1e-6:
+                alpha *= 0.5
+                continue
+            rt = resid(trial)
+            if np.linalg.norm(rt[free]) < norm or alpha < 1e-6:
+                break
+            alpha *= 0.5
+        g, r = trial, rt
+    return g, bool(np.max(np.abs(r[free])) < tol * scale)
+
+
+# ------------------------------------------------------------------ the flow under h
+
+
+@dataclass(frozen=True)
+class SurfaceFlow:
+    """The quasi-static NGF flow under one height function: ``u``, ``w`` (m/s) and ``g``
+    (1/s) on the P2 nodes, ``p`` (Pa·m) on the vertices, ``mu``, ``P``, ``eta`` at the
+    quadrature points (ne, nq), ``q`` (nx) the flux ∫₀ʰ u dz (m²/s) through the columns
+    x_{i+½}, and the Picard record."""
+    mesh: SurfaceMesh
+    u: np.ndarray
+    w: np.ndarray
+    p: np.ndarray
+    g: np.ndarray
+    mu: np.ndarray
+    P: np.ndarray
+    eta: np.ndarray
+    q: np.ndarray
+    residuals: tuple
+    converged: bool
+
+
+def _law_scales(theta_deg, h, law, gravity, g_min_rel):
+    th = math.radians(theta_deg)
+    P_base = law["rho_g"] * gravity * math.cos(th) * float(np.max(h))
+    g_in = math.sqrt(P_base / (law["rho_g"] * law["d"] ** 2))
+    return th, P_base, g_in, g_min_rel * g_in, P_FLOOR_REL * P_base
+
+
+def _backward_error(M, y, b):
+    r = np.abs(M @ y - b)
+    return float(np.max(r / np.maximum(abs(M) @ np.abs(y) + np.abs(b), 1e-300)))
+
+
+def column_flux(F, u):
+    """q_{i+½} = ∫₀ʰ u dz along the vertical x = (i + ½)·dx, which runs through the P2
+    nodes of the logical column a = 2i + 1 (the midpoints of the horizontal edges and of
+    the diagonals): u is quadratic on each of its segments, so Simpson's rule with the
+    segment's midpoint value (from the element's P2 functions) is exact. (nx,) m²/s."""
+    m = F.m
+    nx, nz, nc = m.nx, m.nz, 2 * m.nz + 1
+    ne1 = nx * nz                     # the first nx·nz elements are the lower triangles
+    # lower triangle of quad (i, k): from m01 (λ = ½,½,0) to m20 (½,0,½), midpoint (½,¼,¼)
+    # upper triangle: from m01 (½,½,0) to m12 (0,½,½), midpoint (¼,½,¼)
+    mid_lo = _p2_values(np.array([0.5, 0.25, 0.25]))
+    mid_up = _p2_values(np.array([0.25, 0.5, 0.25]))
+    um_lo = u[m.tri[:ne1]] @ mid_lo
+    um_up = u[m.tri[ne1:]] @ mid_up
+    a = 2 * np.arange(nx) + 1
+    col = a[:, None] * nc + np.arange(nc)[None, :]             # (nx, 2nz + 1)
+    uc, zc = u[col], m.zn[col]
+    q = np.zeros(nx)
+    um_lo, um_up = um_lo.reshape(nx, nz), um_up.reshape(nx, nz)
+    for k in range(nz):
+        lo, md, hi = 2 * k, 2 * k + 1, 2 * k + 2
+        q += (zc[:, md] - zc[:, lo]) / 6 * (uc[:, lo] + 4 * um_lo[:, k] + uc[:, md])
+        q += (zc[:, hi] - zc[:, md]) / 6 * (uc[:, md] + 4 * um_up[:, k] + uc[:, hi])
+    return q
+
+
+def _column_start(m, F, th, law, gravity, g_min, p_floor):
+    """The first iterate: each P2 node column's fluidity is :mod:`continuum.fluidity`'s
+    uniform column of the local thickness at μ = tan θ (interpolated in ζ), η =
+    P_lith/max(g, g_min) with the overburden P_lith = ρ_g·g·cos θ·(h − z). (A constant η
+    made the first Stokes flow's surface pressure negative, and μ = τ/P blow up there.)"""
+    from continuum.fluidity import steady_fluidity
+
+    nc = 2 * m.nz + 1
+    zn = m.zn.reshape(2 * m.nx, nc)
+    cz = law["rho_g"] * gravity * math.cos(th)
+    t = math.tan(th)
+    g = np.zeros_like(zn)
+    ncol = 64
+    zeta_c = (np.arange(ncol) + 0.5) / ncol
+    for a in range(zn.shape[0]):
+        hh = zn[a, -1]
+        gc, _ = steady_fluidity(np.full(ncol, t), cz * hh * (1 - zeta_c), hh, **law)
+        g[a] = np.interp(zn[a] / hh, np.concatenate([[0.0], zeta_c, [1.0]]),
+                         np.concatenate([[0.0], gc, [gc[-1]]]))
+    g = g.ravel()
+    Pq = np.maximum(cz * (F.at_q(np.repeat(zn[:, -1], nc)) - m.zq), p_floor)
+    return g, Pq / np.maximum(F.at_q(g), g_min)
+
+
+def flow_under_surface(theta_deg, h, Lx, nz, *, mu_s, b, A, d, rho_g, gravity=9.81,
+                       g_min_rel=1e-8, tol=1e-9, max_picard=60, relax=0.5, start=None,
+                       strict=True):
+    """The quasi-static NGF flow of the layer 0 ≤ z ≤ h(x) (h (nx,) at x_i = i·Lx/nx, m)
+    on an incline θ, nz levels: Picard iterations between the Stokes flow for η =
+    P/max(g, g_min) (the previous iterate's; a constant at the first) and the fluidity for
+    its μ and P, η under-relaxed in log η with ω = ``relax``, until the flow solves the
+    Stokes system of its own fluidity to a componentwise backward error ``tol``, as
+    :func:`continuum.ngf2d.steady_ngf2d`. ``start``: a :class:`SurfaceFlow` on a mesh of
+    the same shape (the previous step's), whose η and g start the iterations. Returns a
+    :class:`SurfaceFlow`."""
+    law = dict(mu_s=mu_s, b=b, A=A, d=d, rho_g=rho_g)
+    _check_law(theta_deg, mu_s, b, A, d, rho_g, gravity)
+    m = build_mesh(h, Lx, nz)
+    F = _Fields(m)
+    th, P_base, g_in, g_min, p_floor = _law_scales(theta_deg, h, law, gravity, g_min_rel)
+    fx, fz = rho_g * gravity * math.sin(th), -rho_g * gravity * math.cos(th)
+    if start is not None and start.g.shape == (F.nn,):
+        eta, g = start.eta.copy(), start.g.copy()
+    else:
+        g, eta = _column_start(m, F, th, law, gravity, g_min, p_floor)
+    residuals, converged = [], False
+    for it in range(1, max_picard + 1):
+        u, w, p = _solve_stokes(F, eta, fx, fz)
+        mu, P, _ = _stress_ratio_q(F, u, w, p, eta, p_floor)
+        g, ok = _fluidity(F, g, mu, P, law)
+        new = P / np.maximum(F.at_q(g), g_min)
+        M, rhs, free = _stokes(F, new, fx, fz)
+        r = _backward_error(M, np.concatenate([u, w, p])[free], rhs)
+        residuals.append(r)
+        eta = new if (it == 1 and start is None) else eta ** (1 - relax) * new ** relax
+        if r < tol and ok:
+            converged = True
+            break
+    if strict and not converged:
+        raise ContinuumError(f"the flow under the surface did not converge in {max_picard} "
+                             f"Picard iterations (Stokes residual {residuals[-1]:.2e})")
+    return SurfaceFlow(mesh=m, u=u, w=w, p=p, g=g, mu=mu, P=P, eta=eta, q=column_flux(F, u),
+                       residuals=tuple(residuals), converged=converged)
+
+
+# ------------------------------------------------------------------ the kinematic step
+
+
+def column_flux_law(h, mu, nz_col, *, mu_s, b, A, d, rho_g, theta_deg, gravity=9.81):
+    """The long-wave flux q(h, μ) (m²/s) of a uniform layer h (m) thick whose stress ratio
+    is μ at every depth (:mod:`continuum.fluidity`'s column, ``nz_col`` cells, the
+    cell-mean coefficient), with its derivatives c = ∂q/∂h (m/s) and D = ∂q/∂μ (m²/s) by
+    centred differences: the kinematic wave speed and the diffusivity of a layer whose
+    surface slope ∂h/∂x changes its stress ratio to μ = tan θ − ∂h/∂x. 0 below h_stop."""
+    from continuum.fluidity import layer_profile, steady_fluidity
+
+    cz = rho_g * gravity * math.cos(math.radians(theta_deg))
+
+    def q(hh, mm):
+        depth = hh - np.arange(nz_col + 1) * hh / nz_col
+        depth[-1] = 0.0
+        mean = 2 * (np.sqrt(cz * depth[:-1]) - np.sqrt(cz * depth[1:])) / cz / (hh / nz_col)
+        g, info = steady_fluidity(np.full(nz_col, mm), 1 / mean ** 2, hh, mu_s=mu_s, b=b,
+                                  A=A, d=d, rho_g=rho_g)
+        if not info["flowing"]:
+            return 0.0
+        return float(np.sum(layer_profile(g, np.full(nz_col, mm), hh / nz_col)[1]) * hh
+                     / nz_col)
+
+    eh, em = 1e-3 * h, 1e-3 * (mu - mu_s)
+    q0 = q(h, mu)
+    c = (q(h + eh, mu) - q(h - eh, mu)) / (2 * eh)
+    D = (q(h, mu + em) - q(h, mu - em)) / (2 * em)
+    return q0, c, D
+
+
+def kinematic_spectrum(theta_deg, H, Lx, nx, nz, *, mu_s, b, A, d, rho_g, gravity=9.81,
+                       g_min_rel=1e-8, rel=1e-3):
+    """The eigenvalues λ(k_j) (1/s), j = 0..nx−1, of the linearised kinematic operator
+    ∂h/∂t = −∂q/∂x of the uniform layer H (m) on this grid, measured: the flow under the
+    layer with one column raised by ``rel``·H, minus the uniform flow's, is the operator's
+    impulse response (the uniform layer is invariant under a shift by dx, so the
+    response's DFT divided by the bump's is λ at every resolved wavenumber). Costs two
+    flow solves. Returns (lam, uniform flow)."""
+    law = dict(mu_s=mu_s, b=b, A=A, d=d, rho_g=rho_g, gravity=gravity, g_min_rel=g_min_rel)
+    h = np.full(nx, float(H))
+    f0 = flow_under_surface(theta_deg, h, Lx, nz, **law)
+    h[0] += rel * H
+    f1 = flow_under_surface(theta_deg, h, Lx, nz, start=f0, **law)
+    dq = f1.q - f0.q
+    dhdt = -(dq - np.roll(dq, 1)) / (Lx / nx)
+    return np.fft.fft(dhdt) / (rel * H), f0
+
+
+def stable_dt(theta_deg, h, Lx, nz, *, mu_s, b, A, d, rho_g, gravity=9.81, g_min_rel=1e-8):
+    """The largest stable step (s) of the explicit kinematic update hⁿ⁺¹ = hⁿ −
+    Δt·∂q/∂x: forward Euler multiplies a mode by 1 + Δt·λ, which stays in the unit disc
+    iff Δt ≤ 2·(−Re λ)/|λ|², minimised over the modes of :func:`kinematic_spectrum` of
+    the uniform layer as thick as the thickest column, max(h) (∞ when nothing flows,
+    modes with Re λ ≥ 0, physically growing, left out). Two flow solves."""
+    h = np.asarray(h, float)
+    lam, _ = kinematic_spectrum(theta_deg, float(np.max(h)), Lx, h.size, nz, mu_s=mu_s, b=b,
+                                A=A, d=d, rho_g=rho_g, gravity=gravity, g_min_rel=g_min_rel)
+    lam = lam[1:]
+    damped = lam.real < 0
+    if not np.any(damped):
+        return math.inf
+    return float(np.min(2 * -lam.real[damped] / np.abs(lam[damped]) ** 2))
+
+
+@dataclass(frozen=True)
+class SurfaceState:
+    """The moving layer at time ``t`` (s): the height function ``h`` (nx,) (m) at x_i = i·dx,
+    and the flow under it (:class:`SurfaceFlow`)."""
+    t: float
+    h: np.ndarray
+    flow: SurfaceFlow
+
+
+def evolve_surface(theta_deg, h0, Lx, nz, *, mu_s, b, A, d, rho_g, dt, t_end, gravity=9.81,
+                   g_min_rel=1e-8, tol=1e-9, check_dt=True, record=None):
+    """The layer's thickness h(x, t) from ``h0`` (nx,) (m) to ``t_end`` (s) in steps ``dt``
+    (s): each step the quasi-static flow under hⁿ (:func:`flow_under_surface`, warm-started
+    from the previous one), then the kinematic condition in flux form, hⁿ⁺¹_i = hⁿ_i −
+    Δt·(q_{i+½} − q_{i−½})/dx (:func:`column_flux`), which keeps Σh·dx to round-off (the
+    differences telescope over the period). A step above :func:`stable_dt` is refused
+    (``check_dt``, evaluated at the start and every 10 steps). ``record(state)``, if
+    given, is called after every step. Returns (state, history): history = {"t", "mass"
+    (Σh·dx, m²), "h" (per step, (nsteps + 1, nx))}."""
+    law = dict(mu_s=mu_s, b=b, A=A, d=d, rho_g=rho_g)
+    for name, v in (("dt", dt), ("t_end", t_end)):
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise ContinuumError(f"{name} must be > 0 (s), got {v!r}")
+    h = np.array(h0, float)
+    dx = Lx / h.size
+    t, flow, n = 0.0, None, 0
+    hist = {"t": [0.0], "mass": [float(h.sum() * dx)], "h": [h.copy()]}
+    while t < t_end * (1 - 1e-12):
+        if check_dt and n % 10 == 0:
+            lim = stable_dt(theta_deg, h, Lx, nz, gravity=gravity, g_min_rel=g_min_rel, **law)
+            if dt > DT_SAFETY * lim:
+                raise ContinuumError(f"dt = {dt:.3g} s is above the kinematic step's stability "
+                                     f"limit {lim:.3g} s (2|Re lam|/|lam|^2 over the modes) at t = {t:.4g} s")
+        flow = flow_under_surface(theta_deg, h, Lx, nz, gravity=gravity, g_min_rel=g_min_rel,
+                                  tol=tol, start=flow, **law)
+        h = h - dt * (flow.q - np.roll(flow.q, 1)) / dx
+        t, n = t + dt, n + 1
+        hist["t"].append(t)
+        hist["mass"].append(float(h.sum() * dx))
+        hist["h"].append(h.copy())
+        if record is not None:
+            record(SurfaceState(t=t, h=h.copy(), flow=flow))
+    return SurfaceState(t=t, h=h, flow=flow), {k: np.array(v) for k, v in hist.items()}
