@@ -132,6 +132,31 @@ def _sparse(m, rows_idx, cols_idx, local, shape):
     return coo_matrix((local.ravel(), (r, c)), shape=shape).tocsr()
 
 
+class _Pattern:
+    """A sparse matrix's pattern, assembled once: entries (rows, cols) of the element
+    matrices, those outside the kept unknowns dropped, summed into CSC order by one
+    bincount (scipy's COO→CSC conversion each Picard iteration cost as much as the LU)."""
+
+    def __init__(self, rows, cols, n, keep):
+        from scipy.sparse import csc_matrix
+
+        new = np.full(n, -1)
+        new[keep] = np.arange(keep.size)
+        r, c = new[rows], new[cols]
+        self.mask = (r >= 0) & (c >= 0)
+        m = keep.size
+        key = c[self.mask].astype(np.int64) * m + r[self.mask]
+        uniq, self.inv = np.unique(key, return_inverse=True)
+        self.nnz, self.m = uniq.size, m
+        self.indices = (uniq % m).astype(np.int32)
+        self.indptr = np.searchsorted(uniq // m, np.arange(m + 1)).astype(np.int32)
+        self._csc = csc_matrix
+
+    def matrix(self, vals):
+        data = np.bincount(self.inv, vals[self.mask], self.nnz)
+        return self._csc((data, self.indices, self.indptr), shape=(self.m, self.m))
+
+
 class _Fields:
     """The quadrature-point operators of one mesh: P2 gradients and values, P1 values."""
 
@@ -140,6 +165,20 @@ class _Fields:
         self.G = _p2_grads(m)                           # (ne, nq, 6, 2)
         self.nn = m.xn.size
         self.nv = m.nx * (m.nz + 1)
+        nn, nv, T, V = self.nn, self.nv, m.tri, m.tri_v
+        keep = np.ones(2 * nn + nv, bool)
+        keep[m.base] = False
+        keep[nn + m.base] = False
+        self.free = np.flatnonzero(keep)
+        rr = lambda a, b: np.broadcast_to(a[:, :, None], (a.shape[0], a.shape[1], b.shape[1]))  # noqa: E731
+        cc = lambda a, b: np.broadcast_to(b[:, None, :], (a.shape[0], a.shape[1], b.shape[1]))  # noqa: E731
+        blocks = [(T, T), (T, nn + T), (nn + T, T), (nn + T, nn + T), (2 * nn + V, T),
+                  (2 * nn + V, nn + T), (T, 2 * nn + V), (nn + T, 2 * nn + V)]
+        rows = np.concatenate([rr(a, b).ravel() for a, b in blocks])
+        cols = np.concatenate([cc(a, b).ravel() for a, b in blocks])
+        self.stokes_pattern = _Pattern(rows, cols, 2 * nn + nv, self.free)
+        self.gfree = np.setdiff1d(np.arange(nn), m.base)
+        self.scalar_pattern = _Pattern(rr(T, T).ravel(), cc(T, T).ravel(), nn, self.gfree)
 
     def at_q(self, f):
         """A P2 nodal field at the quadrature points (ne, nq)."""
@@ -159,8 +198,6 @@ def _stokes(F, eta_q, fx, fz):
     no slip on the base, traction-free on the surface (the weak form's natural condition).
     Unknowns (u on the P2 nodes, w on the P2 nodes, p on the vertices), the base's nodes
     removed. Returns (matrix, rhs, free)."""
-    from scipy.sparse import bmat
-
     m, G, W = F.m, F.G, F.m.wq
     ew = (eta_q * W)[:, :, None, None]
     gx, gz = G[..., 0], G[..., 1]
@@ -173,20 +210,15 @@ def _stokes(F, eta_q, fx, fz):
     Bx = -np.einsum("eqvk,eqa->eva", lam, gx)                    # (ne, 3, 6)
     Bz = -np.einsum("eqvk,eqa->eva", lam, gz)
     nn, nv = F.nn, F.nv
-    shp = (nn, nn)
-    Kxx, Kzz = _sparse(m, m.tri, m.tri, Axx, shp), _sparse(m, m.tri, m.tri, Azz, shp)
-    Kxz = _sparse(m, m.tri, m.tri, Axz, shp)
-    Dx, Dz = _sparse(m, m.tri_v, m.tri, Bx, (nv, nn)), _sparse(m, m.tri_v, m.tri, Bz, (nv, nn))
-    M = bmat([[Kxx, Kxz, Dx.T], [Kxz.T, Kzz, Dz.T], [Dx, Dz, None]], format="csr")
+    tr = lambda a: a.transpose(0, 2, 1)                          # noqa: E731
+    vals = np.concatenate([a.ravel() for a in (Axx, Axz, tr(Axz), Azz, Bx, Bz, tr(Bx),
+                                               tr(Bz))])
+    M = F.stokes_pattern.matrix(vals)
     load = (W[:, :, None] * _PHI[None]).sum(axis=1)              # ∫φ_a per element (ne, 6)
     bx = np.bincount(m.tri.ravel(), (fx * load).ravel(), nn)
     bz = np.bincount(m.tri.ravel(), (fz * load).ravel(), nn)
     rhs = np.concatenate([bx, bz, np.zeros(nv)])
-    keep = np.ones(2 * nn + nv, bool)
-    keep[m.base] = False
-    keep[nn + m.base] = False
-    free = np.flatnonzero(keep)
-    return M[free][:, free].tocsc(), rhs[free], free
+    return M, rhs[F.free], F.free
 
 
 def _solve_stokes(F, eta_q, fx, fz):
@@ -224,7 +256,8 @@ def _fluidity(F, g, mu, P, law, tol=1e-10, max_iter=60):
     grow = mu - law["mu_s"]
     Kloc = A2 * np.einsum("eq,eqad,eqbd->eab", W, G, G)
     K = _sparse(m, m.tri, m.tri, Kloc, (F.nn, F.nn))
-    free = np.setdiff1d(np.arange(F.nn), m.base)
+    Kf = F.scalar_pattern.matrix(Kloc.ravel())
+    free = F.gfree
     phiw = W[:, :, None] * _PHI[None]                              # (ne, nq, 6)
 
     def resid(gg):
@@ -243,8 +276,7 @@ def _fluidity(F, g, mu, P, law, tol=1e-10, max_iter=60):
         gq = F.at_q(g)
         Jloc = np.einsum("eqa,eqb,eq->eab", phiw, np.broadcast_to(_PHI, phiw.shape),
                          -(grow - 2 * c * gq))
-        J = (K + _sparse(m, m.tri, m.tri, Jloc, (F.nn, F.nn))).tocsr()[free][:, free]
-        step = spsolve(J.tocsc(), r[free])
+        step = spsolve(Kf + F.scalar_pattern.matrix(Jloc.ravel()), r[free])
         alpha, norm = 1.0, np.linalg.norm(r[free])
         while True:
             trial = g.copy()
@@ -320,6 +352,23 @@ def column_flux(F, u):
     return q
 
 
+def _anderson(X, R, x, r, relax, depth):
+    """One step of Anderson's acceleration (Walker & Ni, SIAM J. Numer. Anal. 49, 1715,
+    2011) of the fixed point x ← x + relax·r (r = G(x) − x, here in log η): the update
+    mixes the last ``depth`` iterates so that their residuals' combination is least in
+    the 2-norm; ``depth`` = 0 is the under-relaxed Picard step. Returns exp(x_new)."""
+    X.append(x.ravel())
+    R.append(r.ravel())
+    del X[:-depth - 1], R[:-depth - 1]
+    xn = x.ravel() + relax * r.ravel()
+    if len(X) > 1:
+        dX = np.stack([X[j + 1] - X[j] for j in range(len(X) - 1)], axis=1)
+        dR = np.stack([R[j + 1] - R[j] for j in range(len(R) - 1)], axis=1)
+        gamma = np.linalg.lstsq(dR, R[-1], rcond=None)[0]
+        xn = xn - (dX + relax * dR) @ gamma
+    return np.exp(xn).reshape(x.shape)
+
+
 def _column_start(m, F, th, law, gravity, g_min, p_floor):
     """The first iterate: each P2 node column's fluidity is :mod:`continuum.fluidity`'s
     uniform column of the local thickness at μ = tan θ (interpolated in ζ), η =
@@ -346,7 +395,7 @@ def _column_start(m, F, th, law, gravity, g_min, p_floor):
 
 def flow_under_surface(theta_deg, h, Lx, nz, *, mu_s, b, A, d, rho_g, gravity=9.81,
                        g_min_rel=1e-8, tol=1e-9, max_picard=60, relax=0.5, start=None,
-                       strict=True):
+                       strict=True, anderson=4):
     """The quasi-static NGF flow of the layer 0 ≤ z ≤ h(x) (h (nx,) at x_i = i·Lx/nx, m)
     on an incline θ, nz levels: Picard iterations between the Stokes flow for η =
     P/max(g, g_min) (the previous iterate's; a constant at the first) and the fluidity for
@@ -366,6 +415,7 @@ def flow_under_surface(theta_deg, h, Lx, nz, *, mu_s, b, A, d, rho_g, gravity=9.
     else:
         g, eta = _column_start(m, F, th, law, gravity, g_min, p_floor)
     residuals, converged = [], False
+    X, R = [], []                  # Anderson's history: log η and its Picard update
     for it in range(1, max_picard + 1):
         u, w, p = _solve_stokes(F, eta, fx, fz)
         mu, P, _ = _stress_ratio_q(F, u, w, p, eta, p_floor)
@@ -374,10 +424,13 @@ def flow_under_surface(theta_deg, h, Lx, nz, *, mu_s, b, A, d, rho_g, gravity=9.
         M, rhs, free = _stokes(F, new, fx, fz)
         r = _backward_error(M, np.concatenate([u, w, p])[free], rhs)
         residuals.append(r)
-        eta = new if (it == 1 and start is None) else eta ** (1 - relax) * new ** relax
         if r < tol and ok:
             converged = True
             break
+        if it == 1 and start is None:
+            eta = new
+            continue
+        eta = _anderson(X, R, np.log(eta), np.log(new) - np.log(eta), relax, anderson)
     if strict and not converged:
         raise ContinuumError(f"the flow under the surface did not converge in {max_picard} "
                              f"Picard iterations (Stokes residual {residuals[-1]:.2e})")
