@@ -1,8 +1,127 @@
-"""The 2D NGF layer under a free surface that moves: z = h(x, t), periodic in x.
+"""The 2D NGF layer under a free surface that moves: 0 ≤ z ≤ h(x, t), periodic in x.
 
-A terrain-following Taylor-Hood (P2-P1) finite-element mesh of the layer, rebuilt on
-h(x, t) each step; h advanced by the flux form of the kinematic condition. (The full
-derivation, the measured limit and costs: to follow in this docstring.)
+**The model** is :mod:`continuum.ngf2d`'s (its docstring derives it): an incompressible
+continuum of areal density ρ_g on a rough base (no slip, g = 0) under gravity g·(sin θ,
+−cos θ), σ = −p·I + 2η·D, η = P/max(g, g_min), P = max(p, floor), μ = |σ'|/P, and the
+steady fluidity A²d²∇²g + (μ − μ_s)·g − b·√(ρ_g d²/P)·μ·g² = 0 (∂g/∂n = 0 on the
+surface). Inertia is neglected, as in the steady solver: at each instant the flow is the
+quasi-static Stokes–fluidity pair under the current surface (the fluidity's own relaxation
+t_0·∂g/∂t is not carried: the pair is re-solved, warm-started, each step), and the
+surface moves by the kinematic condition. What is new is the domain: its top is
+z = h(x, t), traction-free, σ·n = 0 with n ∝ (−∂h/∂x, 1), and it moves.
+
+**The discretisation chosen: terrain-following finite elements.** The brief's two ways
+were a mapping z = h(x, t)·ζ, ζ ∈ [0, 1], or a Cartesian grid cut by the surface. The
+mapping keeps the surface sharp and on the grid; written out on ngf2d's MAC grid it turns
+each stress into metric-weighted sums (∂/∂x|_z = ∂/∂x|_ζ − ζ·(h_x/h)·∂/∂ζ), whose
+staggered averages and the tilted traction on the half cells under ζ = 1 are where such a
+discretisation goes wrong. Here the mapping is kept and the MAC grid dropped: the mesh's
+vertices sit at (x_i, h_i·ζ_k) (nx columns, nz + 1 levels, each quad split along one
+diagonal), and the flow is solved by Galerkin finite elements on that mesh, so that the
+mapping enters only through each triangle's geometry, and the traction-free condition is
+the weak form's natural boundary condition: nothing is imposed on the surface at all
+(e.g. Elman, Silvester & Wathen, *Finite Elements and Fast Iterative Solvers*, OUP 2005,
+ch. 3, for the Stokes weak form and its natural outflow condition, and the Taylor–Hood
+pair). Velocities are P2 (quadratic on each triangle), the pressure P1 (linear): the
+Taylor–Hood pair, inf-sup stable on such meshes (each triangle has a vertex off the
+no-slip base). The weak form, for all test velocities v vanishing on the base and test
+pressures ψ:
+
+    ∫ 2η·D(u):D(v) − ∫ p·∇·v = ∫ ρ_g·g·v,    −∫ ψ·∇·u = 0,
+
+and for the fluidity (P2, g = 0 on the base, ∂g/∂n = 0 natural on the surface), for all
+test φ vanishing on the base: ∫ A²d²·∇g·∇φ − ∫ ((μ − μ_s)·g − b·√(ρ_g d²/P)·μ·g²)·φ =
+0, with η, μ and P taken at the quadrature points (the 6-point degree-4 rule of Dunavant,
+Int. J. Numer. Meth. Eng. 21, 1129, 1985), μ = η·γ̇/P with γ̇ = 2|D| of the deviatoric
+part. The mesh is rebuilt on hⁿ each step (its logical structure is the same, so the
+previous step's η and g start the next one's iterations).
+
+**The kinematic condition in flux form.** Integrating ∇·u = 0 over 0 ≤ z ≤ h with
+u = 0 on the base and the kinematic condition ∂h/∂t + u·∂h/∂x = w at z = h gives
+∂h/∂t + ∂q/∂x = 0, q = ∫₀ʰ u dz. h_i lives at the mesh's vertex columns x_i; the fluxes
+q_{i+½} through the verticals x = (i + ½)·dx are integrated exactly: that vertical runs
+through the P2 nodes of the horizontal edges' and the diagonals' midpoints, u is
+quadratic on each segment between them, and Simpson's rule with the segment's midpoint
+value (from its triangle's P2 functions) is exact (:func:`column_flux`). Then
+hⁿ⁺¹_i = hⁿ_i − Δt·(q_{i+½} − q_{i−½})/dx (forward Euler): the differences telescope over
+the period, so Σh·dx is kept to round-off whatever the flow's error (measured 2–4e-16
+relative), and the mesh's area is exactly Σh·dx (the trapezoidal rule of a periodic
+piecewise-linear surface).
+
+**The solver** (:func:`flow_under_surface`): Picard iterations between the Stokes flow
+for η (one SuperLU factorisation of the saddle system plus one refinement) and the
+fluidity for its μ and P (damped Newton, refusing a step onto the trivial root g = 0), η
+updated in log η by Anderson's acceleration (depth 4) of the under-relaxed (ω = ½) step,
+to a componentwise backward error of the Stokes system of the new η below 1e-9 (as
+:func:`continuum.ngf2d.steady_ngf2d`). Measured: plain Picard (ω = 1) does not converge
+in 60 iterations on a flow that varies along x (16 × 8 cells), ω = ½ alone takes 19–23
+iterations per step, with Anderson 12–15. The first iterate matters: a constant η (ngf2d's
+start) gave a first flow whose surface pressure was negative (−0.03 Pa·m at the surface
+vertices, against 0.24 Pa·m of one cell's overburden), μ = τ/P blew up under the surface
+and the iterations diverged at 32 × 16; starting from each column's uniform-layer
+fluidity (:mod:`continuum.fluidity`) at its local thickness and the overburden's P, the
+same flow converges in 21 iterations.
+
+**The step's stability limit** (measured, :func:`kinematic_spectrum`,
+:func:`stable_dt`). Forward Euler multiplies each Fourier mode of h by 1 + Δt·λ(k), λ the
+eigenvalue of the linearised kinematic operator −∂q/∂x of the discrete 2D flow; it is
+stable iff |1 + Δt·λ| ≤ 1 for all k, i.e. Δt ≤ min_k 2·(−Re λ)/|λ|². λ is measured from one
+extra flow: one column raised by 1e-3·H; the uniform layer is invariant under a shift by
+dx, so the flux response's DFT over the bump's is λ at every resolved k (checked against
+one flow per mode: same λ to 1e-3). For θ = 21.8°, H = 20 d, Lx = 10 H: −Re λ stays at
+20–36 /s across the spectrum (short surface waves are not damped faster, unlike the
+long-wave diffusion D·k²), and the limit is set by a mid-spectrum mode's advection:
+0.0327, 0.0192, 0.0062 s on 8 × 4, 16 × 8, 32 × 16 cells (falling toward dx², as
+2σ/(c·k)² does for advected, weakly damped modes; the CFL time dx/u_surface is 0.043,
+0.021, 0.011 s there). The long-wave estimate min(dx²/2D, 2D/c²) from the column's
+∂q/∂μ and ∂q/∂h (1.3e-3 s at 16 × 8) is 15 times too strict, because the 2D layer's
+short waves decay far more slowly than D·k². Measured in time: from a random 1e-3
+perturbation, the worst mode's amplitude per step is 0.839 at 0.8 of the limit (0.839
+predicted) and 1.561 at 1.5 of it (1.545 predicted). :func:`evolve_surface` refuses a
+step above the limit of the uniform layer as thick as max(h) (checked at the start and
+every 10 steps; two extra flows each). A sharper scheme (an upwinded flux or a
+third-order Runge–Kutta, whose stability region contains part of the imaginary axis)
+would lift the dx² scaling toward the CFL's dx; not done.
+
+**Cost** (time.perf_counter, best of 2, 6 steps at ½ the limit, warm numba/scipy, 2
+cores shared with background runs at load 4–5, so ± ~50 %): per step 0.09, 0.38, 1.9–2.8
+s on 8 × 4, 16 × 8, 32 × 16 cells (nx·nz cells of the vertex grid), i.e. 2.8, 2.9,
+3.6–5.5 ms per cell per step, at 12–15 Picard iterations per step, 0.20–0.46 ms per cell
+per iteration (ngf2d's MAC Picard iteration: 0.07–0.15 ms per cell). Of an iteration
+(16 × 8, cProfile) about half is the SuperLU factorisation (the saddle matrix of 1168
+unknowns fills to 2.4e5 entries: the periodic direction), a fifth the fluidity's Newton
+solves, a fifth the assembly (einsum of the element matrices, summed into a CSC pattern
+built once per mesh). The limit's measurement costs two flows (0.6–2.9 s).
+
+**Verified** (tests/test_ngf2d_surface.py): the uniform layer's flux is the same in every
+column to round-off (h does not move: 1e-13·H), w ≤ 1e-5 of u (7.5e-6, 5.0e-6, 1.5e-6 at
+nz = 8, 16, 32: the discretisation's, not zero), its speed converges to the fine cell-mean
+column (max errors 8.4e-3, 5.9e-3, 4.2e-3: order 0.5, limited as ngf2d's "centre" rule by
+the g² coefficient's P^(−1/2) at the surface and by μ = τ/P there, both → 0) and toward
+steady_ngf2d's cell-mean flow (differences 2.8e-2, 1.1e-2, 5.3e-3); Σh·dx kept to 2–4e-16
+over a layer varying by ±15 %; a perturbation's eigenvalue converges at order 2.2 (decay
+rate 20.49, 21.75, 22.03 /s) and 2.1 (speed 1.696, 1.829, 1.860 m/s), the speed within 3 %
+of the long-wave ∂q/∂h = 1.815 m/s, the decay rate 0.38 of the long-wave D·k² = 58 /s
+at kH = 0.63 (0.16, 0.38, 0.60, 0.71 at kH = 1.26, 0.63, 0.31, 0.16: approaching it
+slowly, roughly as 1 − O(kH), not O((kH)²)), and in time its complex amplitude follows
+(1 + Δt·λ)ⁿ to 0.04 % in modulus and 2e-3 rad in phase; a layer below h_stop has
+g = 0 and creeps at u ∝ g_min, h moving by 4e-10 m in 5 s (1e-8·H), 100 times less with g_min 100 times smaller; the
+stability limit as above, refused above it.
+
+**Not done, and doubtful.**
+
+* A layer partly at rest (θ = 20°, h from 5.6 to 10.4 d about h_stop = 6.15 d, or 8.4–15.6
+  d where the surface slope brings μ below μ_s on the thickening side, 32 × 12 cells over
+  200 d) does not converge: the backward error stays ≈ 1, the zones at rest (η = P/g_min,
+  1e8 times the flowing η) switching between iterations. Continuation in g_min, or a
+  Newton method on the coupled pair, is the next step; until then a surface flow over a
+  bed at rest (the stress-ratio-against-depth question) cannot be run here.
+* The order 0.5 of the uniform layer's max-norm error under the surface (as ngf2d's
+  "centre"); the cell-mean remedy has no direct analogue at the quadrature points yet.
+* The fluidity's time relaxation t_0·∂g/∂t and the inertia are not carried (quasi-static).
+* Forward Euler for h, with its dx²-like limit; the limit is that of the uniform layer as
+  thick as max(h), not of the actual non-uniform layer (whose spectrum is not measured).
+* Only a surface that is a graph over x, periodic; no walls, no inflow, no drum.
 """
 from __future__ import annotations
 
