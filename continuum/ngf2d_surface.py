@@ -105,8 +105,8 @@ of the long-wave ∂q/∂h = 1.815 m/s, the decay rate 0.38 of the long-wave D·
 at kH = 0.63 (0.16, 0.38, 0.60, 0.71 at kH = 1.26, 0.63, 0.31, 0.16: approaching it
 slowly, roughly as 1 − O(kH), not O((kH)²)), and in time its complex amplitude follows
 (1 + Δt·λ)ⁿ to 0.04 % in modulus and 2e-3 rad in phase; a layer below h_stop has
-g = 0 and creeps at u ∝ g_min, h moving by 4e-10 m in 5 s (1e-8·H), 100 times less with g_min 100 times smaller; the
-stability limit as above, refused above it.
+g = 0 and creeps at u ∝ g_min, h moving by 4e-10 m in 5 s (4e-8 of its thickness), 100
+times less with g_min 100 times smaller; the stability limit as above, refused above it.
 
 **Not done, and doubtful.**
 
@@ -366,7 +366,11 @@ def _fluidity(F, g, mu, P, law, tol=1e-10, max_iter=60):
     """The steady fluidity on the P2 nodes: the Galerkin form of A²d²∇²g + (μ − μ_s)·g −
     b·√(ρ_g d²/P)·μ·g² = 0 (g = 0 on the base, ∂g/∂n = 0 on the surface: natural), μ and P
     given at the quadrature points; damped Newton from ``g`` (refusing a step onto the
-    trivial root g = 0 while g > 0). Returns (g, converged)."""
+    trivial root g = 0 while g > 0). The g² term is taken as g·|g|: the same for g ≥ 0,
+    and it removes the spurious root g = (μ − μ_s)/c < 0 of a zone below μ_s, which the
+    P2 nodal values (not bound to g ≥ 0, unlike ngf2d's M-matrix stencil) fell into
+    (measured: Newton failed at every Picard iteration of a layer whose surface slope
+    takes μ below μ_s). Returns (g, converged)."""
     from scipy.sparse.linalg import spsolve
 
     m, G, W = F.m, F.G, F.m.wq
@@ -382,7 +386,7 @@ def _fluidity(F, g, mu, P, law, tol=1e-10, max_iter=60):
     def resid(gg):
         gq = F.at_q(gg)
         r = K @ gg - np.bincount(m.tri.ravel(), np.einsum("eqa,eq->ea", phiw,
-                                 grow * gq - c * gq * gq).ravel(), F.nn)
+                                 grow * gq - c * gq * np.abs(gq)).ravel(), F.nn)
         return r
 
     scale = float(np.max(np.abs(grow))) * max(float(np.max(g)), 1.0) * float(np.mean(m.area))
@@ -394,7 +398,7 @@ def _fluidity(F, g, mu, P, law, tol=1e-10, max_iter=60):
             return g, True
         gq = F.at_q(g)
         Jloc = np.einsum("eqa,eqb,eq->eab", phiw, np.broadcast_to(_PHI, phiw.shape),
-                         -(grow - 2 * c * gq))
+                         -(grow - 2 * c * np.abs(gq)))
         step = spsolve(Kf + F.scalar_pattern.matrix(Jloc.ravel()), r[free])
         alpha, norm = 1.0, np.linalg.norm(r[free])
         while True:
