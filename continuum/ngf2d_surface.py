@@ -366,11 +366,15 @@ def _fluidity(F, g, mu, P, law, tol=1e-10, max_iter=60):
     """The steady fluidity on the P2 nodes: the Galerkin form of A²d²∇²g + (μ − μ_s)·g −
     b·√(ρ_g d²/P)·μ·g² = 0 (g = 0 on the base, ∂g/∂n = 0 on the surface: natural), μ and P
     given at the quadrature points; damped Newton from ``g`` (refusing a step onto the
-    trivial root g = 0 while g > 0). The g² term is taken as g·|g|: the same for g ≥ 0,
-    and it removes the spurious root g = (μ − μ_s)/c < 0 of a zone below μ_s, which the
-    P2 nodal values (not bound to g ≥ 0, unlike ngf2d's M-matrix stencil) fell into
-    (measured: Newton failed at every Picard iteration of a layer whose surface slope
-    takes μ below μ_s). Returns (g, converged)."""
+    trivial root g = 0 while g > 0), the nodal values kept ≥ 0, and the g² term taken as
+    g·max(g, 0) at the quadrature points (the same for g ≥ 0; the P2 interpolant may dip
+    below 0 between nodes): the equation then has no negative root (measured: with g²
+    Newton fell into the spurious root (μ − μ_s)/c < 0 of a zone below μ_s at every
+    Picard iteration of a layer whose surface slope takes μ below μ_s; with g·|g| into
+    the mirror image −g of the flowing root). When it lands on g = 0 and that root is
+    unstable (the largest eigenvalue of ∫(μ − μ_s)·φφ' − A²d²∇φ·∇φ' against the mass
+    matrix > 0), it restarts from that eigenmode at g_loc's size with a decaying mass
+    shift. Returns (g, converged)."""
     from scipy.sparse.linalg import spsolve
 
     m, G, W = F.m, F.G, F.m.wq
@@ -386,33 +390,58 @@ def _fluidity(F, g, mu, P, law, tol=1e-10, max_iter=60):
     def resid(gg):
         gq = F.at_q(gg)
         r = K @ gg - np.bincount(m.tri.ravel(), np.einsum("eqa,eq->ea", phiw,
-                                 grow * gq - c * gq * np.abs(gq)).ravel(), F.nn)
+                                 grow * gq - c * gq * np.maximum(gq, 0.0)).ravel(), F.nn)
         return r
 
     scale = float(np.max(np.abs(grow))) * max(float(np.max(g)), 1.0) * float(np.mean(m.area))
-    g = g.copy()
-    g[m.base] = 0.0
-    r = resid(g)
-    for _ in range(max_iter):
-        if np.max(np.abs(r[free])) < tol * scale:
-            return g, True
-        gq = F.at_q(g)
+    Mloc = np.einsum("eqa,eqb->eab", phiw, np.broadcast_to(_PHI, phiw.shape))
+    Mf = F.scalar_pattern.matrix(Mloc.ravel())
+
+    def jac(gg):
         Jloc = np.einsum("eqa,eqb,eq->eab", phiw, np.broadcast_to(_PHI, phiw.shape),
-                         -(grow - 2 * c * np.abs(gq)))
-        step = spsolve(Kf + F.scalar_pattern.matrix(Jloc.ravel()), r[free])
-        alpha, norm = 1.0, np.linalg.norm(r[free])
-        while True:
-            trial = g.copy()
-            trial[free] -= alpha * step
-            if np.max(g) > 0 and np.max(trial) <= 1e-12 * np.max(g) and alpha > 1e-6:
+                         -(grow - 2 * c * np.maximum(F.at_q(gg), 0.0)))
+        return Kf + F.scalar_pattern.matrix(Jloc.ravel())
+
+    def newton(g, shift=0.0):
+        g = g.copy()
+        g[m.base] = 0.0
+        r = resid(g)
+        for _ in range(max_iter):
+            if np.max(np.abs(r[free])) < tol * scale:
+                return g, True
+            step = spsolve(jac(g) + shift * Mf if shift else jac(g), r[free])
+            alpha, norm = 1.0, np.linalg.norm(r[free])
+            while True:
+                trial = g.copy()
+                trial[free] = np.maximum(trial[free] - alpha * step, 0.0)
+                if np.max(g) > 0 and np.max(trial) <= 1e-12 * np.max(g) and alpha > 1e-6:
+                    alpha *= 0.5
+                    continue
+                rt = resid(trial)
+                if np.linalg.norm(rt[free]) < norm or alpha < 1e-6:
+                    break
                 alpha *= 0.5
-                continue
-            rt = resid(trial)
-            if np.linalg.norm(rt[free]) < norm or alpha < 1e-6:
-                break
-            alpha *= 0.5
-        g, r = trial, rt
-    return g, bool(np.max(np.abs(r[free])) < tol * scale)
+            g, r = trial, rt
+            shift *= 0.5
+        return g, bool(np.max(np.abs(r[free])) < tol * scale)
+
+    g, ok = newton(g)
+    g_loc = np.sqrt(P / (law["rho_g"] * law["d"] ** 2)) * np.maximum(grow, 0) / (law["b"] * mu)
+    if np.max(np.abs(g)) <= 1e-6 * max(float(np.max(g_loc)), 1e-300):
+        # at the trivial root: is it unstable (a mode of A²d²∇² + (μ − μ_s) that grows)?
+        from scipy.sparse.linalg import eigsh
+
+        Gloc = np.einsum("eqa,eqb,eq->eab", phiw, np.broadcast_to(_PHI, phiw.shape), grow)
+        L = F.scalar_pattern.matrix(Gloc.ravel()) - Kf
+        sigma = float(np.max(grow)) + 1e-3
+        lam, v = eigsh(L, k=1, M=Mf, sigma=sigma, which="LM")
+        if lam[0] > 0:
+            # yes: start from that mode, at g_loc's size, with a shift that decays
+            v = np.abs(v[:, 0])
+            g = np.zeros(F.nn)
+            g[free] = v / v.max() * float(np.max(g_loc))
+            g, ok = newton(g, shift=4 * float(np.max(np.abs(grow))))
+    return g, ok
 
 
 # ------------------------------------------------------------------ the flow under h

@@ -181,3 +181,25 @@ def test_the_explicit_steps_stability_limit_is_measured_and_refused_above():
         S.evolve_surface(THETA, h0, LX, 4, dt=1.05 * lim, t_end=1.0, **LAW)
     with pytest.raises(ContinuumError, match="dt must be"):
         S.evolve_surface(THETA, h0, LX, 4, dt=0.0, t_end=1.0, **LAW)
+
+
+def test_the_fluidity_leaves_an_unstable_trivial_root_and_stays_non_negative():
+    """The uniform layer's stresses (μ = tan θ, the overburden's P) on a 4 × 8 mesh: from
+    g = 0, a root of the equations, the solver sees that it is unstable (a growing mode of
+    A²d²∇² + (μ − μ_s)) and reaches the flowing root, the same as from the column start
+    (to 1e-8), non-negative at every node; for a layer below h_stop it stays at 0."""
+    th = math.radians(THETA)
+    for H_, flowing in ((H, True), (4 * D, False)):
+        m = S.build_mesh(np.full(4, H_), 8 * D, 8)
+        F = S._Fields(m)
+        zq = m.zq
+        P = RHO_G * G * math.cos(th) * (H_ - zq)
+        mu = np.full(zq.shape, math.tan(th))
+        g0, eta = S._column_start(m, F, th, LAW, G, 1e-12, 1e-12)
+        ref, ok_ref = S._fluidity(F, g0, mu, P, LAW)
+        g, ok = S._fluidity(F, np.zeros(F.nn), mu, P, LAW)
+        assert ok and ok_ref and np.all(g >= 0)
+        if flowing:
+            assert ref.max() > 10 and np.max(np.abs(g - ref)) <= 1e-8 * ref.max()
+        else:
+            assert g.max() == 0.0 and ref.max() < 1e-12
