@@ -50,7 +50,8 @@ piecewise-linear surface).
 
 **The solver** (:func:`flow_under_surface`): Picard iterations between the Stokes flow
 for η (one SuperLU factorisation of the saddle system plus one refinement) and the
-fluidity for its μ and P (damped Newton, refusing a step onto the trivial root g = 0), η
+fluidity for its μ and P (damped Newton, g ≥ 0, leaving an unstable trivial root g = 0
+by its growing mode: :func:`_fluidity`), η
 updated in log η by Anderson's acceleration (depth 4) of the under-relaxed (ω = ½) step,
 to a componentwise backward error of the Stokes system of the new η below 1e-9 (as
 :func:`continuum.ngf2d.steady_ngf2d`). Measured: plain Picard (ω = 1) does not converge
@@ -110,12 +111,22 @@ times less with g_min 100 times smaller; the stability limit as above, refused a
 
 **Not done, and doubtful.**
 
-* A layer partly at rest (θ = 20°, h from 5.6 to 10.4 d about h_stop = 6.15 d, or 8.4–15.6
-  d where the surface slope brings μ below μ_s on the thickening side, 32 × 12 cells over
-  200 d) does not converge: the backward error stays ≈ 1, the zones at rest (η = P/g_min,
-  1e8 times the flowing η) switching between iterations. Continuation in g_min, or a
-  Newton method on the coupled pair, is the next step; until then a surface flow over a
-  bed at rest (the stress-ratio-against-depth question) cannot be run here.
+* A layer partly at rest does not converge yet. θ = 20° (h_stop = 6.15 d), 200 d long,
+  16 × 8 cells: h = 12 d·(1 ± 0.3) (slopes taking μ below μ_s where it thickens) stalls
+  at a backward error ≈ 5e-5 after 150 iterations at g_min = 1e-2 of the inertial rate
+  (μ up to ≈ 4 under the surface); h from 5.6 to 10.4 d, about h_stop, stays at ≈ 1. (Before
+  the fluidity kept g ≥ 0 it "converged" to a mirrored root, g ≈ −83 /s, a layer at rest.)
+  Continuation in g_min, or a Newton method on the coupled pair, is the next step; until
+  then a surface flow over a bed at rest cannot be run here.
+* Stress ratio against depth (the stretch question), measured on the layer that does
+  converge, h = 12 d·(1 + 0.1 cos kx), θ = 20°, 200 d, flowing over its whole depth (g
+  = 25–44 /s: no bed at rest), on 32 × 16 cells (16 × 8 within 0.003): where the layer
+  thickens downstream (h_x = +0.037, long-wave μ = tan θ − h_x = 0.327) μ is 0.357, 0.348,
+  0.343, 0.339 at depths 0.22, 0.47, 0.72, 0.97 of h: it falls with depth, by 0.018; at
+  the thickest column (0.382 → 0.362) too; where it thins (h_x = −0.037, long-wave 0.401)
+  it rises, 0.381 → 0.389, and at the thinnest column 0.351 → 0.367. The uniform layer's
+  μ stays within 0.398–0.401 on the same grid, so these ±0.02 are the flow's, not the
+  discretisation's. Not a test.
 * The order 0.5 of the uniform layer's max-norm error under the surface (as ngf2d's
   "centre"); the cell-mean remedy has no direct analogue at the quadrature points yet.
 * The fluidity's time relaxation t_0·∂g/∂t and the inertia are not carried (quasi-static).
@@ -289,8 +300,12 @@ class _Fields:
         keep[m.base] = False
         keep[nn + m.base] = False
         self.free = np.flatnonzero(keep)
-        rr = lambda a, b: np.broadcast_to(a[:, :, None], (a.shape[0], a.shape[1], b.shape[1]))  # noqa: E731
-        cc = lambda a, b: np.broadcast_to(b[:, None, :], (a.shape[0], a.shape[1], b.shape[1]))  # noqa: E731
+        def rr(a, b):
+            return np.broadcast_to(a[:, :, None], a.shape + b.shape[1:])
+
+        def cc(a, b):
+            return np.broadcast_to(b[:, None, :], a.shape + b.shape[1:])
+
         blocks = [(T, T), (T, nn + T), (nn + T, T), (nn + T, nn + T), (2 * nn + V, T),
                   (2 * nn + V, nn + T), (T, 2 * nn + V), (nn + T, 2 * nn + V)]
         rows = np.concatenate([rr(a, b).ravel() for a, b in blocks])
@@ -687,7 +702,8 @@ def evolve_surface(theta_deg, h0, Lx, nz, *, mu_s, b, A, d, rho_g, dt, t_end, gr
             lim = stable_dt(theta_deg, h, Lx, nz, gravity=gravity, g_min_rel=g_min_rel, **law)
             if dt > DT_SAFETY * lim:
                 raise ContinuumError(f"dt = {dt:.3g} s is above the kinematic step's stability "
-                                     f"limit {lim:.3g} s (2|Re lam|/|lam|^2 over the modes) at t = {t:.4g} s")
+                                     f"limit {lim:.3g} s (2|Re lam|/|lam|^2 over the modes) "
+                                     f"at t = {t:.4g} s")
         flow = flow_under_surface(theta_deg, h, Lx, nz, gravity=gravity, g_min_rel=g_min_rel,
                                   tol=tol, start=flow, **law)
         h = h - dt * (flow.q - np.roll(flow.q, 1)) / dx

@@ -79,7 +79,8 @@ def test_the_kinematic_update_keeps_the_mass_to_round_off():
     st, hist = S.evolve_surface(THETA, h0, LX, 4, dt=dt, t_end=8 * dt, check_dt=False, **LAW)
     mass0 = h0.sum() * LX / 8
     assert len(hist["t"]) == 9
-    print("moved", np.max(np.abs(st.h - h0)) / H, "mass", np.max(np.abs(hist["mass"] - mass0)) / mass0)
+    print("moved", np.max(np.abs(st.h - h0)) / H,
+          "mass", np.max(np.abs(hist["mass"] - mass0)) / mass0)
     assert np.max(np.abs(st.h - h0)) > 0.005 * H
     assert np.max(np.abs(hist["mass"] - mass0)) <= 1e-12 * mass0
 
