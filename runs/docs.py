@@ -340,9 +340,10 @@ def findings_page(validation=VALIDATION, locality=None):
                   f"(`{data['b']['command']}`: scenes {', '.join(data['scenes'])}, "
                   f"{len(data['seeds'])} seeds; the tables in [engines.md](engines.md)): "
                   f"{len(resolved)} of {sum(r['z'] is not None for r in data['parameters'] + data['observables'])} "
-                  "compared quantities differ beyond their combined errors "
-                  f"(|z| > {data['z_within']:g}). The prediction cells whose verdict flips "
-                  "between the engines:", ""] + _engine_flips(data) + [""]
+                  "compared quantities differ beyond their combined errors (|z| above the 95 % "
+                  "point of Student's t at the errors' degrees of freedom). A verdict judged "
+                  "against a 2-seed scatter is itself noisy: the prediction cells whose "
+                  "verdict flips between the engines:", ""] + _engine_flips(data) + [""]
     return "\n".join(lines)
 
 
@@ -966,13 +967,14 @@ def _g(v, fmt=".4g"):
 
 
 def _engines_table(rows):
-    out = ["| quantity | unit | a | b | b − a | combined error | z |", "|---|---|---|---|---|---|---|"]
+    out = ["| quantity | unit | a | b | b − a | combined error | z | resolved above |",
+           "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         z = "—" if r["z"] is None else (f"**{r['z']:+.1f}**" if r["resolved"] else f"{r['z']:+.1f}")
         out.append(f"| {_md(r.get('label') or r['name'])} | {r['unit'] or ''} | "
                    f"{_g(r['a'])} ± {_g(r['a_error'], '.2g')} | {_g(r['b'])} ± "
                    f"{_g(r['b_error'], '.2g')} | {_g(r['difference'], '+.3g')} | "
-                   f"{_g(r['error'], '.2g')} | {z} |")
+                   f"{_g(r['error'], '.2g')} | {z} | {_g(r.get('threshold'), '.3g')} |")
     return out
 
 
@@ -1010,7 +1012,9 @@ def engines_page(engines=ENGINES):
               f"scenes {', '.join(data['scenes'])}, seeds {', '.join(map(str, data['seeds']))}. "
               "Each value ± its standard error (a parameter's: its validation's, seeds and fit; "
               "an observable's: its seed s.d./√n); z = (b − a)/√(u_a² + u_b²), in bold where "
-              f"|z| > {data['z_within']:g}: the engines differ beyond their errors. Made by "
+              "|z| passes the 95 % point of Student's t at the Welch–Satterthwaite degrees of "
+              f"freedom of the two errors (never below {data['z_within']:g}; with 2 seeds a "
+              "side it is 4.3–12.7): the engines differ beyond their errors. Made by "
               "`avalanche compare-engines` (runs/validate/engines.py).", "",
               f"![the engines]({rel}/engines.png)", "", "## Calibrated parameters", ""]
     lines += _engines_table(data["parameters"])

@@ -32,7 +32,7 @@ def _validation(engine, gamma0, u, bend_mean, bend_sd, within):
 
 def test_differences_errors_and_flips_are_the_arithmetic_of_the_two():
     a = _validation("pymunk", 10.0, 0.3, 5.0, 0.6, True)
-    b = _validation("lammps", 11.0, 0.4, 6.5, 0.6 * math.sqrt(2), False)
+    b = _validation("lammps", 11.0, 0.4, 7.0, 0.6 * math.sqrt(2), False)
     cmp = compare(a, b)
     g = next(r for r in cmp["parameters"] if r["name"] == "drum.gamma0")
     assert g["difference"] == pytest.approx(1.0)
@@ -48,7 +48,9 @@ def test_differences_errors_and_flips_are_the_arithmetic_of_the_two():
     bend = cmp["observables"][0]
     assert bend["name"] == "drum.bend"
     assert bend["error"] == pytest.approx(math.sqrt(0.36 / 3 + 0.72 / 3))
-    assert bend["z"] == pytest.approx(1.5 / 0.6)
+    assert bend["z"] == pytest.approx(2.0 / 0.6)
+    # 3 seeds a side: ν = 0.36² / (0.12²/2 + 0.24²/2) = 3.6, so |z| must pass t(3.6) ≈ 2.9
+    assert bend["dof"] == pytest.approx(3.6) and 2.8 < bend["threshold"] < 3.0
     assert bend["resolved"] is True
     assert [p["name"] for p in cmp["profiles"]] == ["drum.R_perp_l1"]
     # the fit (prediction False) is no flip; mu_i scored on one engine only
@@ -105,3 +107,32 @@ def test_incline_runs_are_set_against_the_rheology_points_and_its_law():
                                                            0.2, 0.8, 0.3))
     phi = next(r for r in out["rows"] if r["quantity"] == "phi")
     assert phi["difference"] == pytest.approx(-0.005)
+
+
+def test_the_threshold_is_students_at_the_welch_degrees_of_freedom():
+    """Two seeds a side: ν = 2 for equal errors (each u²/(n−1) = u²), so |z| must pass
+    t_0.975(2) = 4.30; many seeds: Z_WITHIN; an unknown count: Z_WITHIN."""
+    from scipy import stats
+
+    from runs.validate.common import Z_WITHIN
+    from runs.validate.engines import threshold
+
+    t, nu = threshold(1.0, 1.0, 2, 2)
+    assert nu == pytest.approx(2.0) and t == pytest.approx(stats.t.ppf(0.975, 2.0))
+    assert t == pytest.approx(4.303, abs=1e-3)
+    t1, nu1 = threshold(1.0, 1e-6, 2, 50)      # one side's error dominates: ν -> n_a − 1
+    assert nu1 == pytest.approx(1.0, rel=1e-6) and t1 == pytest.approx(12.706, abs=1e-3)
+    assert threshold(1.0, 1.0, 200, 200)[0] == Z_WITHIN
+    assert threshold(1.0, 1.0, None, 3) == (Z_WITHIN, None)
+
+
+def test_a_two_seed_difference_of_four_errors_is_not_resolved():
+    """z = 4 between two 2-seed validations (the quick heap's θ_dyn, 17.5 ± 1.1 against
+    22.4 ± 0.5) is below Student's threshold at their degrees of freedom."""
+    a = _validation("pymunk", 10.0, 0.3, 5.0, 0.6, True)
+    b = _validation("lammps", 11.0, 0.4, 6.5, 0.6, False)
+    for v, (val, u) in ((a, (17.5, 1.1)), (b, (22.4, 0.5))):
+        v["parameters"]["heap"]["theta_dyn"] = dict(value=val, uncertainty=u, n=2)
+    row = next(r for r in compare(a, b)["parameters"] if r["name"] == "heap.theta_dyn")
+    assert row["z"] == pytest.approx(4.9 / math.hypot(1.1, 0.5))
+    assert row["threshold"] > 6 and row["resolved"] is False

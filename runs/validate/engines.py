@@ -20,8 +20,10 @@ validate --engine lammps``, or any two) and sets side by side:
   parameters are calibrated on each engine's own grains), and the cells scored on one
   engine only.
 
-A difference is *resolved* when |z| > :data:`~runs.validate.common.Z_WITHIN` (2): the
-engines then disagree beyond their errors. Writes ``engines.json`` and ``engines.png``
+A difference is *resolved* when |z| passes :func:`threshold`: the two-sided 95 % point of
+Student's t at the Welch–Satterthwaite degrees of freedom of the two seed standard errors
+(with 2 seeds on each side ν ≈ 1–2, and |z| must pass 4.3–12.7), never below
+:data:`~runs.validate.common.Z_WITHIN` (2): the engines then disagree beyond their errors. Writes ``engines.json`` and ``engines.png``
 (:func:`figure`); ``docs/engines.md`` is generated from them by ``python -m runs.docs``.
 """
 from __future__ import annotations
@@ -40,17 +42,40 @@ def _num(v):
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
-def _row(name, unit, va, ua, vb, ub, **extra):
-    """One quantity: the two values with their errors, b − a, its error, z, (b − a)/|a|."""
-    row = dict(name=name, unit=unit, a=va, a_error=ua, b=vb, b_error=ub, difference=None,
-               error=None, z=None, relative=None, resolved=None, **extra)
+def threshold(ua, ub, na=None, nb=None):
+    """The |z| above which b − a is resolved, and the degrees of freedom it is taken at.
+
+    Each error is a standard error over a few seeds, itself uncertain: the two-sided 95 %
+    point of Student's t at the Welch–Satterthwaite degrees of freedom
+    ν = (u_a² + u_b²)² / (u_a⁴/(n_a − 1) + u_b⁴/(n_b − 1)) (12.7 at ν = 1, 4.3 at ν = 2),
+    never below :data:`~runs.validate.common.Z_WITHIN`; with a count unknown or below 2,
+    Z_WITHIN (ν None).
+    """
+    from scipy import stats
+
+    if not (na and nb and na > 1 and nb > 1):
+        return Z_WITHIN, None
+    den = ua ** 4 / (na - 1) + ub ** 4 / (nb - 1)
+    if den <= 0:
+        return Z_WITHIN, None
+    nu = (ua * ua + ub * ub) ** 2 / den
+    return max(Z_WITHIN, float(stats.t.ppf(0.975, nu))), nu
+
+
+def _row(name, unit, va, ua, vb, ub, na=None, nb=None, **extra):
+    """One quantity: the two values with their errors, b − a, its error, z, (b − a)/|a|,
+    and whether |z| passes :func:`threshold` for ``na``, ``nb`` seeds."""
+    row = dict(name=name, unit=unit, a=va, a_error=ua, b=vb, b_error=ub, a_n=na, b_n=nb,
+               difference=None, error=None, z=None, relative=None, dof=None, threshold=None,
+               resolved=None, **extra)
     if _num(va) and _num(vb):
         row["difference"] = vb - va
         row["relative"] = (vb - va) / abs(va) if va else None
         if _num(ua) and _num(ub) and (ua > 0 or ub > 0):
             row["error"] = math.hypot(ua, ub)
             row["z"] = row["difference"] / row["error"]
-            row["resolved"] = abs(row["z"]) > Z_WITHIN
+            row["threshold"], row["dof"] = threshold(ua, ub, na, nb)
+            row["resolved"] = abs(row["z"]) > row["threshold"]
     return row
 
 
@@ -72,7 +97,8 @@ def compare(a, b) -> dict:
         for key, (label, unit) in PARAMETERS.items():
             xa, xb = ea.get(key) or {}, eb.get(key) or {}
             params.append(_row(f"{src}.{key}", unit, xa.get("value"), xa.get("uncertainty"),
-                               xb.get("value"), xb.get("uncertainty"), source=src,
+                               xb.get("value"), xb.get("uncertainty"), xa.get("n"), xb.get("n"),
+                               source=src,
                                label=f"{label} ({src})"))
     observables, profiles = [], []
     for key in sorted(set(a["dem"]) & set(b["dem"])):
@@ -88,7 +114,8 @@ def compare(a, b) -> dict:
             return sd / math.sqrt(n) if n >= 2 and _num(sd) else None
 
         observables.append(_row(key, oa.get("unit"), oa.get("mean"), se(oa), ob.get("mean"),
-                                se(ob), description=oa.get("description"),
+                                se(ob), oa.get("n"), ob.get("n"),
+                                description=oa.get("description"),
                                 measured=[oa.get("measured"), ob.get("measured")]))
 
     def cells(result):
@@ -201,7 +228,8 @@ def incline_against(flows, rheology):
         for name, unit, a, b in (("I", "1", p.get("I_bulk") or {}, (I_b, uI_b)),
                                  ("phi", "1", p.get("phi_bulk") or {}, (phi_b, uphi_b))):
             rows.append(_row(f"incline {theta:g}° H {H:g} d: {name}", unit, a.get("value"),
-                             a.get("uncertainty"), b[0], b[1], theta_deg=theta, thickness_d=H,
+                             a.get("uncertainty"), b[0], b[1], p.get("steady"), len(runs),
+                             theta_deg=theta, thickness_d=H,
                              quantity=name, runs=len(runs), a_seeds=p.get("steady"),
                              mu_bulk=mu_b, mu_bulk_error=umu_b,
                              law_I=I_law if name == "I" else None))
