@@ -377,6 +377,35 @@ def _stress_ratio_q(F, u, w, p, eta_q, p_floor):
     return eta_q * gdot / P, P, gdot
 
 
+def _fluidity_forms(F, mu, P, law):
+    """The Galerkin fluidity's pieces for μ, P at the quadrature points: the residual
+    R(g) (all P2 nodes) of A²d²∇²g + (μ − μ_s)·g − c·g·max(g, 0), c = b·√(ρ_g d²/P)·μ,
+    its Jacobian on the free nodes (CSC), the free nodes' mass and stiffness matrices, and
+    μ − μ_s, c, the weighted test functions (ne, nq, 6)."""
+    m, G, W = F.m, F.G, F.m.wq
+    A2 = (law["A"] * law["d"]) ** 2
+    c = law["b"] * np.sqrt(law["rho_g"] * law["d"] ** 2 / P) * mu
+    grow = mu - law["mu_s"]
+    Kloc = A2 * np.einsum("eq,eqad,eqbd->eab", W, G, G)
+    K = _sparse(m, m.tri, m.tri, Kloc, (F.nn, F.nn))
+    Kf = F.scalar_pattern.matrix(Kloc.ravel())
+    phiw = W[:, :, None] * _PHI[None]                              # (ne, nq, 6)
+    phi = np.broadcast_to(_PHI, phiw.shape)
+    Mf = F.scalar_pattern.matrix(np.einsum("eqa,eqb->eab", phiw, phi).ravel())
+
+    def resid(gg):
+        gq = F.at_q(gg)
+        return K @ gg - np.bincount(m.tri.ravel(), np.einsum(
+            "eqa,eq->ea", phiw, grow * gq - c * gq * np.maximum(gq, 0.0)).ravel(), F.nn)
+
+    def jac(gg):
+        Jloc = np.einsum("eqa,eqb,eq->eab", phiw, phi,
+                         -(grow - 2 * c * np.maximum(F.at_q(gg), 0.0)))
+        return Kf + F.scalar_pattern.matrix(Jloc.ravel())
+
+    return resid, jac, Mf, Kf, grow, c, phiw
+
+
 def _fluidity(F, g, mu, P, law, tol=1e-10, max_iter=60):
     """The steady fluidity on the P2 nodes: the Galerkin form of A²d²∇²g + (μ − μ_s)·g −
     b·√(ρ_g d²/P)·μ·g² = 0 (g = 0 on the base, ∂g/∂n = 0 on the surface: natural), μ and P
@@ -392,30 +421,10 @@ def _fluidity(F, g, mu, P, law, tol=1e-10, max_iter=60):
     shift. Returns (g, converged)."""
     from scipy.sparse.linalg import spsolve
 
-    m, G, W = F.m, F.G, F.m.wq
-    A2 = (law["A"] * law["d"]) ** 2
-    c = law["b"] * np.sqrt(law["rho_g"] * law["d"] ** 2 / P) * mu
-    grow = mu - law["mu_s"]
-    Kloc = A2 * np.einsum("eq,eqad,eqbd->eab", W, G, G)
-    K = _sparse(m, m.tri, m.tri, Kloc, (F.nn, F.nn))
-    Kf = F.scalar_pattern.matrix(Kloc.ravel())
+    m = F.m
+    resid, jac, Mf, Kf, grow, c, phiw = _fluidity_forms(F, mu, P, law)
     free = F.gfree
-    phiw = W[:, :, None] * _PHI[None]                              # (ne, nq, 6)
-
-    def resid(gg):
-        gq = F.at_q(gg)
-        r = K @ gg - np.bincount(m.tri.ravel(), np.einsum("eqa,eq->ea", phiw,
-                                 grow * gq - c * gq * np.maximum(gq, 0.0)).ravel(), F.nn)
-        return r
-
     scale = float(np.max(np.abs(grow))) * max(float(np.max(g)), 1.0) * float(np.mean(m.area))
-    Mloc = np.einsum("eqa,eqb->eab", phiw, np.broadcast_to(_PHI, phiw.shape))
-    Mf = F.scalar_pattern.matrix(Mloc.ravel())
-
-    def jac(gg):
-        Jloc = np.einsum("eqa,eqb,eq->eab", phiw, np.broadcast_to(_PHI, phiw.shape),
-                         -(grow - 2 * c * np.maximum(F.at_q(gg), 0.0)))
-        return Kf + F.scalar_pattern.matrix(Jloc.ravel())
 
     def newton(g, shift=0.0):
         g = g.copy()
@@ -459,6 +468,64 @@ def _fluidity(F, g, mu, P, law, tol=1e-10, max_iter=60):
     return g, ok
 
 
+def _fluidity_step(F, g, mu, P, law, rate, tol=1e-12, max_iter=30):
+    """One implicit (backward Euler) pseudo-time step of the fluidity's dynamical form
+    t_0·∂g/∂t = A²d²∇²g + (μ − μ_s)·g − c·g·max(g, 0) with t_0/Δτ = ``rate``
+    (dimensionless, against μ − μ_s): the Galerkin rate·M·(g¹ − g⁰) + R(g¹) = 0 for μ, P
+    given at the quadrature points, by damped Newton (its Jacobian that of R plus rate·M,
+    better conditioned than R's), the nodal values kept ≥ 0: a node at 0 whose residual
+    would push it below 0 is held there (removed from the Newton system: an active-set
+    Newton method for the complementarity problem g ≥ 0, R ≥ 0, g·R = 0). As rate → 0 it is the steady
+    solve; a finite rate damps the update of g, which is what the coupled iteration needs
+    (:func:`flow_under_surface`, ``pseudo_rate``). Returns (g¹, the steady residual R(g¹)
+    on all nodes, the residual's scale max|μ − μ_s|·max(max g, 1)·mean area)."""
+    from scipy.sparse.linalg import spsolve
+
+    resid, jac, Mf, _, grow, _, _ = _fluidity_forms(F, mu, P, law)
+    free = F.gfree
+    g0 = g.copy()
+    g0[F.m.base] = 0.0
+    g1 = g0.copy()
+
+    def full(gg):
+        return resid(gg)[free] + rate * (Mf @ (gg[free] - g0[free]))
+
+    def merit(gg, rr):
+        # the residual of the complementarity problem g ≥ 0, r ≥ 0, g·r = 0
+        return np.linalg.norm(np.where(gg[free] > 0, rr, np.minimum(rr, 0.0)))
+
+    r = full(g1)
+    for _ in range(max_iter):
+        # active set: nodes held at 0 whose residual pushes them below 0; Newton on the rest
+        act = (g1[free] <= 0) & (r > 0)
+        ina = np.flatnonzero(~act)
+        J = (jac(g1) + rate * Mf).tocsc()
+        dg = np.zeros(free.size)
+        dg[ina] = spsolve(J[ina][:, ina].tocsc(), r[ina])
+        alpha, norm = 1.0, merit(g1, r)
+        while True:
+            trial = g1.copy()
+            trial[free] = np.maximum(trial[free] - alpha * dg, 0.0)
+            rt = full(trial)
+            if merit(trial, rt) < norm or alpha < 1e-4:
+                break
+            alpha *= 0.5
+        g1, r = trial, rt
+        if np.max(np.abs(alpha * dg)) <= tol * max(float(np.max(g1)), 1e-300):
+            break
+    scale = float(np.max(np.abs(grow))) * max(float(np.max(g1)), 1.0) * float(np.mean(F.m.area))
+    return g1, resid(g1), scale
+
+
+def _fluidity_residual(F, g, R, scale):
+    """The steady fluidity's residual, relative to ``scale``, of the non-negative nodal g:
+    |R| where g > 0, and R's negative part where g = 0 (the complementarity of g ≥ 0: a
+    node held at 0 may have R ≥ 0)."""
+    fr = F.gfree
+    r = np.where(g[fr] > 0, np.abs(R[fr]), np.maximum(-R[fr], 0.0))
+    return float(np.max(r)) / scale
+
+
 # ------------------------------------------------------------------ the flow under h
 
 
@@ -479,6 +546,7 @@ class SurfaceFlow:
     q: np.ndarray
     residuals: tuple
     converged: bool
+    fluidity_residuals: tuple = ()
 
 
 def _law_scales(theta_deg, h, law, gravity, g_min_rel):
@@ -560,9 +628,40 @@ def _column_start(m, F, th, law, gravity, g_min, p_floor):
     return g, Pq / np.maximum(F.at_q(g), g_min)
 
 
+def _pseudo_time_flow(F, g, eta, law, fx, fz, g_min, p_floor, rate, tol, max_iter, strict):
+    """The coupled iteration by pseudo-transient continuation of the fluidity: each
+    iteration the Stokes flow for η, its μ and P, one implicit pseudo-time step of the
+    fluidity (:func:`_fluidity_step`, t_0/Δτ = ``rate``), then η = P/max(g, g_min), not
+    relaxed. Converged when the Stokes system of the new η has a componentwise backward
+    error below ``tol`` and the steady fluidity's residual (:func:`_fluidity_residual`)
+    is below 10·``tol``: the state then solves both discrete systems."""
+    residuals, f_res, converged = [], [], False
+    for _ in range(max_iter):
+        u, w, p = _solve_stokes(F, eta, fx, fz)
+        mu, P, _ = _stress_ratio_q(F, u, w, p, eta, p_floor)
+        g, Rg, scale = _fluidity_step(F, g, mu, P, law, rate)
+        new = P / np.maximum(F.at_q(g), g_min)
+        M, rhs, free = _stokes(F, new, fx, fz)
+        residuals.append(_backward_error(M, np.concatenate([u, w, p])[free], rhs))
+        f_res.append(_fluidity_residual(F, g, Rg, scale))
+        eta = new
+        if residuals[-1] < tol and f_res[-1] < 10 * tol:
+            converged = True
+            break
+        if not (np.isfinite(residuals[-1]) and np.isfinite(f_res[-1])):
+            break
+    if strict and not converged:
+        raise ContinuumError(f"the flow under the surface did not converge in {max_iter} "
+                             f"pseudo-time iterations (Stokes residual {residuals[-1]:.2e}, "
+                             f"fluidity residual {f_res[-1]:.2e})")
+    return SurfaceFlow(mesh=F.m, u=u, w=w, p=p, g=g, mu=mu, P=P, eta=eta, q=column_flux(F, u),
+                       residuals=tuple(residuals), converged=converged,
+                       fluidity_residuals=tuple(f_res))
+
+
 def flow_under_surface(theta_deg, h, Lx, nz, *, mu_s, b, A, d, rho_g, gravity=9.81,
                        g_min_rel=1e-8, tol=1e-9, max_picard=60, relax=0.5, start=None,
-                       strict=True, anderson=4):
+                       strict=True, anderson=4, pseudo_rate=None):
     """The quasi-static NGF flow of the layer 0 ≤ z ≤ h(x) (h (nx,) at x_i = i·Lx/nx, m)
     on an incline θ, nz levels: Picard iterations between the Stokes flow for η =
     P/max(g, g_min) (the previous iterate's; a constant at the first) and the fluidity for
@@ -581,6 +680,9 @@ def flow_under_surface(theta_deg, h, Lx, nz, *, mu_s, b, A, d, rho_g, gravity=9.
         eta, g = start.eta.copy(), start.g.copy()
     else:
         g, eta = _column_start(m, F, th, law, gravity, g_min, p_floor)
+    if pseudo_rate is not None:
+        return _pseudo_time_flow(F, g, eta, law, fx, fz, g_min, p_floor, pseudo_rate, tol,
+                                 max_picard, strict)
     residuals, converged = [], False
     X, R = [], []                  # Anderson's history: log η and its Picard update
     for it in range(1, max_picard + 1):
