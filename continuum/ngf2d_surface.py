@@ -63,6 +63,15 @@ and the iterations diverged at 32 × 16; starting from each column's uniform-lay
 fluidity (:mod:`continuum.fluidity`) at its local thickness and the overburden's P, the
 same flow converges in 21 iterations.
 
+**A layer partly at rest** needs the other iteration (``pseudo_rate`` = t_0/Δτ, e.g.
+0.7): pseudo-transient continuation of the fluidity's dynamical form t_0·∂g/∂t = A²d²∇²g
++ (μ − μ_s)·g − c·g·max(g, 0) (:func:`_fluidity_step`: one implicit step per iteration,
+Newton on the active set of g ≥ 0), η = P/max(g, g_min) not relaxed, to both systems'
+residuals (:func:`_pseudo_time_flow`). Its damping is of g, per unit of the fluidity's own
+rates, rather than of log η, and it keeps g ≥ 0 by the complementarity g ≥ 0, R ≥ 0,
+g·R = 0 instead of a projected Newton step (the node-wise clipping of :func:`_fluidity`,
+whose residual at the nodes held at 0 never vanishes); see "Not done" for the measurements.
+
 **The step's stability limit** (measured, :func:`kinematic_spectrum`,
 :func:`stable_dt`). Forward Euler multiplies each Fourier mode of h by 1 + Δt·λ(k), λ the
 eigenvalue of the linearised kinematic operator −∂q/∂x of the discrete 2D flow; it is
@@ -111,13 +120,30 @@ times less with g_min 100 times smaller; the stability limit as above, refused a
 
 **Not done, and doubtful.**
 
-* A layer partly at rest does not converge yet. θ = 20° (h_stop = 6.15 d), 200 d long,
-  16 × 8 cells: h = 12 d·(1 ± 0.3) (slopes taking μ below μ_s where it thickens) stalls
-  at a backward error ≈ 5e-5 after 150 iterations at g_min = 1e-2 of the inertial rate
-  (μ up to ≈ 4 under the surface); h from 5.6 to 10.4 d, about h_stop, stays at ≈ 1. (Before
-  the fluidity kept g ≥ 0 it "converged" to a mirrored root, g ≈ −83 /s, a layer at rest.)
-  Continuation in g_min, or a Newton method on the coupled pair, is the next step; until
-  then a surface flow over a bed at rest cannot be run here.
+* A layer partly at rest: converges by the pseudo-transient iteration
+  (``pseudo_rate``), not by the Picard–Anderson default. Measured, θ = 20°, 200 d:
+  Picard–Anderson on h = 12 d·(1 ± 0.3) at g_min = 1e-2 cycles at a backward error
+  1e-6–8e-5 for 80 iterations; the pseudo-time iteration converges there (rate 0.7:
+  174 iterations, at g_min = 1e-8 148). With the rate adapted to the residual (switched
+  evolution relaxation) it drifted to ≈ 0.15 and the coupling oscillated (backward error
+  ≈ 1e-2 for 200 iterations); at rate 3.6 it converges, slowly (6e-6 after 300). A
+  Newton–Krylov solve of the Picard map's fixed point (scipy ``root``, krylov, on g) did
+  not converge (1200 map evaluations). On a layer that is partly at rest, h = 6 d·(1 +
+  0.5 cos kx) (3–9 d; h_stop = 6.15 d), rate 0.7: 8 × 4 cells converge at g_min = 1e-4
+  and 1e-3 (265, 238 iterations), 16 × 8 at 1e-4 (332), 32 × 16 at 1e-4 (347, 161 s);
+  from the column start 16 × 8 fails at g_min = 1e-8 (drifts toward rest, backward error
+  0.6 after 600) and 8 × 4 at 1e-6, but continuation in g_min (``start`` = the flow at
+  the larger g_min) converges on 16 × 8: 1e-4 → 1e-6 → 1e-8 in 332, 153, 104 iterations
+  (on 8 × 4 it does not below 1e-4: dx = 25 d is far coarser than ξ). The likely cause,
+  not proven: the Stokes solve's round-off (η contrast P/g_min against the flowing part's)
+  reaches the strain rate of the zone at rest, γ̇ ~ g_min·μ, so that μ there is noise.
+  Then the flowing part does not depend on g_min (16 × 8: u and g within 1.2e-4 and
+  1.6e-4 of their maxima between 1e-4 and 1e-6) and the part at rest creeps ∝ g_min (u
+  ratio 105 over the nodes at rest for a factor 100); on the grids 8 × 4, 16 × 8, 32 ×
+  16 (g_min 1e-4) the mean flux is 2.633e-4, 2.810e-4, 2.819e-4 m²/s and max u 0.13903,
+  0.14661, 0.14661 m/s (the surface's g converges slowly: 25.25, 25.07, 24.74 /s at x =
+  0, the surface singularity above). The time stepper :func:`evolve_surface` still uses
+  the Picard default.
 * Stress ratio against depth (the stretch question), measured on the layer that does
   converge, h = 12 d·(1 + 0.1 cos kx), θ = 20°, 200 d, flowing over its whole depth (g
   = 25–44 /s: no bed at rest), on 32 × 16 cells (16 × 8 within 0.003): where the layer
@@ -475,8 +501,8 @@ def _fluidity_step(F, g, mu, P, law, rate, tol=1e-12, max_iter=30):
     given at the quadrature points, by damped Newton (its Jacobian that of R plus rate·M,
     better conditioned than R's), the nodal values kept ≥ 0: a node at 0 whose residual
     would push it below 0 is held there (removed from the Newton system: an active-set
-    Newton method for the complementarity problem g ≥ 0, R ≥ 0, g·R = 0). As rate → 0 it is the steady
-    solve; a finite rate damps the update of g, which is what the coupled iteration needs
+    Newton method for the complementarity problem g ≥ 0, R ≥ 0, g·R = 0). As rate → 0 it
+    is the steady solve; a finite rate damps the update of g, which is what the coupled iteration needs
     (:func:`flow_under_surface`, ``pseudo_rate``). Returns (g¹, the steady residual R(g¹)
     on all nodes, the residual's scale max|μ − μ_s|·max(max g, 1)·mean area)."""
     from scipy.sparse.linalg import spsolve
@@ -668,8 +694,12 @@ def flow_under_surface(theta_deg, h, Lx, nz, *, mu_s, b, A, d, rho_g, gravity=9.
     its μ and P, η under-relaxed in log η with ω = ``relax``, until the flow solves the
     Stokes system of its own fluidity to a componentwise backward error ``tol``, as
     :func:`continuum.ngf2d.steady_ngf2d`. ``start``: a :class:`SurfaceFlow` on a mesh of
-    the same shape (the previous step's), whose η and g start the iterations. Returns a
-    :class:`SurfaceFlow`."""
+    the same shape (the previous step's), whose η and g start the iterations.
+    ``pseudo_rate`` (t_0/Δτ, e.g. 0.7): iterate instead by pseudo-transient continuation
+    of the fluidity (:func:`_pseudo_time_flow`; ``max_picard`` then bounds its iterations,
+    a few hundred), which a layer partly at rest needs; for a small g_min there, start
+    from the flow at a larger one. Returns a :class:`SurfaceFlow` (its
+    ``fluidity_residuals`` recorded by the pseudo-time iteration only)."""
     law = dict(mu_s=mu_s, b=b, A=A, d=d, rho_g=rho_g)
     _check_law(theta_deg, mu_s, b, A, d, rho_g, gravity)
     m = build_mesh(h, Lx, nz)

@@ -204,3 +204,35 @@ def test_the_fluidity_leaves_an_unstable_trivial_root_and_stays_non_negative():
             assert ref.max() > 10 and np.max(np.abs(g - ref)) <= 1e-8 * ref.max()
         else:
             assert g.max() == 0.0 and ref.max() < 1e-12
+
+
+def test_a_layer_partly_at_rest_converges_by_pseudo_time_and_creeps_in_proportion_to_g_min():
+    """θ = 20°, h = 6 d·(1 + 0.5 cos kx) on 200 d (3 to 9 d: the thin part far below
+    h_stop = 6.15 d, the thick part above it), 8 × 4 cells: the pseudo-transient
+    iteration (pseudo_rate = 0.7) converges at g_min = 1e-4 and 1e-3 of the inertial rate
+    (265 and 238 iterations measured) to a state that solves both discrete systems (the
+    Stokes backward error < 1e-9, the fluidity's complementarity residual < 1e-8); the
+    thin part is at rest (g = 0 at surface nodes), the thick part flows (g ≈ 25 /s), the
+    creep at rest is ∝ g_min (u ratio 10.8, 9.8–11.6 over the nodes at rest, measured) and
+    the flowing part hardly depends on it (3.8 % of max u on this coarse grid; 1.2e-4
+    between 1e-4 and 1e-6 on 16 × 8, not run here)."""
+    theta, nx = 20.0, 8
+    lx = 200 * D
+    x = np.arange(nx) * lx / nx
+    h0 = 6 * D * (1 + 0.5 * np.cos(2 * math.pi * x / lx))
+    flows = [S.flow_under_surface(theta, h0, lx, 4, g_min_rel=gm, pseudo_rate=0.7,
+                                  max_picard=600, **LAW) for gm in (1e-4, 1e-3)]
+    for f in flows:
+        assert f.converged and f.residuals[-1] < 1e-9 and f.fluidity_residuals[-1] < 1e-8
+        assert np.all(f.g >= 0)
+    f4, f3 = flows
+    top = f4.g.reshape(2 * nx, -1)[:, -1]
+    assert np.any(top == 0) and top.max() > 10
+    rest = (f4.g == 0) & (f3.g == 0) & (f4.mesh.zn > 0)
+    ratio = np.abs(f3.u[rest]) / np.abs(f4.u[rest])
+    flow = (f4.g > 0.1 * f4.g.max()) & (f3.g > 0.1 * f3.g.max())
+    du = np.max(np.abs(f3.u[flow] - f4.u[flow])) / np.abs(f4.u).max()
+    print("iterations", [len(f.residuals) for f in flows], "creep ratio", np.median(ratio),
+          ratio.min(), ratio.max(), "flowing du", du)
+    assert rest.sum() >= 3 and 8 < np.median(ratio) < 13
+    assert du < 0.05
