@@ -123,7 +123,8 @@ times less with g_min 100 times smaller; the stability limit as above, refused a
 * A layer partly at rest: converges by the pseudo-transient iteration
   (``pseudo_rate``), not by the Picard–Anderson default. Measured, θ = 20°, 200 d:
   Picard–Anderson on h = 12 d·(1 ± 0.3) at g_min = 1e-2 cycles at a backward error
-  1e-6–8e-5 for 80 iterations; the pseudo-time iteration converges there (rate 0.7:
+  1e-6–8e-5 for 80 iterations, and on h = 6 d·(1 ± 0.5) (below) at 1e-4 at 2e-5–1e-3
+  after 150 (16 × 8); the pseudo-time iteration converges there (rate 0.7:
   174 iterations, at g_min = 1e-8 148). With the rate adapted to the residual (switched
   evolution relaxation) it drifted to ≈ 0.15 and the coupling oscillated (backward error
   ≈ 1e-2 for 200 iterations); at rate 3.6 it converges, slowly (6e-6 after 300). A
@@ -134,12 +135,16 @@ times less with g_min 100 times smaller; the stability limit as above, refused a
   from the column start 16 × 8 fails at g_min = 1e-8 (drifts toward rest, backward error
   0.6 after 600) and 8 × 4 at 1e-6, but continuation in g_min (``start`` = the flow at
   the larger g_min) converges on 16 × 8: 1e-4 → 1e-6 → 1e-8 in 332, 153, 104 iterations
-  (on 8 × 4 it does not below 1e-4: dx = 25 d is far coarser than ξ). The likely cause,
+  (on 8 × 4 it does not below 1e-4: dx = 25 d is far coarser than ξ). (These counts with
+  each pseudo-time step solved to convergence; with one Newton step, the default, 270,
+  238 on 8 × 4 and 258, 154, 103 on 16 × 8.) The likely cause,
   not proven: the Stokes solve's round-off (η contrast P/g_min against the flowing part's)
   reaches the strain rate of the zone at rest, γ̇ ~ g_min·μ, so that μ there is noise.
   Then the flowing part does not depend on g_min (16 × 8: u and g within 1.2e-4 and
   1.6e-4 of their maxima between 1e-4 and 1e-6) and the part at rest creeps ∝ g_min (u
-  ratio 105 over the nodes at rest for a factor 100); on the grids 8 × 4, 16 × 8, 32 ×
+  ratio 105 over the nodes at rest for a factor 100; from 1e-6 to 1e-8 the flowing part
+  moves by 9.4e-6, the creep falls 27-fold only: the fluidity's decaying tail, above
+  g_min there, then carries it); on the grids 8 × 4, 16 × 8, 32 ×
   16 (g_min 1e-4) the mean flux is 2.633e-4, 2.810e-4, 2.819e-4 m²/s and max u 0.13903,
   0.14661, 0.14661 m/s (the surface's g converges slowly: 25.25, 25.07, 24.74 /s at x =
   0, the surface singularity above). The time stepper :func:`evolve_surface` still uses
@@ -494,15 +499,20 @@ def _fluidity(F, g, mu, P, law, tol=1e-10, max_iter=60):
     return g, ok
 
 
-def _fluidity_step(F, g, mu, P, law, rate, tol=1e-12, max_iter=30):
+def _fluidity_step(F, g, mu, P, law, rate, tol=1e-12, max_iter=1):
     """One implicit (backward Euler) pseudo-time step of the fluidity's dynamical form
     t_0·∂g/∂t = A²d²∇²g + (μ − μ_s)·g − c·g·max(g, 0) with t_0/Δτ = ``rate``
     (dimensionless, against μ − μ_s): the Galerkin rate·M·(g¹ − g⁰) + R(g¹) = 0 for μ, P
     given at the quadrature points, by damped Newton (its Jacobian that of R plus rate·M,
     better conditioned than R's), the nodal values kept ≥ 0: a node at 0 whose residual
     would push it below 0 is held there (removed from the Newton system: an active-set
-    Newton method for the complementarity problem g ≥ 0, R ≥ 0, g·R = 0). As rate → 0 it
-    is the steady solve; a finite rate damps the update of g, which is what the coupled iteration needs
+    Newton method for the complementarity problem g ≥ 0, R ≥ 0, g·R = 0), ``max_iter``
+    Newton iterations: one by default, the inexact step of pseudo-transient continuation
+    (Kelley & Keyes, SIAM J. Numer. Anal. 35, 508, 1998), its fixed point the same
+    (measured, 16 × 8 at g_min 1e-4: 258 coupled iterations and 7.3 s with one, 332 and
+    22 s with up to 30, the two states equal to 3e-11 of max u). As rate → 0 it is the
+    steady solve;
+    a finite rate damps the update of g, which is what the coupled iteration needs
     (:func:`flow_under_surface`, ``pseudo_rate``). Returns (g¹, the steady residual R(g¹)
     on all nodes, the residual's scale max|μ − μ_s|·max(max g, 1)·mean area)."""
     from scipy.sparse.linalg import spsolve

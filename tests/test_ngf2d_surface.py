@@ -2,7 +2,8 @@
 uniform layer against continuum.ngf2d and continuum.fluidity, Σh·dx to round-off, a
 thickness perturbation's decay and advection (their grid orders, the long-wave speed, the
 amplitude following the measured eigenvalue), a layer below h_stop at rest, and the
-explicit step's stability limit (measured, and refused above it)."""
+explicit step's stability limit (measured, and refused above it), and a layer partly at rest
+by the pseudo-time iteration (its creep ∝ g_min, its flowing part independent of it)."""
 import math
 from functools import lru_cache
 
@@ -210,12 +211,14 @@ def test_a_layer_partly_at_rest_converges_by_pseudo_time_and_creeps_in_proportio
     """θ = 20°, h = 6 d·(1 + 0.5 cos kx) on 200 d (3 to 9 d: the thin part far below
     h_stop = 6.15 d, the thick part above it), 8 × 4 cells: the pseudo-transient
     iteration (pseudo_rate = 0.7) converges at g_min = 1e-4 and 1e-3 of the inertial rate
-    (265 and 238 iterations measured) to a state that solves both discrete systems (the
+    (270 and 238 iterations measured) to a state that solves both discrete systems (the
     Stokes backward error < 1e-9, the fluidity's complementarity residual < 1e-8); the
     thin part is at rest (g = 0 at surface nodes), the thick part flows (g ≈ 25 /s), the
-    creep at rest is ∝ g_min (u ratio 10.8, 9.8–11.6 over the nodes at rest, measured) and
-    the flowing part hardly depends on it (3.8 % of max u on this coarse grid; 1.2e-4
-    between 1e-4 and 1e-6 on 16 × 8, not run here)."""
+    creep at rest is ∝ g_min (u ratio 10.95, 9.75–12.4 over the nodes at rest, measured)
+    and the flowing part hardly depends on it (0.37 % of max u on this coarse grid, 3.8 %
+    when each pseudo-time step was solved to convergence: on dx = 25 d the iteration's
+    path picks between states that differ by that much; 1.2e-4 between 1e-4 and 1e-6 on
+    16 × 8, the next test)."""
     theta, nx = 20.0, 8
     lx = 200 * D
     x = np.arange(nx) * lx / nx
@@ -236,3 +239,35 @@ def test_a_layer_partly_at_rest_converges_by_pseudo_time_and_creeps_in_proportio
           ratio.min(), ratio.max(), "flowing du", du)
     assert rest.sum() >= 3 and 8 < np.median(ratio) < 13
     assert du < 0.05
+
+
+def test_continuation_in_g_min_takes_the_layer_partly_at_rest_to_the_default_g_min():
+    """The layer of the previous test on 16 × 8 cells, by the pseudo-time iteration from
+    g_min = 1e-4 of the inertial rate, then warm-started (``start``) at 1e-6 and 1e-8, the
+    default (from the column start 1e-8 does not converge: 0.6 after 600 iterations,
+    measured, not run here): each converges (258, 154, 103 iterations measured), the
+    flowing part (g > 0.1·max g) moves by 1.3e-4 of max u from 1e-4 to 1e-6 and by 9.4e-6
+    from 1e-6 to 1e-8, and the nodes at rest creep ∝ g_min from 1e-4 to 1e-6 (u ratio
+    93 measured over the 4 nodes at 0 in all three, for the factor 100); from 1e-6 to 1e-8
+    the creep fell 27-fold only (measured with each pseudo-time step solved to
+    convergence), being then carried by the fluidity's own tail (g > g_min there)."""
+    theta, nx = 20.0, 16
+    lx = 200 * D
+    x = np.arange(nx) * lx / nx
+    h0 = 6 * D * (1 + 0.5 * np.cos(2 * math.pi * x / lx))
+    flows, f = [], None
+    for gm in (1e-4, 1e-6, 1e-8):
+        f = S.flow_under_surface(theta, h0, lx, 8, g_min_rel=gm, pseudo_rate=0.7,
+                                 max_picard=600, start=f, **LAW)
+        assert f.converged and f.residuals[-1] < 1e-9 and f.fluidity_residuals[-1] < 1e-8
+        flows.append(f)
+    umax = np.abs(flows[0].u).max()
+    flow = np.all([fl.g > 0.1 * fl.g.max() for fl in flows], axis=0)
+    du = [np.max(np.abs(b.u[flow] - a.u[flow])) / umax for a, b in zip(flows, flows[1:])]
+    rest = np.all([fl.g == 0 for fl in flows], axis=0) & (flows[0].mesh.zn > 0)
+    ratio = np.median(np.abs(flows[0].u[rest]) / np.abs(flows[1].u[rest]))
+    print("iterations", [len(fl.residuals) for fl in flows], "flowing du", du,
+          "creep ratio 1e-4/1e-6", ratio, "nodes at rest", rest.sum())
+    assert flow.sum() > 100 and rest.sum() >= 3
+    assert du[0] < 1e-3 and du[1] < 1e-4
+    assert 70 < ratio < 140
