@@ -149,6 +149,28 @@ times less with g_min 100 times smaller; the stability limit as above, refused a
   0.14661, 0.14661 m/s (the surface's g converges slowly: 25.25, 25.07, 24.74 /s at x =
   0, the surface singularity above). The time stepper :func:`evolve_surface` still uses
   the Picard default.
+* The pseudo-time iteration is not robust from the column start on finer grids:
+  h = 12 d·(1 ± 0.5), 20°, 32 × 16 at g_min = 1e-6 diverged (backward error 1, max u
+  8.9 m/s after 800 iterations at rate 0.7; 3.2 m/s after 500 at rate 2), while 1e-4
+  converges (162 iterations, 55 s); the rate (0.7) is chosen by hand on 16 × 8 (0.36
+  with adaptation oscillated, 3.6 was slow), not from a stability analysis of the
+  coupling, and there is no acceleration (a few hundred iterations).
+* Stress ratio against depth on a layer with a creeping bed, h = 12 d·(1 ± 0.5), 20°
+  (measured, not a test): where it thickens downstream (x/Lx = 0.72, h = 10.8 d) μ falls
+  with depth from 0.352/0.354 (surface quarter; 16 × 8 / 32 × 16) to 0.236/0.237 (base
+  quarter), below μ_s = 0.27 over the lower ≈ 5 d; that bed creeps, g = 1–7 /s ≫ g_min
+  (so it does not depend on g_min: 16 × 8 the same at 1e-6 and 1e-8), and g falls to the
+  base's g = 0 almost linearly: a fit g ∝ sinh(z/ℓ) there gives ℓ = 11.9/9.2 d against
+  ξ = A·d/√(μ_s − μ) = 10.5/8.2 d of the zone's mean μ (at x/Lx = 0.78: ℓ = 12.1/9.2 d, ξ
+  = 12.0/10.1 d; at 0.66 no curvature resolved), a zone thinner than ξ, so a weak test
+  of the decay length. In the layer partly at rest, h = 6 d·(1 ± 0.5), the thin part is
+  at rest with μ above μ_s (0.33–0.46 on 32 × 16, g_min 1e-4): arrested by its thickness
+  (below h_stop), not by μ < μ_s; g decays into it along x over 6.0 to 1.9 d, following
+  ℓ(h) = A·d/√(A²d²π²/(4h²) − (μ − μ_s)) of a column h thick with g = 0 at its base
+  (4.9, 3.7, 3.2, 2.5, 2.2 d at h = 4.1, 3.7, 3.4, 3.1, 3.0 d, against 4.4–5.4, 3.4–4.2,
+  2.6–3.5, 2.1–2.6, 1.9–2.5 d measured), not ξ (2.9–4.2 d, the wrong trend). The μ at
+  rest does depend on g_min (16 × 8 at 1e-8: 0.57–2.2 in the thinnest columns): the
+  stress of a zone at rest is set by the regularisation.
 * Stress ratio against depth (the stretch question), measured on the layer that does
   converge, h = 12 d·(1 + 0.1 cos kx), θ = 20°, 200 d, flowing over its whole depth (g
   = 25–44 /s: no bed at rest), on 32 × 16 cells (16 × 8 within 0.003): where the layer
