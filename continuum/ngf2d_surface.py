@@ -153,9 +153,10 @@ times less with g_min 100 times smaller; the stability limit as above, refused a
   h = 12 d·(1 ± 0.5), 20°, 32 × 16 at g_min = 1e-6 diverged (backward error 1, max u
   8.9 m/s after 800 iterations at rate 0.7; 3.2 m/s after 500 at rate 2), while 1e-4
   converges (162 iterations, 55 s) and 1e-6 from it (42; u and g within 2.3e-7 and
-  3.6e-7 of their maxima of 1e-4's: this bed creeps, g ≫ g_min); the rate (0.7) is chosen by hand on 16 × 8 (0.36
-  with adaptation oscillated, 3.6 was slow), not from a stability analysis of the
-  coupling, and there is no acceleration (a few hundred iterations).
+  3.6e-7 of their maxima of 1e-4's: this bed creeps, g ≫ g_min); the rate (0.7) is
+  chosen by hand on 16 × 8 (0.36 with adaptation oscillated, 3.6 was slow), not from a
+  stability analysis of the coupling, and there is no acceleration (a few hundred
+  iterations).
 * Stress ratio against depth on a layer with a creeping bed, h = 12 d·(1 ± 0.5), 20°
   (measured, not a test): where it thickens downstream (x/Lx = 0.72, h = 10.8 d) μ falls
   with depth from 0.352/0.354 (surface quarter; 16 × 8 / 32 × 16) to 0.236/0.237 (base
