@@ -63,6 +63,15 @@ and the iterations diverged at 32 × 16; starting from each column's uniform-lay
 fluidity (:mod:`continuum.fluidity`) at its local thickness and the overburden's P, the
 same flow converges in 21 iterations.
 
+**A layer partly at rest** needs the other iteration (``pseudo_rate`` = t_0/Δτ, e.g.
+0.7): pseudo-transient continuation of the fluidity's dynamical form t_0·∂g/∂t = A²d²∇²g
++ (μ − μ_s)·g − c·g·max(g, 0) (:func:`_fluidity_step`: one implicit step per iteration,
+Newton on the active set of g ≥ 0), η = P/max(g, g_min) not relaxed, to both systems'
+residuals (:func:`_pseudo_time_flow`). Its damping is of g, per unit of the fluidity's own
+rates, rather than of log η, and it keeps g ≥ 0 by the complementarity g ≥ 0, R ≥ 0,
+g·R = 0 instead of a projected Newton step (the node-wise clipping of :func:`_fluidity`,
+whose residual at the nodes held at 0 never vanishes); see "Not done" for the measurements.
+
 **The step's stability limit** (measured, :func:`kinematic_spectrum`,
 :func:`stable_dt`). Forward Euler multiplies each Fourier mode of h by 1 + Δt·λ(k), λ the
 eigenvalue of the linearised kinematic operator −∂q/∂x of the discrete 2D flow; it is
@@ -111,13 +120,59 @@ times less with g_min 100 times smaller; the stability limit as above, refused a
 
 **Not done, and doubtful.**
 
-* A layer partly at rest does not converge yet. θ = 20° (h_stop = 6.15 d), 200 d long,
-  16 × 8 cells: h = 12 d·(1 ± 0.3) (slopes taking μ below μ_s where it thickens) stalls
-  at a backward error ≈ 5e-5 after 150 iterations at g_min = 1e-2 of the inertial rate
-  (μ up to ≈ 4 under the surface); h from 5.6 to 10.4 d, about h_stop, stays at ≈ 1. (Before
-  the fluidity kept g ≥ 0 it "converged" to a mirrored root, g ≈ −83 /s, a layer at rest.)
-  Continuation in g_min, or a Newton method on the coupled pair, is the next step; until
-  then a surface flow over a bed at rest cannot be run here.
+* A layer partly at rest: converges by the pseudo-transient iteration
+  (``pseudo_rate``), not by the Picard–Anderson default. Measured, θ = 20°, 200 d:
+  Picard–Anderson on h = 12 d·(1 ± 0.3) at g_min = 1e-2 cycles at a backward error
+  1e-6–8e-5 for 80 iterations, and on h = 6 d·(1 ± 0.5) (below) at 1e-4 at 2e-5–1e-3
+  after 150 (16 × 8); the pseudo-time iteration converges there (rate 0.7:
+  174 iterations, at g_min = 1e-8 148). With the rate adapted to the residual (switched
+  evolution relaxation) it drifted to ≈ 0.15 and the coupling oscillated (backward error
+  ≈ 1e-2 for 200 iterations); at rate 3.6 it converges, slowly (6e-6 after 300). A
+  Newton–Krylov solve of the Picard map's fixed point (scipy ``root``, krylov, on g) did
+  not converge (1200 map evaluations). On a layer that is partly at rest, h = 6 d·(1 +
+  0.5 cos kx) (3–9 d; h_stop = 6.15 d), rate 0.7: 8 × 4 cells converge at g_min = 1e-4
+  and 1e-3 (265, 238 iterations), 16 × 8 at 1e-4 (332), 32 × 16 at 1e-4 (347, 161 s);
+  from the column start 16 × 8 fails at g_min = 1e-8 (drifts toward rest, backward error
+  0.6 after 600) and 8 × 4 at 1e-6, but continuation in g_min (``start`` = the flow at
+  the larger g_min) converges on 16 × 8: 1e-4 → 1e-6 → 1e-8 in 332, 153, 104 iterations
+  (on 8 × 4 it does not below 1e-4: dx = 25 d is far coarser than ξ). (These counts with
+  each pseudo-time step solved to convergence; with one Newton step, the default, 270,
+  238 on 8 × 4 and 258, 154, 103 on 16 × 8.) The likely cause,
+  not proven: the Stokes solve's round-off (η contrast P/g_min against the flowing part's)
+  reaches the strain rate of the zone at rest, γ̇ ~ g_min·μ, so that μ there is noise.
+  Then the flowing part does not depend on g_min (16 × 8: u and g within 1.2e-4 and
+  1.6e-4 of their maxima between 1e-4 and 1e-6) and the part at rest creeps ∝ g_min (u
+  ratio 105 over the nodes at rest for a factor 100; from 1e-6 to 1e-8 the flowing part
+  moves by 9.4e-6, the creep falls 27-fold only: the fluidity's decaying tail, above
+  g_min there, then carries it); on the grids 8 × 4, 16 × 8, 32 ×
+  16 (g_min 1e-4) the mean flux is 2.633e-4, 2.810e-4, 2.819e-4 m²/s and max u 0.13903,
+  0.14661, 0.14661 m/s (the surface's g converges slowly: 25.25, 25.07, 24.74 /s at x =
+  0, the surface singularity above). The time stepper :func:`evolve_surface` still uses
+  the Picard default.
+* The pseudo-time iteration is not robust from the column start on finer grids:
+  h = 12 d·(1 ± 0.5), 20°, 32 × 16 at g_min = 1e-6 diverged (backward error 1, max u
+  8.9 m/s after 800 iterations at rate 0.7; 3.2 m/s after 500 at rate 2), while 1e-4
+  converges (162 iterations, 55 s) and 1e-6 from it (42; u and g within 2.3e-7 and
+  3.6e-7 of their maxima of 1e-4's: this bed creeps, g ≫ g_min); the rate (0.7) is
+  chosen by hand on 16 × 8 (0.36 with adaptation oscillated, 3.6 was slow), not from a
+  stability analysis of the coupling, and there is no acceleration (a few hundred
+  iterations).
+* Stress ratio against depth on a layer with a creeping bed, h = 12 d·(1 ± 0.5), 20°
+  (measured, not a test): where it thickens downstream (x/Lx = 0.72, h = 10.8 d) μ falls
+  with depth from 0.352/0.354 (surface quarter; 16 × 8 / 32 × 16) to 0.236/0.237 (base
+  quarter), below μ_s = 0.27 over the lower ≈ 5 d; that bed creeps, g = 1–7 /s ≫ g_min
+  (so it does not depend on g_min: 16 × 8 the same at 1e-6 and 1e-8), and g falls to the
+  base's g = 0 almost linearly: a fit g ∝ sinh(z/ℓ) there gives ℓ = 11.9/9.2 d against
+  ξ = A·d/√(μ_s − μ) = 10.5/8.2 d of the zone's mean μ (at x/Lx = 0.78: ℓ = 12.1/9.2 d, ξ
+  = 12.0/10.1 d; at 0.66 no curvature resolved), a zone thinner than ξ, so a weak test
+  of the decay length. In the layer partly at rest, h = 6 d·(1 ± 0.5), the thin part is
+  at rest with μ above μ_s (0.33–0.46 on 32 × 16, g_min 1e-4): arrested by its thickness
+  (below h_stop), not by μ < μ_s; g decays into it along x over 6.0 to 1.9 d, following
+  ℓ(h) = A·d/√(A²d²π²/(4h²) − (μ − μ_s)) of a column h thick with g = 0 at its base
+  (4.9, 3.7, 3.2, 2.5, 2.2 d at h = 4.1, 3.7, 3.4, 3.1, 3.0 d, against 4.4–5.4, 3.4–4.2,
+  2.6–3.5, 2.1–2.6, 1.9–2.5 d measured), not ξ (2.9–4.2 d, the wrong trend). The μ at
+  rest does depend on g_min (16 × 8 at 1e-8: 0.57–2.2 in the thinnest columns): the
+  stress of a zone at rest is set by the regularisation.
 * Stress ratio against depth (the stretch question), measured on the layer that does
   converge, h = 12 d·(1 + 0.1 cos kx), θ = 20°, 200 d, flowing over its whole depth (g
   = 25–44 /s: no bed at rest), on 32 × 16 cells (16 × 8 within 0.003): where the layer
@@ -377,6 +432,35 @@ def _stress_ratio_q(F, u, w, p, eta_q, p_floor):
     return eta_q * gdot / P, P, gdot
 
 
+def _fluidity_forms(F, mu, P, law):
+    """The Galerkin fluidity's pieces for μ, P at the quadrature points: the residual
+    R(g) (all P2 nodes) of A²d²∇²g + (μ − μ_s)·g − c·g·max(g, 0), c = b·√(ρ_g d²/P)·μ,
+    its Jacobian on the free nodes (CSC), the free nodes' mass and stiffness matrices, and
+    μ − μ_s, c, the weighted test functions (ne, nq, 6)."""
+    m, G, W = F.m, F.G, F.m.wq
+    A2 = (law["A"] * law["d"]) ** 2
+    c = law["b"] * np.sqrt(law["rho_g"] * law["d"] ** 2 / P) * mu
+    grow = mu - law["mu_s"]
+    Kloc = A2 * np.einsum("eq,eqad,eqbd->eab", W, G, G)
+    K = _sparse(m, m.tri, m.tri, Kloc, (F.nn, F.nn))
+    Kf = F.scalar_pattern.matrix(Kloc.ravel())
+    phiw = W[:, :, None] * _PHI[None]                              # (ne, nq, 6)
+    phi = np.broadcast_to(_PHI, phiw.shape)
+    Mf = F.scalar_pattern.matrix(np.einsum("eqa,eqb->eab", phiw, phi).ravel())
+
+    def resid(gg):
+        gq = F.at_q(gg)
+        return K @ gg - np.bincount(m.tri.ravel(), np.einsum(
+            "eqa,eq->ea", phiw, grow * gq - c * gq * np.maximum(gq, 0.0)).ravel(), F.nn)
+
+    def jac(gg):
+        Jloc = np.einsum("eqa,eqb,eq->eab", phiw, phi,
+                         -(grow - 2 * c * np.maximum(F.at_q(gg), 0.0)))
+        return Kf + F.scalar_pattern.matrix(Jloc.ravel())
+
+    return resid, jac, Mf, Kf, grow, c, phiw
+
+
 def _fluidity(F, g, mu, P, law, tol=1e-10, max_iter=60):
     """The steady fluidity on the P2 nodes: the Galerkin form of A²d²∇²g + (μ − μ_s)·g −
     b·√(ρ_g d²/P)·μ·g² = 0 (g = 0 on the base, ∂g/∂n = 0 on the surface: natural), μ and P
@@ -392,30 +476,10 @@ def _fluidity(F, g, mu, P, law, tol=1e-10, max_iter=60):
     shift. Returns (g, converged)."""
     from scipy.sparse.linalg import spsolve
 
-    m, G, W = F.m, F.G, F.m.wq
-    A2 = (law["A"] * law["d"]) ** 2
-    c = law["b"] * np.sqrt(law["rho_g"] * law["d"] ** 2 / P) * mu
-    grow = mu - law["mu_s"]
-    Kloc = A2 * np.einsum("eq,eqad,eqbd->eab", W, G, G)
-    K = _sparse(m, m.tri, m.tri, Kloc, (F.nn, F.nn))
-    Kf = F.scalar_pattern.matrix(Kloc.ravel())
+    m = F.m
+    resid, jac, Mf, Kf, grow, c, phiw = _fluidity_forms(F, mu, P, law)
     free = F.gfree
-    phiw = W[:, :, None] * _PHI[None]                              # (ne, nq, 6)
-
-    def resid(gg):
-        gq = F.at_q(gg)
-        r = K @ gg - np.bincount(m.tri.ravel(), np.einsum("eqa,eq->ea", phiw,
-                                 grow * gq - c * gq * np.maximum(gq, 0.0)).ravel(), F.nn)
-        return r
-
     scale = float(np.max(np.abs(grow))) * max(float(np.max(g)), 1.0) * float(np.mean(m.area))
-    Mloc = np.einsum("eqa,eqb->eab", phiw, np.broadcast_to(_PHI, phiw.shape))
-    Mf = F.scalar_pattern.matrix(Mloc.ravel())
-
-    def jac(gg):
-        Jloc = np.einsum("eqa,eqb,eq->eab", phiw, np.broadcast_to(_PHI, phiw.shape),
-                         -(grow - 2 * c * np.maximum(F.at_q(gg), 0.0)))
-        return Kf + F.scalar_pattern.matrix(Jloc.ravel())
 
     def newton(g, shift=0.0):
         g = g.copy()
@@ -459,6 +523,69 @@ def _fluidity(F, g, mu, P, law, tol=1e-10, max_iter=60):
     return g, ok
 
 
+def _fluidity_step(F, g, mu, P, law, rate, tol=1e-12, max_iter=1):
+    """One implicit (backward Euler) pseudo-time step of the fluidity's dynamical form
+    t_0·∂g/∂t = A²d²∇²g + (μ − μ_s)·g − c·g·max(g, 0) with t_0/Δτ = ``rate``
+    (dimensionless, against μ − μ_s): the Galerkin rate·M·(g¹ − g⁰) + R(g¹) = 0 for μ, P
+    given at the quadrature points, by damped Newton (its Jacobian that of R plus rate·M,
+    better conditioned than R's), the nodal values kept ≥ 0: a node at 0 whose residual
+    would push it below 0 is held there (removed from the Newton system: an active-set
+    Newton method for the complementarity problem g ≥ 0, R ≥ 0, g·R = 0), ``max_iter``
+    Newton iterations: one by default, the inexact step of pseudo-transient continuation
+    (Kelley & Keyes, SIAM J. Numer. Anal. 35, 508, 1998), its fixed point the same
+    (measured, 16 × 8 at g_min 1e-4: 258 coupled iterations and 7.3 s with one, 332 and
+    22 s with up to 30, the two states equal to 3e-11 of max u). As rate → 0 it is the
+    steady solve;
+    a finite rate damps the update of g, which is what the coupled iteration needs
+    (:func:`flow_under_surface`, ``pseudo_rate``). Returns (g¹, the steady residual R(g¹)
+    on all nodes, the residual's scale max|μ − μ_s|·max(max g, 1)·mean area)."""
+    from scipy.sparse.linalg import spsolve
+
+    resid, jac, Mf, _, grow, _, _ = _fluidity_forms(F, mu, P, law)
+    free = F.gfree
+    g0 = g.copy()
+    g0[F.m.base] = 0.0
+    g1 = g0.copy()
+
+    def full(gg):
+        return resid(gg)[free] + rate * (Mf @ (gg[free] - g0[free]))
+
+    def merit(gg, rr):
+        # the residual of the complementarity problem g ≥ 0, r ≥ 0, g·r = 0
+        return np.linalg.norm(np.where(gg[free] > 0, rr, np.minimum(rr, 0.0)))
+
+    r = full(g1)
+    for _ in range(max_iter):
+        # active set: nodes held at 0 whose residual pushes them below 0; Newton on the rest
+        act = (g1[free] <= 0) & (r > 0)
+        ina = np.flatnonzero(~act)
+        J = (jac(g1) + rate * Mf).tocsc()
+        dg = np.zeros(free.size)
+        dg[ina] = spsolve(J[ina][:, ina].tocsc(), r[ina])
+        alpha, norm = 1.0, merit(g1, r)
+        while True:
+            trial = g1.copy()
+            trial[free] = np.maximum(trial[free] - alpha * dg, 0.0)
+            rt = full(trial)
+            if merit(trial, rt) < norm or alpha < 1e-4:
+                break
+            alpha *= 0.5
+        g1, r = trial, rt
+        if np.max(np.abs(alpha * dg)) <= tol * max(float(np.max(g1)), 1e-300):
+            break
+    scale = float(np.max(np.abs(grow))) * max(float(np.max(g1)), 1.0) * float(np.mean(F.m.area))
+    return g1, resid(g1), scale
+
+
+def _fluidity_residual(F, g, R, scale):
+    """The steady fluidity's residual, relative to ``scale``, of the non-negative nodal g:
+    |R| where g > 0, and R's negative part where g = 0 (the complementarity of g ≥ 0: a
+    node held at 0 may have R ≥ 0)."""
+    fr = F.gfree
+    r = np.where(g[fr] > 0, np.abs(R[fr]), np.maximum(-R[fr], 0.0))
+    return float(np.max(r)) / scale
+
+
 # ------------------------------------------------------------------ the flow under h
 
 
@@ -479,6 +606,7 @@ class SurfaceFlow:
     q: np.ndarray
     residuals: tuple
     converged: bool
+    fluidity_residuals: tuple = ()
 
 
 def _law_scales(theta_deg, h, law, gravity, g_min_rel):
@@ -560,17 +688,52 @@ def _column_start(m, F, th, law, gravity, g_min, p_floor):
     return g, Pq / np.maximum(F.at_q(g), g_min)
 
 
+def _pseudo_time_flow(F, g, eta, law, fx, fz, g_min, p_floor, rate, tol, max_iter, strict):
+    """The coupled iteration by pseudo-transient continuation of the fluidity: each
+    iteration the Stokes flow for η, its μ and P, one implicit pseudo-time step of the
+    fluidity (:func:`_fluidity_step`, t_0/Δτ = ``rate``), then η = P/max(g, g_min), not
+    relaxed. Converged when the Stokes system of the new η has a componentwise backward
+    error below ``tol`` and the steady fluidity's residual (:func:`_fluidity_residual`)
+    is below 10·``tol``: the state then solves both discrete systems."""
+    residuals, f_res, converged = [], [], False
+    for _ in range(max_iter):
+        u, w, p = _solve_stokes(F, eta, fx, fz)
+        mu, P, _ = _stress_ratio_q(F, u, w, p, eta, p_floor)
+        g, Rg, scale = _fluidity_step(F, g, mu, P, law, rate)
+        new = P / np.maximum(F.at_q(g), g_min)
+        M, rhs, free = _stokes(F, new, fx, fz)
+        residuals.append(_backward_error(M, np.concatenate([u, w, p])[free], rhs))
+        f_res.append(_fluidity_residual(F, g, Rg, scale))
+        eta = new
+        if residuals[-1] < tol and f_res[-1] < 10 * tol:
+            converged = True
+            break
+        if not (np.isfinite(residuals[-1]) and np.isfinite(f_res[-1])):
+            break
+    if strict and not converged:
+        raise ContinuumError(f"the flow under the surface did not converge in {max_iter} "
+                             f"pseudo-time iterations (Stokes residual {residuals[-1]:.2e}, "
+                             f"fluidity residual {f_res[-1]:.2e})")
+    return SurfaceFlow(mesh=F.m, u=u, w=w, p=p, g=g, mu=mu, P=P, eta=eta, q=column_flux(F, u),
+                       residuals=tuple(residuals), converged=converged,
+                       fluidity_residuals=tuple(f_res))
+
+
 def flow_under_surface(theta_deg, h, Lx, nz, *, mu_s, b, A, d, rho_g, gravity=9.81,
                        g_min_rel=1e-8, tol=1e-9, max_picard=60, relax=0.5, start=None,
-                       strict=True, anderson=4):
+                       strict=True, anderson=4, pseudo_rate=None):
     """The quasi-static NGF flow of the layer 0 ≤ z ≤ h(x) (h (nx,) at x_i = i·Lx/nx, m)
     on an incline θ, nz levels: Picard iterations between the Stokes flow for η =
     P/max(g, g_min) (the previous iterate's; a constant at the first) and the fluidity for
     its μ and P, η under-relaxed in log η with ω = ``relax``, until the flow solves the
     Stokes system of its own fluidity to a componentwise backward error ``tol``, as
     :func:`continuum.ngf2d.steady_ngf2d`. ``start``: a :class:`SurfaceFlow` on a mesh of
-    the same shape (the previous step's), whose η and g start the iterations. Returns a
-    :class:`SurfaceFlow`."""
+    the same shape (the previous step's), whose η and g start the iterations.
+    ``pseudo_rate`` (t_0/Δτ, e.g. 0.7): iterate instead by pseudo-transient continuation
+    of the fluidity (:func:`_pseudo_time_flow`; ``max_picard`` then bounds its iterations,
+    a few hundred), which a layer partly at rest needs; for a small g_min there, start
+    from the flow at a larger one. Returns a :class:`SurfaceFlow` (its
+    ``fluidity_residuals`` recorded by the pseudo-time iteration only)."""
     law = dict(mu_s=mu_s, b=b, A=A, d=d, rho_g=rho_g)
     _check_law(theta_deg, mu_s, b, A, d, rho_g, gravity)
     m = build_mesh(h, Lx, nz)
@@ -581,6 +744,9 @@ def flow_under_surface(theta_deg, h, Lx, nz, *, mu_s, b, A, d, rho_g, gravity=9.
         eta, g = start.eta.copy(), start.g.copy()
     else:
         g, eta = _column_start(m, F, th, law, gravity, g_min, p_floor)
+    if pseudo_rate is not None:
+        return _pseudo_time_flow(F, g, eta, law, fx, fz, g_min, p_floor, pseudo_rate, tol,
+                                 max_picard, strict)
     residuals, converged = [], False
     X, R = [], []                  # Anderson's history: log η and its Picard update
     for it in range(1, max_picard + 1):
