@@ -10,7 +10,7 @@ import math
 import time
 from pathlib import Path
 
-from runs.pipeline import PipelineResult, _scene_settings
+from runs.pipeline import PipelineResult, _killed_run, _scene_settings
 from runs.stages import Stage
 
 #: what the incline's chain measures (the same measure as ``avalanche rheology``'s runs)
@@ -28,7 +28,7 @@ def incline_stages(scene, out, *, progress=False):
     out = Path(out)
     sim = Stage("simulate", out / "dem", _scene_settings(scene), ("trajectory.h5",),
                 lambda d: dem.simulate(scene, d, force=True, resume=True,
-                                       progress=progress).as_dict())
+                                       progress=progress).as_dict(), resumes=_killed_run)
 
     def run_measure(d):
         return measure_incline(sim.directory / "trajectory.h5", d)

@@ -136,7 +136,8 @@ def grain_stages(scene, out, *, cg_options=None, progress=False, external=None, 
     # the pile a simulation takes or keeps is the same pile whoever built it: not a setting
     sim = Stage("simulate", out / "dem" / sub, _scene_settings(scene), ("trajectory.h5",),
                 lambda d: dem.simulate(scene, d, force=True, resume=True, progress=progress,
-                                       piles=piles).as_dict())
+                                       piles=piles).as_dict(),
+                resumes=_killed_run)
 
     def run_cg(d):
         cg = coarse_grain.coarse_grain_trajectory(sim.directory / "trajectory.h5", d, force=True,
@@ -155,6 +156,15 @@ def grain_stages(scene, out, *, cg_options=None, progress=False, external=None, 
     cal_outputs = () if kind.transient else ("calibration.json",)
     cal = Stage("calibrate", out / "cg" / sub, cal_settings, cal_outputs, run_cal, (cg,))
     return sim, cg, cal
+
+
+def _killed_run(directory):
+    """The outputs a killed simulation in ``directory`` goes on from: its trajectory, when
+    its checkpoint is there (:func:`dem.simulate` with ``resume`` takes it if it is of the
+    same scene, and starts again otherwise)."""
+    from dem import checkpoint
+
+    return ("trajectory.h5",) if (Path(directory) / checkpoint.FILENAME).exists() else ()
 
 
 def replica_scenes(scene):

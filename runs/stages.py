@@ -49,7 +49,10 @@ class Stage:
     """One cached step of a pipeline.
 
     ``run(directory)`` does the work and returns a JSON-able summary; ``outputs``
-    are file names inside ``directory`` that must exist for a skip.
+    are file names inside ``directory`` that must exist for a skip. A stage that is not
+    current removes its outputs before it runs, but those that ``resumes(directory)``
+    names: what its run goes on from (a killed simulation's trajectory, which its
+    checkpoint needs; the run itself decides whether the checkpoint is of this scene).
     """
     name: str
     directory: Path
@@ -57,6 +60,7 @@ class Stage:
     outputs: tuple
     run: object
     upstream: tuple = ()          # Stage objects read by this one
+    resumes: object = None        # directory -> outputs kept for the run to go on from
 
     @property
     def hash(self) -> str:
@@ -84,8 +88,10 @@ class Stage:
             return False, self.summary()
         self.directory.mkdir(parents=True, exist_ok=True)
         (self.directory / stage_file(self.name)).unlink(missing_ok=True)
+        kept = set(self.resumes(self.directory)) if self.resumes is not None else set()
         for o in self.outputs:
-            (self.directory / o).unlink(missing_ok=True)
+            if o not in kept:
+                (self.directory / o).unlink(missing_ok=True)
         summary = self.run(self.directory)
         write_json_atomic(self.directory / stage_file(self.name),
                           dict(stage=self.name, hash=self.hash, version=suite_version(),
