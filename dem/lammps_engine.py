@@ -877,6 +877,8 @@ def simulate(scene, out, *, versions, result, force=False, progress=None, resume
             state = checkpoint.loads(payload) if head.get("engine") == "lammps" else None
         except CheckpointError:
             state = None
+        if state is not None and head.get("frames") and not traj_path.exists():
+            state = None    # its frames are gone: nothing to go on from (force starts again)
         if state is not None and state["scene"] == scene:
             return _Run.restored(out, state, versions, result).run(progress)
     if not force:

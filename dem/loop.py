@@ -571,6 +571,8 @@ def simulate(scene, out, *, force=False, progress=None, resume=False,
             state = checkpoint.loads(payload)
         except CheckpointError:
             state = None
+        if state is not None and head.get("frames") and not traj_path.exists():
+            state = None    # its frames are gone: nothing to go on from (force starts again)
         if state is not None and state.scene == scene:
             return _Driver(state.restored(), out, progress, _heap_pile(state, piles)).run()
         if state is not None and pile_scene is not None and state.pile_for == scene:
