@@ -181,29 +181,18 @@ def figure(cmp, path):
     plt.close(fig)
 
 
-def _mean_of_runs(entries):
-    """Mean of per-run (value, uncertainty) entries: the error is the larger of the runs'
-    standard error and their own errors combined over √n."""
-    vals = [e["value"] for e in entries if _num(e.get("value"))]
-    errs = [e.get("uncertainty") for e in entries if _num(e.get("value"))]
-    if not vals:
-        return None, None
-    n = len(vals)
-    mean = sum(vals) / n
-    own = math.sqrt(sum(u * u for u in errs if _num(u))) / n
-    seed = (math.sqrt(sum((v - mean) ** 2 for v in vals) / (n - 1)) / math.sqrt(n)
-            if n > 1 else 0.0)
-    return mean, max(own, seed)
-
-
 def incline_against(flows, rheology):
     """Steady rough-incline runs (``flow.json`` contents of ``avalanche run`` on an incline,
     say on LAMMPS) against a stored rheology (``rheology.json`` contents, say Pymunk's):
-    per (θ, H) the runs' bulk I and φ (their mean over seeds) against the rheology's own
+    per (θ, H) the runs' bulk I and φ (their mean over seeds, combined by the rule of the
+    rheology's own points, :func:`runs.rheology._combine`) against the rheology's own
     points at the same θ and H, and against its law's I at μ = tan θ (a steady uniform
     flow's stress ratio, exact in both). Rows as :func:`compare`'s (a = the rheology's
     points, b = the runs)."""
-    from runs.rheology import law_inertial_number
+    from runs.rheology import _combine, law_inertial_number
+
+    def mean_of_runs(entries):   # the rule of the rheology's own points, so a and b match
+        return _combine([e.get("value") for e in entries], [e.get("uncertainty") for e in entries])
 
     law = rheology["fits"].get("mu_I_thick") or {}
     mu_s, mu_2, I_0 = (law.get(k, {}).get("value") for k in ("mu_s", "mu_2", "I_0"))
@@ -220,9 +209,9 @@ def incline_against(flows, rheology):
     rows = []
     for (theta, H), runs in sorted(groups.items()):
         p = points.get((theta, H)) or {}
-        I_b, uI_b = _mean_of_runs([r["I_bulk"] for r in runs])
-        phi_b, uphi_b = _mean_of_runs([r["phi_bulk"] for r in runs])
-        mu_b, umu_b = _mean_of_runs([r["mu_bulk"] for r in runs])
+        I_b, uI_b = mean_of_runs([r["I_bulk"] for r in runs])
+        phi_b, uphi_b = mean_of_runs([r["phi_bulk"] for r in runs])
+        mu_b, umu_b = mean_of_runs([r["mu_bulk"] for r in runs])
         I_law = (law_inertial_number(math.tan(math.radians(theta)), mu_s, mu_2, I_0)
                  if None not in (mu_s, mu_2, I_0) else None)
         for name, unit, a, b in (("I", "1", p.get("I_bulk") or {}, (I_b, uI_b)),
