@@ -96,3 +96,19 @@ def test_an_unknown_engine_is_refused_before_any_run(tmp_path):
     with pytest.raises(ValidationError, match="--engine must be one of pymunk, lammps"):
         run_validation(tmp_path / "v", quick=True, seeds=1, engine="chrono")
     assert not (tmp_path / "v").exists()
+
+
+def test_a_missing_lammps_is_refused_in_one_line_before_any_run(tmp_path, monkeypatch):
+    """Without LAMMPS (its import fails) ``--engine lammps`` stops at once with the
+    engine's own message, naming the extra to install, and makes no directory."""
+    from dem import SceneError, lammps_engine
+    from runs.validate import ValidationError, run_validation
+
+    def missing(where="<scene>"):
+        raise SceneError(f"{where}: engine.name = 'lammps' needs LAMMPS, which is not installed "
+                         "(No module named 'lammps'); install the extra: pip install -e '.[lammps]'")
+
+    monkeypatch.setattr(lammps_engine, "require_lammps", missing)
+    with pytest.raises(ValidationError, match=r"--engine lammps: .*pip install -e '\.\[lammps\]'"):
+        run_validation(tmp_path / "v", quick=True, seeds=1, engine="lammps")
+    assert not (tmp_path / "v").exists()
